@@ -3,17 +3,31 @@
 All take the estimate ``f_hat`` and the truth ``f`` as (N, C) arrays in 1/sr,
 the incident directions ``wi`` (N, 3) for the cosine, and optional weights
 (N,) and validity mask (N,). Invalid samples are ignored; channels are pooled.
+
+:func:`render_rmse` is the error that drives fits and choices: the error of
+reflected radiance relative to the material's own brightness, weighted the
+way a lit, viewed surface meets direction pairs. It ranks fits the way the
+verifier's rendered FLIP does (``usdbrdf bench`` reports the Spearman
+correlation of the two; docs/accuracy.md), which log_rmse and cos_nrmse do
+not: ln(1 + f cosθ_i) is nearly linear on a dark material, and the
+cosine-weighted error of a Fresnel lobe is dominated by grazing samples.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["log_rmse", "cos_nrmse", "rel_rmse", "brdf_errors", "REL_FLOOR"]
+__all__ = ["log_rmse", "cos_nrmse", "rel_rmse", "render_rmse", "render_eps", "render_weights", "brdf_errors",
+           "REL_FLOOR", "RENDER_EPS"]
 
 #: Samples whose true value is below this fraction of the channel's maximum
 #: are left out of :func:`rel_rmse` (relative error is meaningless near zero).
 REL_FLOOR = 1e-3
+
+
+#: ε of :func:`render_rmse` as a fraction of the material's mean reflected radiance (:func:`render_eps`):
+#: radiance errors well below 2 % of what the surface typically shows are not seen in a render.
+RENDER_EPS = 0.02
 
 
 def _prepare(f_hat, f, wi, weights, valid):
@@ -70,10 +84,66 @@ def rel_rmse(f_hat, f, wi=None, weights=None, valid=None, floor: float = REL_FLO
     return float(np.sqrt(np.sum(w[keep] * r[keep] ** 2) / np.sum(w[keep])))
 
 
-def brdf_errors(f_hat, f, wi, weights=None, valid=None) -> dict[str, float]:
-    """All three BRDF-space errors as a dict with the report keys."""
-    return {
+def render_weights(wi, wo, weights=None) -> np.ndarray:
+    """w · cosθ_i · cosθ_o (N,): how often a lit, viewed surface meets each pair.
+
+    ``weights`` is each pair's measure (dω_i dω_o, as in
+    :attr:`usdbrdf.samples.MeasuredBrdf.weights`; 1 if None). Irradiance falls
+    with cosθ_i and a surface covers image area in proportion to cosθ_o, so a
+    render sees pairs with density ∝ cosθ_i cosθ_o: pairs drawn from that
+    density (:func:`usdbrdf.factor.sampling.render_pairs`) carry equal weights.
+    """
+    wi = np.asarray(wi, dtype=np.float64)
+    wo = np.asarray(wo, dtype=np.float64)
+    w = np.ones(len(wi)) if weights is None else np.asarray(weights, dtype=np.float64)
+    return w * np.clip(wi[:, 2], 0.0, 1.0) * np.clip(wo[:, 2], 0.0, 1.0)
+
+
+def render_eps(f, wi, weights=None, valid=None) -> float:
+    """ε of :func:`render_rmse`: :data:`RENDER_EPS` × the weighted mean of f cosθ_i over samples and channels.
+
+    A property of the truth ``f`` alone, so that training and held-out errors
+    of one material share it (pass it to :func:`render_rmse` explicitly).
+    """
+    _, ft, cos, w = _prepare(f, f, wi, weights, valid)
+    if ft.size == 0 or not np.sum(w) > 0:
+        return float("nan")
+    level = float(np.sum(w * np.maximum(ft, 0.0) * cos) / (np.sum(w) * ft.shape[1]))
+    return RENDER_EPS * level if level > 0 else 1e-12
+
+
+def render_rmse(f_hat, f, wi, weights=None, valid=None, eps: float | None = None) -> float:
+    """Weighted RMS of ln(ε + f̂ cosθ_i) − ln(ε + f cosθ_i), channels pooled: the render-weighted error.
+
+    f cosθ_i is the radiance the surface reflects towards the viewer per unit
+    irradiance from wi; a difference of logarithms is a relative error, which
+    is how an exposure-adapted viewer (and FLIP) judges brightness, and ε —
+    :func:`render_eps`, a fixed fraction of the material's mean reflected
+    radiance unless given — keeps radiance that is dark next to the material's
+    own brightness from counting. Weights should be :func:`render_weights`
+    (the sample measure times cosθ_i cosθ_o); negative values count as 0.
+    """
+    fh, ft, cos, w = _prepare(f_hat, f, wi, weights, valid)
+    if ft.size == 0:
+        return float("nan")
+    if eps is None:
+        eps = render_eps(f, wi, weights, valid)
+    d = np.log(eps + np.maximum(fh, 0) * cos) - np.log(eps + np.maximum(ft, 0) * cos)
+    w = np.broadcast_to(w, d.shape)
+    return float(np.sqrt(np.sum(w * d * d) / np.sum(w)))
+
+
+def brdf_errors(f_hat, f, wi, weights=None, valid=None, wo=None, eps: float | None = None) -> dict[str, float]:
+    """All BRDF-space errors as a dict with the report keys.
+
+    ``render_rmse`` is included when ``wo`` is given; it weights the samples by
+    :func:`render_weights` (``weights`` times cosθ_i cosθ_o).
+    """
+    out = {
         "log_rmse": log_rmse(f_hat, f, wi, weights, valid),
         "cos_nrmse": cos_nrmse(f_hat, f, wi, weights, valid),
         "rel_rmse": rel_rmse(f_hat, f, wi, weights, valid),
     }
+    if wo is not None:
+        out["render_rmse"] = render_rmse(f_hat, f, wi, render_weights(wi, wo, weights), valid, eps)
+    return out

@@ -20,13 +20,25 @@ exchanging wi and wo exchanges two identical lookups.
 
 Named layouts (:func:`get_layout`):
 
-=======  ===============================  ============================================
-name     model                            use
-=======  ===============================  ============================================
-``pqp``  p(wo) · q(h) · p(wi)             the paper's choice, reciprocal, any data
-``pq``   p(wi) · q(h)                     cheapest, light-dependent factor only
-``pgp``  p(wo) · g(θ_h, θ_d) · p(wi)      isotropic data: g on the MERL-spaced grid
-=======  ===============================  ============================================
+==============  ===========================================  ======================================
+name            model                                        use
+==============  ===========================================  ======================================
+``pqp``         p(wo) · q(h) · p(wi)                         the paper's choice, reciprocal, any data
+``pq``          p(wi) · q(h)                                 cheapest, light-dependent factor only
+``pgp``         p(wo) · g(θ_h, θ_d) · p(wi)                  isotropic data: g on the MERL-spaced grid
+``pqp+s``       pqp + s(h)                                   McCool's separately stored specular
+``d+pqp``       d(θ_i, θ_o) + pqp                            diffuse body plus a factored lobe
+``d+pgp``       d(θ_i, θ_o) + pgp                            the same, isotropic lobe (Fresnel in θ_d)
+``d+pgep``      d(θ_i, θ_o) + p g(θ_h, θ_d) e(θ_h, φ_d) p    a lobe that sees φ_d (colour shifts)
+``d+pgp+g``     d(θ_i, θ_o) + pgp + g₂(θ_h, θ_d)             a second lobe: two highlights, sheen,
+                                                             retro-reflection
+==============  ===========================================  ======================================
+
+The ``d+`` layouts are sums of lobes: a pure product cannot hold a diffuse
+body next to a sharp highlight (the log fit spends its factors on the
+highlight and the body goes dark). d is an 8×8 map of the sorted polar
+angles (projection ``theta_io``), fixed in size; see
+:mod:`usdbrdf.factor.lobes` for how such a sum is fitted.
 
 A texture used additively must not also be used multiplicatively (the two
 roles need different value ranges and different solvers).
@@ -48,6 +60,7 @@ __all__ = [
     "get_layout",
     "layouts",
     "DEFAULT_RESOLUTION",
+    "DIFFUSE_RESOLUTION",
 ]
 
 #: Texture resolution of the named layouts when none is given.
@@ -56,10 +69,16 @@ DEFAULT_RESOLUTION = 64
 
 @dataclass(frozen=True)
 class TextureSpec:
-    """A square factor texture: ``name`` and resolution (``resolution`` × ``resolution`` texels)."""
+    """A square factor texture: ``name`` and resolution (``resolution`` × ``resolution`` texels).
+
+    A ``fixed`` texture keeps its resolution when the layout is given one
+    resolution for all (:meth:`Layout.with_resolution` with an int): the
+    8×8 diffuse body of the ``d+…`` layouts does not grow with the lobe.
+    """
 
     name: str
     resolution: int = DEFAULT_RESOLUTION
+    fixed: bool = False
 
     def __post_init__(self):
         if not isinstance(self.resolution, int) or self.resolution < 2:
@@ -158,21 +177,30 @@ class Layout:
         else:
             if isinstance(resolution, bool) or int(resolution) != resolution:
                 raise InputError(f"resolution must be an integer, got {resolution!r}")
-            tex = tuple(replace(t, resolution=int(resolution)) for t in self.textures)
+            tex = tuple(t if t.fixed else replace(t, resolution=int(resolution)) for t in self.textures)
         return replace(self, textures=tex)
 
-    def with_additive(self, texture: str, projection: str, resolution: int | None = None) -> "Layout":
+    def with_additive(self, texture: str, projection: str, resolution: int | None = None,
+                      fixed: bool = False) -> "Layout":
         """A copy with an additive term ``texture(projection)`` (a new texture of that name)."""
         res = resolution or max(t.resolution for t in self.textures)
-        return replace(self, textures=self.textures + (TextureSpec(texture, res),),
+        return replace(self, textures=self.textures + (TextureSpec(texture, res, fixed),),
                        additive=self.additive + (Term(texture, projection),))
+
+    @property
+    def product(self) -> "Layout":
+        """The multiplicative part alone (the layout the log-space solve fits)."""
+        if not self.additive:
+            return self
+        return replace(self, name=f"{self.name}:product", textures=self.factor_textures, additive=())
 
     # --- serialisation -----------------------------------------------------------------
 
     def to_dict(self) -> dict:
         return {
             "name": self.name,
-            "textures": [{"name": t.name, "resolution": t.resolution} for t in self.textures],
+            "textures": [{"name": t.name, "resolution": t.resolution, **({"fixed": True} if t.fixed else {})}
+                         for t in self.textures],
             "terms": [{"texture": t.texture, "projection": t.projection} for t in self.terms],
             "additive": [{"texture": t.texture, "projection": t.projection} for t in self.additive],
         }
@@ -181,7 +209,8 @@ class Layout:
     def from_dict(cls, d: Mapping) -> "Layout":
         return cls(
             name=str(d["name"]),
-            textures=tuple(TextureSpec(str(t["name"]), int(t["resolution"])) for t in d["textures"]),
+            textures=tuple(TextureSpec(str(t["name"]), int(t["resolution"]), bool(t.get("fixed", False)))
+                           for t in d["textures"]),
             terms=tuple(Term(str(t["texture"]), str(t["projection"])) for t in d["terms"]),
             additive=tuple(Term(str(t["texture"]), str(t["projection"])) for t in d.get("additive", ())),
         )
@@ -223,3 +252,16 @@ register_layout(Layout("pgp", (TextureSpec("p"), TextureSpec("g")),
 # McCool's product plus a separately stored specular s(h); the log solve leaves
 # s at zero and usdbrdf.factor.refine fits it jointly with the product.
 register_layout(replace(get_layout("pqp").with_additive("s", "h"), name="pqp+s"))
+
+# Sums of lobes (usdbrdf.factor.lobes fits them): a diffuse body d(θ_i, θ_o) plus factored lobes.
+#: Texels per side of the diffuse body d(θ_i, θ_o) of the ``d+`` layouts.
+DIFFUSE_RESOLUTION = 8
+register_layout(replace(get_layout("pqp").with_additive("d", "theta_io", DIFFUSE_RESOLUTION, fixed=True),
+                        name="d+pqp"))
+register_layout(replace(get_layout("pgp").with_additive("d", "theta_io", DIFFUSE_RESOLUTION, fixed=True),
+                        name="d+pgp"))
+register_layout(Layout("d+pgep", (TextureSpec("p"), TextureSpec("g"), TextureSpec("e"),
+                                  TextureSpec("d", DIFFUSE_RESOLUTION, fixed=True)),
+                       (Term("p", "wo"), Term("g", "theta_hd"), Term("e", "theta_h_phi_d"), Term("p", "wi")),
+                       (Term("d", "theta_io"),)))
+register_layout(replace(get_layout("d+pgp").with_additive("g2", "theta_hd"), name="d+pgp+g"))

@@ -34,11 +34,26 @@ name                  layout     (s, t)
 ``h``                 parabolic  parabolic_st(h),  h = normalize(wi + wo)
 ``d``                 parabolic  parabolic_st(d),  d = Rusinkiewicz difference vector
 ``theta_hd``          grid       (sqrt(θ_h / (π/2)), θ_d / (π/2))   (isotropic)
+``theta_io``          grid       (min(θ_i, θ_o), max(θ_i, θ_o)) / (π/2)  (isotropic, reciprocal)
+``theta_h_phi_d``     grid       (sqrt(θ_h / (π/2)), |φ_d| / π, φ_d folded to [−π, π])  (isotropic)
 ====================  =========  ======================================================
 
 ``d`` is wi expressed in the frame whose pole is h (Rusinkiewicz 1998); its
 polar angle is θ_d and its azimuth φ_d. ``theta_hd`` uses MERL's square-root
 spacing of θ_h, which puts texels where specular lobes vary fastest.
+
+``theta_io`` holds a diffuse body d(θ_i, θ_o): any isotropic function of the
+two polar angles alone (a constant, Lambert with Fresnel transmission in and
+out, Oren–Nayar's mean). Sorting the two angles makes the lookup symmetric in
+wi and wo, so a layout that adds it stays reciprocal by construction; half of
+the square (s > t) is never looked up and costs only texels.
+
+``theta_h_phi_d`` lets a factor see φ_d, the azimuth of the difference vector,
+which (θ_h, θ_d) alone cannot: colour-shifting films and retro-reflection
+change with it away from the specular peak. φ_d and −φ_d are the same pair
+mirrored (isotropy plus reciprocity), and φ_d and φ_d + π exchange wi and wo,
+so |φ_d| folded to [0, π/2] is what a reciprocal isotropic BRDF depends on;
+t = min(|φ_d|, π − |φ_d|) / (π/2).
 """
 
 from __future__ import annotations
@@ -156,6 +171,27 @@ def _st_theta_hd(wi, wo):
     return xp.stack([s, t], axis=-1)
 
 
+def _st_theta_io(wi, wo):
+    xp = _g.xp_of(wi, wo)
+    half_pi = 0.5 * math.pi
+    ti, _ = _g.to_spherical(wi)
+    to, _ = _g.to_spherical(wo)
+    s = xp.clip(xp.minimum(ti, to) / half_pi, 0.0, 1.0)
+    t = xp.clip(xp.maximum(ti, to) / half_pi, 0.0, 1.0)
+    return xp.stack([s, t], axis=-1)
+
+
+def _st_theta_h_phi_d(wi, wo):
+    xp = _g.xp_of(wi, wo)
+    half_pi = 0.5 * math.pi
+    theta_h, _, _, phi_d = _g.rusinkiewicz(wi, wo)
+    a = xp.abs(phi_d)
+    a = xp.minimum(a, math.pi - a)
+    s = xp.sqrt(xp.clip(theta_h / half_pi, 0.0, 1.0))
+    t = xp.clip(a / half_pi, 0.0, 1.0)
+    return xp.stack([s, t], axis=-1)
+
+
 register_projection("wo", _st_wo, "parabolic", "usdbrdf_st_wo", swap="wi",
                     description="parabolic map of the view direction")
 register_projection("wi", _st_wi, "parabolic", "usdbrdf_st_wi", swap="wo",
@@ -166,3 +202,8 @@ register_projection("d", _st_d, "parabolic", "usdbrdf_st_d", swap=None,
                     description="parabolic map of the Rusinkiewicz difference vector (wi in the frame of h)")
 register_projection("theta_hd", _st_theta_hd, "grid", "usdbrdf_st_theta_hd", swap="theta_hd", isotropic=True,
                     description="(sqrt(theta_h / (pi/2)), theta_d / (pi/2)) grid, MERL spacing")
+register_projection("theta_io", _st_theta_io, "grid", "usdbrdf_st_theta_io", swap="theta_io", isotropic=True,
+                    description="(min, max) of (theta_i, theta_o) / (pi/2): a diffuse body, reciprocal")
+register_projection("theta_h_phi_d", _st_theta_h_phi_d, "grid", "usdbrdf_st_theta_h_phi_d", swap="theta_h_phi_d",
+                    isotropic=True,
+                    description="(sqrt(theta_h / (pi/2)), folded |phi_d| / (pi/2)): what (theta_h, theta_d) misses")

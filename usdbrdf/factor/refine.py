@@ -56,7 +56,9 @@ metric module remains the reference for every reported number):
   pooled as in the metric  (log_rmse²);
 * ``"cos"``: Σ w ((f̂ − f) cosθ_i)² / Σ w (f cosθ_i)²  (cos_nrmse²);
 * ``"rel"``: Σ w ((f̂ − f)/f)² / Σ w over samples with f above
-  :data:`usdbrdf.metrics.REL_FLOOR` × the channel maximum  (rel_rmse²).
+  :data:`usdbrdf.metrics.REL_FLOOR` × the channel maximum  (rel_rmse²);
+* ``"render"``: Σ w' (ln(ε + f̂ cosθ_i) − ln(ε + f cosθ_i))² / (C Σ w') with
+  w' = w cosθ_i cosθ_o  (render_rmse², :func:`usdbrdf.metrics.render_rmse`).
 
 An optional ``smoothness`` adds λ Σ_t R_t² ‖L θ_t‖² / C with the
 same graph Laplacian as the solve (:func:`usdbrdf.factor.system.laplacian`),
@@ -99,7 +101,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..errors import InputError
-from ..metrics import REL_FLOOR, brdf_errors
+from ..metrics import REL_FLOOR, brdf_errors, render_eps, render_weights
 from ..samples import MeasuredBrdf
 from .fit import rotate_pairs
 from .layouts import Layout, get_layout, layouts, register_layout
@@ -108,7 +110,7 @@ from .model import Factorization, evaluate_layout
 __all__ = ["refine", "LOSSES", "ADDITIVE_START", "PQP_S", "DEFAULT_MAXITER"]
 
 #: The losses :func:`refine` minimises, and the metric each is the square of.
-LOSSES = {"log": "log_rmse", "cos": "cos_nrmse", "rel": "rel_rmse"}
+LOSSES = {"log": "log_rmse", "cos": "cos_nrmse", "rel": "rel_rmse", "render": "render_rmse"}
 #: Start of a zero additive texture, relative to the 5th percentile of the channel's positive data.
 ADDITIVE_START = 1e-3
 DEFAULT_MAXITER = 200
@@ -144,7 +146,10 @@ def _sample_arrays(fact: Factorization, brdf: MeasuredBrdf, rotate: bool | None,
     return wi, wo, f, w, rel_mask, bool(rotate)
 
 
-def _loss_terms(loss: str, jnp, fh, f, cos, w, rel_mask):
+def _loss_terms(loss: str, jnp, fh, f, cos, w, rel_mask, eps):
+    if loss == "render":
+        d = jnp.log(eps + jnp.maximum(fh, 0.0) * cos) - jnp.log(eps + jnp.maximum(f, 0.0) * cos)
+        return jnp.sum(w * d * d) / (jnp.sum(w) * f.shape[1])
     if loss == "log":
         d = jnp.log1p(jnp.maximum(fh, 0.0) * cos) - jnp.log1p(jnp.maximum(f, 0.0) * cos)
         return jnp.sum(w * d * d) / (jnp.sum(w) * f.shape[1])
@@ -170,13 +175,13 @@ def _solver(layout: Layout, loss: str, maxiter: int, tol: float, smooth: bool):
         tex.update({name: params["add"][name] for name in additive_names})
         return tex
 
-    def data_loss(params, wi, wo, f, w, rel_mask, scale, add_scale):
+    def data_loss(params, wi, wo, f, w, rel_mask, eps, scale, add_scale):
         fh = evaluate_layout(layout, textures_of(params), scale, wi, wo, add_scale)
         cos = jnp.clip(wi[:, 2:3], 0.0, 1.0)
-        return _loss_terms(loss, jnp, fh, f, cos, w[:, None], rel_mask)
+        return _loss_terms(loss, jnp, fh, f, cos, w[:, None], rel_mask, eps)
 
-    def objective(params, wi, wo, f, w, rel_mask, scale, add_scale, lap, lam):
-        value = data_loss(params, wi, wo, f, w, rel_mask, scale, add_scale)
+    def objective(params, wi, wo, f, w, rel_mask, eps, scale, add_scale, lap, lam):
+        value = data_loss(params, wi, wo, f, w, rel_mask, eps, scale, add_scale)
         if smooth:
             for name in factor_names:
                 theta = params["log"][name]
@@ -206,6 +211,7 @@ def refine(
     smoothness: float = 0.0,
     rotate_isotropic: bool | None = None,
     seed: int | None = None,
+    eps: float | None = None,
 ) -> Factorization:
     """Refine every texture of ``factorization`` against ``brdf`` (see the module docstring).
 
@@ -220,6 +226,7 @@ def refine(
         rotate_isotropic: rotate pairs about the normal as the solve did; None
             follows ``factorization.settings``.
         seed: seed of that rotation (None: the solve's).
+        eps: ε of the "render" loss (None: :func:`usdbrdf.metrics.render_eps` of the samples).
     Returns:
         A new :class:`Factorization`; its ``diagnostics["refine"]`` holds the
         loss, iterations, the data loss and objective before and after,
@@ -268,16 +275,19 @@ def refine(
         for spec in layout.factor_textures:
             lap[spec.name] = jsparse.BCOO.from_scipy_sparse(laplacian(spec.resolution))
     solver, additive_solver, objective, data_loss, textures_of = _solver(layout, loss, int(maxiter), float(tol), smooth)
+    if eps is None:
+        eps = render_eps(f, wi, render_weights(wi, wo, w))
+    w_loss = render_weights(wi, wo, w) if loss == "render" else w
     args = (
-        jnp.asarray(wi), jnp.asarray(wo), jnp.asarray(f), jnp.asarray(w), jnp.asarray(rel_mask),
-        jnp.asarray(factorization.scale), {k: jnp.asarray(v) for k, v in add_scale.items()},
+        jnp.asarray(wi), jnp.asarray(wo), jnp.asarray(f), jnp.asarray(w_loss), jnp.asarray(rel_mask),
+        jnp.asarray(float(eps)), jnp.asarray(factorization.scale), {k: jnp.asarray(v) for k, v in add_scale.items()},
         lap, jnp.asarray(float(smoothness)),
     )
     lower = {"log": {k: jnp.full(v.shape, -jnp.inf) for k, v in params["log"].items()},
              "add": {k: jnp.zeros(v.shape) for k, v in params["add"].items()}}
     upper = {"log": {k: jnp.full(v.shape, jnp.inf) for k, v in params["log"].items()},
              "add": {k: jnp.full(v.shape, jnp.inf) for k, v in params["add"].items()}}
-    before = float(data_loss(params, *args[:7]))
+    before = float(data_loss(params, *args[:8]))
     objective_before = float(objective(params, *args))
     additive_iterations = 0
     if params["add"]:
@@ -286,7 +296,7 @@ def refine(
         params = {"log": params["log"], "add": stage.params}
         additive_iterations = int(stage.state.iter_num)
     result = solver.run(params, (lower, upper), *args)
-    after = float(data_loss(result.params, *args[:7]))
+    after = float(data_loss(result.params, *args[:8]))
     objective_after = float(objective(result.params, *args))
     iterations = int(result.state.iter_num)
     evaluations = int(getattr(result.state, "num_fun_eval", -1))
@@ -313,8 +323,8 @@ def refine(
         source_sha256=factorization.source_sha256,
     )
     seconds = time.perf_counter() - t0
-    errors_before = brdf_errors(factorization.evaluate(wi, wo), f, wi, w)
-    errors_after = brdf_errors(out.evaluate(wi, wo), f, wi, w)
+    errors_before = brdf_errors(factorization.evaluate(wi, wo), f, wi, w, wo=wo, eps=eps)
+    errors_after = brdf_errors(out.evaluate(wi, wo), f, wi, w, wo=wo, eps=eps)
     out.diagnostics.update({
         "errors": errors_after,
         "fit_seconds": float(factorization.diagnostics.get("fit_seconds", 0.0)) + seconds,

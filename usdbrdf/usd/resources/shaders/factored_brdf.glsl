@@ -29,8 +29,11 @@
 #define USDBRDF_PROJ_H 2
 #define USDBRDF_PROJ_D 3
 #define USDBRDF_PROJ_THETA_HD 4
+#define USDBRDF_PROJ_THETA_IO 5
+#define USDBRDF_PROJ_THETA_H_PHI_D 6
 
 #define USDBRDF_HALF_PI 1.57079632679489662
+#define USDBRDF_PI 3.14159265358979324
 
 struct UsdBrdfParams {
     vec3 scale;
@@ -93,12 +96,33 @@ vec2 usdbrdf_st_theta_hd(vec3 wi, vec3 wo)
     return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(theta_d / USDBRDF_HALF_PI, 0.0, 1.0));
 }
 
+// (min, max) of (theta_i, theta_o) / (pi/2): a diffuse body, symmetric in wi and wo.
+vec2 usdbrdf_st_theta_io(vec3 wi, vec3 wo)
+{
+    float ti = atan(length(wi.xy), wi.z);
+    float to = atan(length(wo.xy), wo.z);
+    return clamp(vec2(min(ti, to), max(ti, to)) / USDBRDF_HALF_PI, 0.0, 1.0);
+}
+
+// (sqrt(theta_h / (pi/2)), min(|phi_d|, pi - |phi_d|) / (pi/2)).
+vec2 usdbrdf_st_theta_h_phi_d(vec3 wi, vec3 wo)
+{
+    vec3 h = normalize(wi + wo);
+    float theta_h = atan(length(h.xy), h.z);
+    vec3 d = usdbrdf_difference(wi, h);
+    float a = abs(atan(d.y, d.x));
+    a = min(a, USDBRDF_PI - a);
+    return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(a / USDBRDF_HALF_PI, 0.0, 1.0));
+}
+
 vec2 usdbrdf_project(int code, vec3 wi, vec3 wo)
 {
     if (code == USDBRDF_PROJ_WO) return usdbrdf_st_wo(wi, wo);
     if (code == USDBRDF_PROJ_WI) return usdbrdf_st_wi(wi, wo);
     if (code == USDBRDF_PROJ_H) return usdbrdf_st_h(wi, wo);
     if (code == USDBRDF_PROJ_D) return usdbrdf_st_d(wi, wo);
+    if (code == USDBRDF_PROJ_THETA_IO) return usdbrdf_st_theta_io(wi, wo);
+    if (code == USDBRDF_PROJ_THETA_H_PHI_D) return usdbrdf_st_theta_h_phi_d(wi, wo);
     return usdbrdf_st_theta_hd(wi, wo);
 }
 

@@ -1,0 +1,306 @@
+"""Sums of factored lobes, fitted for what a render shows: :func:`fit_material`.
+
+A pure product p·q·p cannot hold "diffuse body + sharp highlight": in log
+space the highlight spans decades and the body only a few percent of them, so
+the fit spends its factors on the highlight and the body goes dark. The ``d+``
+layouts (:mod:`usdbrdf.factor.layouts`) add a diffuse body d(θ_i, θ_o) — and
+optionally a second lobe — to the product. A sum has no logarithm linear in
+its parts, so :func:`fit_material` initialises without luck and then fits
+the whole sum jointly:
+
+1. **Samples** (:func:`usdbrdf.factor.sampling.fit_samples`): pairs drawn
+   the way renders meet them, from the format's evaluator where it has one;
+   the raw samples of scattered formats. A second, independent draw (or a
+   seeded held-out split of raw samples) is kept aside to judge.
+2. **Diffuse estimate**: per channel, the :data:`DIFFUSE_QUANTILE` quantile of
+   the values of the off-specular samples (θ_h > :data:`OFF_SPECULAR_DEG`):
+   a low quantile, so the highlight's tail and noise do not lift it. d starts
+   constant at that value (texels 1, its per-channel scale the estimate).
+3. **Log-space solve of the positive residual**: f − d, with every value at
+   or below :data:`RESIDUAL_FLOOR` × the diffuse level raised to that level
+   (the floor policy: the lobe's log fit sees the highlight and a flat tail
+   at a level the body hides, never ln 0 and never noise below the body),
+   fitted by :func:`usdbrdf.factor.factorize` with the samples' render
+   weights. Without a diffuse term the product is fitted to f itself.
+4. **Storable range**: each factor texture's texels are kept within
+   :data:`LOG_RANGE` (natural-log units) of its largest, so that half-float
+   storage neither flushes texels to zero nor overflows
+   (:func:`bound_range`); what the bound removes is below the body anyway.
+5. **Joint refinement** (:func:`usdbrdf.factor.refine.refine`, jaxopt
+   L-BFGS-B) of every texture on at most :data:`REFINE_SAMPLES` of the fit
+   samples with the render-weighted loss of
+   :func:`usdbrdf.metrics.render_rmse`, then the range bound again. It is
+   kept only if it lowers the held-out render error; otherwise the
+   initialisation is returned (``diagnostics["refine"]["kept"]``).
+
+Every error in the diagnostics is measured on what the asset will hold:
+textures rounded to half float (:func:`as_stored`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from typing import Callable, Mapping
+
+import numpy as np
+
+from .. import geometry as _g
+from ..errors import InputError
+from ..metrics import brdf_errors, render_eps, render_weights
+from ..samples import MeasuredBrdf
+from .fit import DEFAULT_SMOOTHNESS, factorize
+from .layouts import Layout, get_layout
+from .model import Factorization
+from .sampling import DEFAULT_FIT_SAMPLES, fit_samples
+
+__all__ = [
+    "fit_material",
+    "diffuse_estimate",
+    "bound_range",
+    "as_stored",
+    "held_out_samples",
+    "DIFFUSE_QUANTILE",
+    "OFF_SPECULAR_DEG",
+    "RESIDUAL_FLOOR",
+    "LOG_RANGE",
+    "REFINE_SAMPLES",
+    "REFINE_MAXITER",
+    "HELD_OUT_SAMPLES",
+]
+
+#: Quantile of the off-specular values that estimates the diffuse body.
+DIFFUSE_QUANTILE = 0.2
+#: Samples with θ_h above this many degrees count as off-specular for the diffuse estimate.
+OFF_SPECULAR_DEG = 30.0
+#: The residual's log fit raises values below this fraction of the diffuse level to it.
+RESIDUAL_FLOOR = 0.02
+#: Largest ln(max texel / texel) a factor texture keeps (e^-16 ≈ 1.1e-7: half float's subnormal range).
+LOG_RANGE = 16.0
+#: Fit samples the joint refinement uses at most (a seeded subset).
+REFINE_SAMPLES = 30_000
+#: L-BFGS iterations of the joint refinement.
+REFINE_MAXITER = 150
+#: Pairs of the independent held-out draw (evaluator formats).
+HELD_OUT_SAMPLES = 20_000
+
+Progress = Callable[[str, float], None]
+
+
+def _subset(brdf: MeasuredBrdf, count: int, seed: int) -> MeasuredBrdf:
+    idx = np.flatnonzero(brdf.valid & (brdf.weights > 0))
+    if idx.size > count:
+        idx = np.sort(np.random.default_rng(seed).choice(idx, size=count, replace=False))
+    mask = np.zeros(brdf.count, dtype=bool)
+    mask[idx] = True
+    return brdf.subset(mask)
+
+
+def held_out_samples(brdf: MeasuredBrdf, samples: int = DEFAULT_FIT_SAMPLES, seed: int = 0,
+                     held_out: int = HELD_OUT_SAMPLES) -> tuple[MeasuredBrdf, MeasuredBrdf, str]:
+    """(fit samples, held-out samples, how they were made) of a measurement.
+
+    With an evaluator: two independent render-distributed draws (seeds
+    ``seed`` and ``seed + 1``). Raw samples: a seeded 80/20 split
+    (:func:`usdbrdf.factor.auto.holdout_split`).
+    """
+    data, method = fit_samples(brdf, samples, seed)
+    if data is not brdf:
+        held, _ = fit_samples(brdf, held_out, seed + 1)
+        return data, held, method
+    from .auto import holdout_split
+
+    fit_mask, held_mask = holdout_split(brdf, 0.2, seed)
+    return brdf.subset(fit_mask), brdf.subset(held_mask), method + " (80 % fit, 20 % held out)"
+
+
+def diffuse_estimate(brdf: MeasuredBrdf) -> np.ndarray:
+    """(C,) robust diffuse level in 1/sr: the low quantile of the off-specular values (module docstring, step 2)."""
+    keep = brdf.valid & (brdf.weights > 0)
+    theta_h, _, _, _ = _g.rusinkiewicz(brdf.wi[keep], brdf.wo[keep])
+    off = theta_h > math.radians(OFF_SPECULAR_DEG)
+    values = brdf.values[keep][off] if np.count_nonzero(off) >= 16 else brdf.values[keep]
+    if values.shape[0] == 0:
+        return np.zeros(brdf.num_channels)
+    return np.maximum(np.quantile(values, DIFFUSE_QUANTILE, axis=0), 0.0)
+
+
+def bound_range(fact: Factorization, log_range: float = LOG_RANGE) -> Factorization:
+    """The factorization with every factor texture's texels raised to at least e^-log_range × its largest.
+
+    Per texture and channel. Keeps the range storable in half float
+    (normal range 6.1e-5 … 65504, subnormals to 6e-8, after the writer's
+    per-texture scale) instead of flushing texels to zero.
+    """
+    tex = dict(fact.textures)
+    changed = False
+    for spec in fact.layout.factor_textures:
+        a = tex[spec.name]
+        top = a.max(axis=(0, 1), keepdims=True)
+        low = top * math.exp(-log_range)
+        if np.any(a < low):
+            tex[spec.name] = np.maximum(a, low)
+            changed = True
+    return replace_textures(fact, tex) if changed else fact
+
+
+def replace_textures(fact: Factorization, textures: Mapping, additive_scale: Mapping | None = None) -> Factorization:
+    """A copy of ``fact`` with other textures (and additive scales)."""
+    return Factorization(
+        layout=fact.layout, textures=dict(textures), scale=fact.scale, channels=fact.channels,
+        color_space=fact.color_space,
+        additive_scale=dict(fact.additive_scale if additive_scale is None else additive_scale),
+        settings=dict(fact.settings), diagnostics=dict(fact.diagnostics), source_sha256=fact.source_sha256)
+
+
+def as_stored(fact: Factorization) -> Factorization:
+    """``fact`` as an asset stores it: each texture divided by its largest texel, rounded to half float, scaled back.
+
+    The per-texture normalisation is what :mod:`usdbrdf.textures` does before
+    writing half-float EXR; errors measured on this are the asset's.
+    """
+    tex = {}
+    for name, a in fact.textures.items():
+        top = float(np.max(a))
+        if top > 0:
+            tex[name] = (a / top).astype(np.float16).astype(np.float64) * top
+        else:
+            tex[name] = np.zeros_like(a)
+    return replace_textures(fact, tex)
+
+
+def _errors(fact: Factorization, data: MeasuredBrdf, eps: float) -> dict:
+    keep = data.valid & (data.weights > 0)
+    stored = as_stored(fact)
+    return brdf_errors(stored.evaluate(data.wi[keep], data.wo[keep]), data.values[keep], data.wi[keep],
+                       data.weights[keep], wo=data.wo[keep], eps=eps)
+
+
+def fit_material(
+    brdf: MeasuredBrdf,
+    layout: str | Layout = "d+pgp",
+    resolution: int | Mapping[str, int] | None = 32,
+    smoothness: float = DEFAULT_SMOOTHNESS,
+    refine: bool = True,
+    *,
+    samples: int = DEFAULT_FIT_SAMPLES,
+    refine_samples: int = REFINE_SAMPLES,
+    refine_maxiter: int = REFINE_MAXITER,
+    seed: int = 0,
+    backend: str = "auto",
+    data: tuple[MeasuredBrdf, MeasuredBrdf, str] | None = None,
+    progress: Progress | None = None,
+) -> Factorization:
+    """Fit ``layout`` (a product, or a ``d+`` sum of lobes) to ``brdf`` as the module docstring describes.
+
+    Args:
+        brdf: the measurement.
+        layout, resolution: the layout and its texture resolution.
+        smoothness: λ of the log-space solve.
+        refine: run the joint refinement (kept only if the held-out error falls).
+        samples: pairs drawn from an evaluator for the fit.
+        refine_samples, refine_maxiter: size of the refinement.
+        seed: seed of every draw.
+        backend: linear solver backend of the log solve.
+        data: (fit, held-out, method) from :func:`held_out_samples`, to share
+            one draw between several candidates.
+        progress: optional ``progress(stage, fraction)``.
+    Returns:
+        The :class:`Factorization`; ``diagnostics`` holds ``errors`` (on the
+        fit samples) and ``holdout_errors`` (held out), both of the stored
+        (half-float) textures with ``render_rmse``; ``samples_method``,
+        ``diffuse``, ``refine`` (before/after, kept) and ``fit_seconds``.
+    """
+    t0 = time.perf_counter()
+    report = progress or (lambda stage, fraction: None)
+    lay = get_layout(layout, resolution)
+    fit, held, method = data if data is not None else held_out_samples(brdf, samples, seed)
+    keep = fit.valid & (fit.weights > 0)
+    if np.count_nonzero(keep) < 16:
+        raise InputError(f"{brdf.source.path or 'measurement'}: fewer than 16 valid samples with positive "
+                         "weight to fit")
+    eps = render_eps(fit.values[keep], fit.wi[keep], render_weights(fit.wi[keep], fit.wo[keep], fit.weights[keep]))
+    diffuse_names = [t.texture for t in lay.additive if t.projection == "theta_io"]
+
+    # 2. diffuse estimate; 3. log-space solve of the positive residual
+    report("diffuse estimate", 0.0)
+    c = brdf.num_channels
+    level = diffuse_estimate(fit) if diffuse_names else np.zeros(c)
+    residual = fit.values - level
+    floor = np.maximum(RESIDUAL_FLOOR * level, 0.0)
+    if diffuse_names:
+        residual = np.where(residual > floor, residual, floor)
+    solve_input = replace(fit, values=residual, weights=render_weights(fit.wi, fit.wo, fit.weights))
+    report("log-space solve", 0.05)
+    rotate = None if method.startswith("raw") else False
+    product = factorize(solve_input, lay.product, None, smoothness, backend, rotate_isotropic=rotate, seed=seed)
+    textures = dict(product.textures)
+    add_scale = {}
+    for spec in lay.additive_textures:
+        if spec.name in diffuse_names:
+            textures[spec.name] = np.ones((spec.resolution, spec.resolution, c))
+            add_scale[spec.name] = np.where(level > 0, level, 0.0)
+        else:
+            textures[spec.name] = np.zeros((spec.resolution, spec.resolution, c))
+    init = Factorization(layout=lay, textures=textures, scale=product.scale, channels=brdf.channels,
+                         color_space=brdf.color_space, additive_scale=add_scale,
+                         settings=dict(product.settings), diagnostics={}, source_sha256=brdf.source.sha256)
+    init = bound_range(init)
+    init_fit = _errors(init, fit, eps)
+    init_held = _errors(init, held, eps)
+
+    # 5. joint refinement, kept only where it lowers the held-out render error
+    result, refine_info = init, None
+    if refine:
+        from .refine import refine as refine_fn
+
+        report("refine", 0.3)
+        sub = _subset(fit, refine_samples, seed)
+        refined = refine_fn(init, sub, loss="render", maxiter=refine_maxiter, eps=eps)
+        refined = bound_range(refined)
+        ref_held = _errors(refined, held, eps)
+        kept = bool(math.isfinite(ref_held["render_rmse"]) and ref_held["render_rmse"] < init_held["render_rmse"])
+        inner = refined.diagnostics.get("refine", {})
+        refine_info = {
+            "loss": "render",
+            "samples": int(sub.valid.sum()),
+            "iterations": inner.get("iterations"),
+            "seconds": inner.get("seconds"),
+            "holdout_before": init_held,
+            "holdout_after": ref_held,
+            "kept": kept,
+        }
+        if kept:
+            result = refined
+    report("errors", 0.95)
+    errors = _errors(result, fit, eps) if result is not init else init_fit
+    held_errors = _errors(result, held, eps) if result is not init else init_held
+    result.settings = {
+        **product.settings,
+        "layout": lay.name,
+        "resolution": {s.name: s.resolution for s in lay.textures},
+        "method": "lobes",
+        "samples": method,
+        "refine": bool(refine),
+        "residual_floor": RESIDUAL_FLOOR,
+        "diffuse_quantile": DIFFUSE_QUANTILE if diffuse_names else None,
+        "log_range": LOG_RANGE,
+        "seed": int(seed),
+    }
+    result.diagnostics = {
+        "errors": errors,
+        "holdout_errors": held_errors,
+        "render_eps": float(eps),
+        "samples_method": method,
+        "samples_total": int(brdf.count),
+        "samples_used": int(np.count_nonzero(keep)),
+        "samples_held_out": int(np.count_nonzero(held.valid & (held.weights > 0))),
+        "diffuse": level.tolist(),
+        "iterations": product.diagnostics.get("iterations"),
+        "converged": product.diagnostics.get("converged"),
+        "refine": refine_info,
+        "fit_seconds": time.perf_counter() - t0,
+    }
+    report("done", 1.0)
+    return result
