@@ -101,7 +101,7 @@ def convert_measurement(
     source: str | Path,
     out_dir: str | Path,
     name: str | None = None,
-    layout: str = "recommended",
+    layout: str = "auto",
     resolution: int | None = None,
     smoothness: float | None = None,
     refine: bool = True,
@@ -115,10 +115,22 @@ def convert_measurement(
     format: str | None = None,
     progress=None,
 ) -> dict:
-    """Convert one measurement file into a material asset folder; returns the JSON report."""
+    """Convert one measurement file into a material asset folder; returns the JSON report.
+
+    ``layout="auto"`` (the default) fits the candidates of
+    :func:`usdbrdf.factor.lobes.default_material_candidates` (at ``resolution``
+    if given) within ``budget`` bytes (default
+    :data:`usdbrdf.factor.lobes.DEFAULT_BUDGET`) and keeps the one with the
+    lowest held-out render error; a named layout is fitted by
+    :func:`usdbrdf.factor.lobes.fit_material`. ``loss`` is kept for
+    compatibility: the fit's refinement minimises the render-weighted error.
+    """
+    from .factor import DEFAULT_SMOOTHNESS
+    from .factor.lobes import default_material_candidates
     from . import read
     from .analytic_fit import fit_ggx
-    from .cli.fit import fit_report, run_fit
+    from .cli.fit import fit_report
+    from .factor.lobes import auto_material, fit_material
     from .usd import write_material_asset, write_usdz
 
     progress = progress or (lambda stage, fraction: None)
@@ -126,11 +138,21 @@ def convert_measurement(
     name = name or asset_name_for(source)
     out_dir = Path(out_dir)
     brdf = in_working_space(read(source, format=format), color_space)
-    if layout == "recommended":
-        layout = recommended_layout(brdf)
-    if resolution is None:
-        resolution = recommended_resolution(brdf)
-    fac = run_fit(brdf, layout, resolution, smoothness, refine, loss, backend, budget, progress)
+    smoothness = DEFAULT_SMOOTHNESS if smoothness is None else smoothness
+    if layout == "auto":
+        if resolution is not None:
+            candidates = [(name, resolution) for name, _ in default_material_candidates(brdf)]
+        else:
+            candidates = None
+        fac = auto_material(brdf, budget, candidates, refine=refine, smoothness=smoothness, backend=backend,
+                            progress=lambda stage, fraction: progress(f"fit {stage}", fraction))
+    else:
+        if layout == "recommended":
+            layout = recommended_layout(brdf)
+        if resolution is None:
+            resolution = recommended_resolution(brdf)
+        fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend,
+                           progress=lambda stage, fraction: progress(f"fit {stage}", fraction))
     progress("preview surface fit", 0.0)
     ggx = fit_ggx(_preview_subset(brdf))
     progress("preview surface fit", 1.0)

@@ -21,7 +21,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["SourceInfo", "MeasuredBrdf", "Evaluator", "file_sha256", "NEGATIVE_POLICY", "as_evaluator", "rgb_columns"]
+__all__ = ["SourceInfo", "MeasuredBrdf", "Evaluator", "file_sha256", "NEGATIVE_POLICY", "as_evaluator", "rgb_columns",
+           "divide_by_cosine", "GRAZING_INVALID_COS", "GRAZING_DIVIDE_COS"]
 
 #: Maps (wi (N,3), wo (N,3)) in the local frame to values (N, C) in 1/sr.
 Evaluator = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -35,6 +36,30 @@ Evaluator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 #:   sample stays valid; the factorization raises every value to a small
 #:   positive floor before taking its logarithm, and evaluators clamp their
 #:   output to >= 0 like the reference implementations of those formats.
+#: Data stored as f·cosθ: samples with cosθ at or below this are invalid (:func:`divide_by_cosine`).
+GRAZING_INVALID_COS = 1e-3
+#: Data stored as f·cosθ is divided by at least this cosine (87.1°) (:func:`divide_by_cosine`).
+GRAZING_DIVIDE_COS = 0.05
+
+
+def divide_by_cosine(values, cos):
+    """(values / max(cos, GRAZING_DIVIDE_COS), valid): the grazing policy for data stored as f·cosθ.
+
+    A measured f·cosθ does not vanish exactly at the horizon (noise, the
+    interpolation of a table), so a plain division turns it into values
+    without bound near 90°. Rows with cos ≤ :data:`GRAZING_INVALID_COS` are
+    invalid (value 0); closer to the horizon than :data:`GRAZING_DIVIDE_COS`
+    the division uses that cosine, so f falls towards 0 there as f·cosθ does.
+    Used by the RGL reader and evaluator and by ALTA's cosine-factor output.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    cos = np.asarray(cos, dtype=np.float64)
+    valid = cos > GRAZING_INVALID_COS
+    shape = (-1,) + (1,) * (values.ndim - 1)
+    out = np.where(valid.reshape(shape), values / np.maximum(cos, GRAZING_DIVIDE_COS).reshape(shape), 0.0)
+    return out, valid & np.all(np.isfinite(out).reshape(len(out), -1), axis=1)
+
+
 NEGATIVE_POLICY = "negative values: 'not measured' where the format says so, else noise kept as measured"
 
 

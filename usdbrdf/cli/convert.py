@@ -30,16 +30,17 @@ def convert(
     output: Path = typer.Option(..., "-o", "--output", help="Asset folder to write (replaced whole, atomically)."),
     name: str = typer.Option(None, "--name", help="Asset and material name (default: from the file name)."),
     resolution: int = typer.Option(None, "--resolution", min=2, max=4096,
-                                   help="Texels per side of each factor map (default: 64 for dense data, 32 for sparse)."),
-    layout: str = typer.Option("recommended", "--layout",
-                               help="Factor layout: recommended (pgp if isotropic, else pqp), pqp, pq, pgp, pqp+s, or auto."),
+                                   help="Texels per side of each factor map (default: 32; auto tries its candidates at it)."),
+    layout: str = typer.Option("auto", "--layout",
+                               help="Factor layout: auto (candidates within --budget, chosen by held-out render "
+                                    "error), d+pgep, d+pgp+g, d+pgp, d+pqp, pgp, pqp, pq, pqp+s, or recommended."),
     lods: str = typer.Option(None, "--lods", help="Resolution variants, e.g. 32,64,128."),
     usdz: bool = typer.Option(False, "--usdz", help="Also package the asset as DIR.usdz."),
     color_space: str = typer.Option("lin_rec709", "--color-space", help="Working colour space: lin_rec709 or acescg."),
     refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
     smoothness: float = typer.Option(None, "--smoothness", help="Laplacian smoothness strength λ."),
     usd_format: str = typer.Option("usda", "--usd-format", help="Layer format: usda or usdc."),
-    budget: int = typer.Option(None, "--budget", help="Texture budget in bytes for --layout auto."),
+    budget: int = typer.Option(None, "--budget", min=1, help="Texture budget in bytes for --layout auto (default 100000)."),
     format: str = typer.Option(None, "--format", help="Force the input format by name."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
@@ -48,8 +49,6 @@ def convert(
 
     if usd_format not in ("usda", "usdc"):
         raise InputError(f"--usd-format must be usda or usdc, got {usd_format!r}")
-    if layout == "auto" and budget is None:
-        raise InputError("--layout auto needs --budget BYTES")
     with stage_progress(enabled=not as_json) as progress:
         report = convert_measurement(
             file, output, name=name, layout=layout, resolution=resolution, smoothness=smoothness,
@@ -63,7 +62,8 @@ def convert(
     layer = Path(output) / report["asset"]["layer"]
     console.print(
         f"wrote {layer} ({report['asset']['texture_bytes']} texture bytes); "
-        f"factored {fit['layout']} log_rmse {fit['log_rmse']:.4g}, cos_nrmse {fit['cos_nrmse']:.4g}; "
+        f"factored {fit['layout']} {fit['resolution']}² render_rmse {fit['render_rmse']:.4g} "
+        f"(held out {fit.get('holdout_errors', {}).get('render_rmse', float('nan')):.4g}); "
         f"preview GGX log_rmse {report['preview']['log_rmse']:.4g}"
     )
     if "usdz" in report:

@@ -26,13 +26,27 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
         "log_rmse": errors.get("log_rmse"),
         "cos_nrmse": errors.get("cos_nrmse"),
         "rel_rmse": errors.get("rel_rmse"),
+        "render_rmse": errors.get("render_rmse"),
         "fit_seconds": diag.get("fit_seconds"),
         "wall_seconds": wall_seconds,
         "iterations": diag.get("iterations"),
         "converged": diag.get("converged"),
         "texture_bytes": fac.texture_bytes(),
     }
-    if "refine" in diag:
+    if "holdout_errors" in diag:
+        report["holdout_errors"] = diag["holdout_errors"]
+        report["fit_samples"] = diag.get("samples_method")
+    if diag.get("refine") and "kept" in diag["refine"]:  # usdbrdf.factor.lobes: kept only if held out improves
+        ref = diag["refine"]
+        report["refine"] = {
+            "loss": ref.get("loss"),
+            "errors_before": ref.get("holdout_before"),
+            "errors_after": ref.get("holdout_after"),
+            "seconds": ref.get("seconds"),
+            "accepted": ref.get("kept"),
+            "measured_on": "held-out samples",
+        }
+    elif "refine" in diag:
         ref = diag["refine"]
         report["refine"] = {
             "loss": ref.get("loss"),
@@ -42,7 +56,7 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
             "accepted": ref.get("accepted"),
         }
     if "auto" in diag:
-        report["candidates"] = diag["auto"]
+        report["candidates"] = diag["auto"].get("candidates", diag["auto"])
     return report
 
 

@@ -68,6 +68,9 @@ __all__ = [
     "REFINE_SAMPLES",
     "REFINE_MAXITER",
     "HELD_OUT_SAMPLES",
+    "auto_material",
+    "default_material_candidates",
+    "DEFAULT_BUDGET",
 ]
 
 #: Quantile of the off-specular values that estimates the diffuse body.
@@ -75,7 +78,7 @@ DIFFUSE_QUANTILE = 0.2
 #: Samples with θ_h above this many degrees count as off-specular for the diffuse estimate.
 OFF_SPECULAR_DEG = 30.0
 #: The residual's log fit raises values below this fraction of the diffuse level to it.
-RESIDUAL_FLOOR = 0.02
+RESIDUAL_FLOOR = 0.25
 #: Largest ln(max texel / texel) a factor texture keeps (e^-16 ≈ 1.1e-7: half float's subnormal range).
 LOG_RANGE = 16.0
 #: Fit samples the joint refinement uses at most (a seeded subset).
@@ -155,18 +158,17 @@ def replace_textures(fact: Factorization, textures: Mapping, additive_scale: Map
 
 
 def as_stored(fact: Factorization) -> Factorization:
-    """``fact`` as an asset stores it: each texture divided by its largest texel, rounded to half float, scaled back.
+    """``fact`` as an asset stores it: each texture divided by its per-channel storage scale
+    (:func:`usdbrdf.textures.half_range_scale`), rounded to half float, scaled back.
 
-    The per-texture normalisation is what :mod:`usdbrdf.textures` does before
-    writing half-float EXR; errors measured on this are the asset's.
+    Errors measured on this are the asset's, not the in-memory fit's.
     """
+    from ..textures import half_range_scale
+
     tex = {}
     for name, a in fact.textures.items():
-        top = float(np.max(a))
-        if top > 0:
-            tex[name] = (a / top).astype(np.float16).astype(np.float64) * top
-        else:
-            tex[name] = np.zeros_like(a)
+        s = half_range_scale(a)
+        tex[name] = (a / s).astype(np.float16).astype(np.float64) * s
     return replace_textures(fact, tex)
 
 
@@ -240,7 +242,8 @@ def fit_material(
     for spec in lay.additive_textures:
         if spec.name in diffuse_names:
             textures[spec.name] = np.ones((spec.resolution, spec.resolution, c))
-            add_scale[spec.name] = np.where(level > 0, level, 0.0)
+            # the lobe's tail sits at the floor, so the body starts at level − floor
+            add_scale[spec.name] = np.maximum(level - floor, 0.0)
         else:
             textures[spec.name] = np.zeros((spec.resolution, spec.resolution, c))
     init = Factorization(layout=lay, textures=textures, scale=product.scale, channels=brdf.channels,
@@ -304,3 +307,84 @@ def fit_material(
     }
     report("done", 1.0)
     return result
+
+
+#: Texture budget of :func:`auto_material` when none is given: 100 KB of half-float texels.
+DEFAULT_BUDGET = 100_000
+#: Refinement size per candidate of :func:`auto_material`.
+AUTO_REFINE_SAMPLES = 8_000
+AUTO_REFINE_MAXITER = 80
+
+
+def default_material_candidates(brdf: MeasuredBrdf) -> list[tuple[str, int]]:
+    """(layout, resolution) pairs :func:`auto_material` tries: sums of lobes and the plain product.
+
+    Isotropic data: ``d+pgep`` (sees φ_d), ``d+pgp+g`` (two lobes), ``d+pgp``
+    and ``pgp`` at 32²; anisotropic data: ``d+pqp`` and ``pqp`` at 32².
+    """
+    if brdf.isotropic:
+        return [("d+pgep", 32), ("d+pgp+g", 32), ("d+pgp", 32), ("pgp", 32)]
+    return [("d+pqp", 32), ("pqp", 32)]
+
+
+def auto_material(
+    brdf: MeasuredBrdf,
+    budget_bytes: int | None = DEFAULT_BUDGET,
+    candidates=None,
+    *,
+    refine: bool = True,
+    smoothness: float = DEFAULT_SMOOTHNESS,
+    samples: int = DEFAULT_FIT_SAMPLES,
+    seed: int = 0,
+    backend: str = "auto",
+    progress: Progress | None = None,
+) -> Factorization:
+    """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest held-out render error.
+
+    Each candidate is fitted by :func:`fit_material` (refined on
+    :data:`AUTO_REFINE_SAMPLES` samples) and judged by ``render_rmse`` of its
+    stored textures on the held-out samples, which no candidate saw; ties
+    go to fewer texture bytes. ``diagnostics["auto"]`` lists every candidate
+    with its bytes, held-out errors and seconds.
+    """
+    from .auto import candidate_texture_bytes
+
+    budget = DEFAULT_BUDGET if budget_bytes is None else budget_bytes
+    if not isinstance(budget, (int, np.integer)) or budget <= 0:
+        raise InputError(f"texture budget must be a positive number of bytes, got {budget!r}")
+    cands = list(candidates or default_material_candidates(brdf))
+    t0 = time.perf_counter()
+    report = progress or (lambda stage, fraction: None)
+    report("samples", 0.0)
+    data = held_out_samples(brdf, samples, seed)
+    rows, best, best_key = [], None, None
+    for k, (layout, resolution) in enumerate(cands):
+        nbytes = candidate_texture_bytes(layout, int(resolution), brdf.num_channels)
+        row = {"layout": str(layout), "resolution": int(resolution), "texture_bytes": int(nbytes),
+               "within_budget": bool(nbytes <= budget), "fitted": False, "selected": False}
+        rows.append(row)
+        if not row["within_budget"]:
+            continue
+        report(f"{layout} {resolution}²", k / len(cands))
+        t = time.perf_counter()
+        fact = fit_material(brdf, layout, resolution, smoothness, refine, samples=samples,
+                            refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER, seed=seed,
+                            backend=backend, data=data)
+        held = fact.diagnostics["holdout_errors"]
+        row.update({"fitted": True, "seconds": time.perf_counter() - t, "holdout_errors": held,
+                    "fit_errors": fact.diagnostics["errors"], "error": held["render_rmse"],
+                    "refine_kept": (fact.diagnostics.get("refine") or {}).get("kept")})
+        key = (held["render_rmse"] if math.isfinite(held["render_rmse"]) else math.inf, nbytes)
+        if best_key is None or key < best_key:
+            best, best_key, best_row = fact, key, row
+    if best is None:
+        smallest = min(r["texture_bytes"] for r in rows)
+        raise InputError(f"no candidate layout fits the texture budget of {budget} bytes (the smallest needs "
+                         f"{smallest})")
+    best_row["selected"] = True
+    best.diagnostics["auto"] = {"budget_bytes": int(budget), "error": "render_rmse (held out)",
+                                "samples": data[2], "candidates": rows, "seconds": time.perf_counter() - t0}
+    best.diagnostics["fit_seconds"] = time.perf_counter() - t0
+    best.settings["auto"] = {"budget_bytes": int(budget), "error": "render_rmse"}
+    report("done", 1.0)
+    return best

@@ -52,8 +52,15 @@ Output parametrizations: ``INV_STERADIAN`` (1/sr; 1 value → channel "Y",
 3 → "R", "G", "B", otherwise "c0", "c1", …), ``RGB_COLOR`` (3 values, taken as
 linear Rec.709), ``XYZ_COLOR`` (3 values, CIE XYZ relative to the D65 white,
 converted with :func:`usdbrdf.color.xyz_to_rgb`). ``INV_STERADIAN_COSINE_FACTOR``
-and ``ENERGY`` are refused: ALTA does not state which cosine or which
-normalisation they carry, and guessing would silently scale the data.
+(values f·cosθ, 1/sr): the cosine is the light's (θ_l, ALTA's convention),
+unless the header names the view's with a second word,
+``#PARAM_OUT INV_STERADIAN_COSINE_FACTOR VIEW`` (``LIGHT`` names the default).
+Values are divided by that cosine with the grazing policy of
+:func:`usdbrdf.samples.divide_by_cosine`: rows with cosθ ≤ 1e-3 are invalid,
+and between 1e-3 and 0.05 (87.1°) the division uses 0.05, so noise at the
+horizon is not amplified without bound. ``ENERGY`` is refused: ALTA does not
+state which normalisation it carries, and guessing would silently scale the
+data.
 
 Each row becomes one sample with weight 1. Confidence intervals (``#VS``) are
 kept in ``source.extra["confidence_interval"]`` as absolute (lower, upper)
@@ -74,7 +81,7 @@ import numpy as np
 
 from .. import geometry
 from ..errors import BrdfFormatError
-from ..samples import MeasuredBrdf, SourceInfo, file_sha256
+from ..samples import MeasuredBrdf, SourceInfo, divide_by_cosine, file_sha256
 from . import FormatSpec, register_format
 
 __all__ = ["PARAMETRIZATIONS", "read_alta", "sniff_alta", "alta_to_directions", "HORIZON_TOL"]
@@ -93,7 +100,9 @@ PARAMETRIZATIONS: dict[str, tuple[tuple[str, ...], bool]] = {
     "CARTESIAN": (("v_x", "v_y", "v_z", "l_x", "l_y", "l_z"), False),
 }
 
-_OUTPUTS = ("INV_STERADIAN", "RGB_COLOR", "XYZ_COLOR")
+_OUTPUTS = ("INV_STERADIAN", "INV_STERADIAN_COSINE_FACTOR", "RGB_COLOR", "XYZ_COLOR")
+#: Which cosine ``INV_STERADIAN_COSINE_FACTOR`` carries: the second word of #PARAM_OUT.
+_COSINES = ("LIGHT", "VIEW")
 
 _HEADER_KEYS = (b"DIM", b"PARAM_IN", b"PARAM_OUT", b"VS", b"SAMPLE", b"ORIGIN", b"URL", b"NAME", b"CMD", b"FORMAT")
 _SNIFF = re.compile(rb"\A(?:\xef\xbb\xbf)?#(?:" + b"|".join(_HEADER_KEYS) + rb")[ \t\r\n]")
@@ -221,6 +230,15 @@ def _parse_header(path: Path, header: _Header, param_in: str | None) -> tuple[in
             path, f"unsupported output parametrization {out!r}; supported: {', '.join(_OUTPUTS)} "
             "(values in 1/sr, or colours of such values)", header.where("PARAM_OUT"),
         )
+    if out == "INV_STERADIAN_COSINE_FACTOR":
+        words = header.entries.get("PARAM_OUT", "").split()
+        cosine = words[1].upper() if len(words) > 1 else "LIGHT"
+        if cosine not in _COSINES:
+            raise BrdfFormatError(
+                path, f"INV_STERADIAN_COSINE_FACTOR names the cosine {words[1]!r}; expected LIGHT or VIEW",
+                header.where("PARAM_OUT"),
+            )
+        out = f"{out} {cosine}"
     if out in ("RGB_COLOR", "XYZ_COLOR") and ny != 3:
         raise BrdfFormatError(path, f"{out} needs 3 output values, '#DIM' declares {ny}", header.where("DIM"))
     vs_text = header.entries.get("VS", "0").strip() or "0"
@@ -406,6 +424,10 @@ def read_alta(path: str | Path, param_in: str | None = None) -> MeasuredBrdf:
     wo = _clamp_to_hemisphere(wo)
 
     values = data[:, nx:nx + ny].copy()
+    valid = np.ones(len(values), dtype=bool)
+    if out.startswith("INV_STERADIAN_COSINE_FACTOR"):
+        cos = (wo if out.endswith("VIEW") else wi)[:, 2]
+        values, valid = divide_by_cosine(values, cos)
     color_space = "lin_rec709"
     if out == "XYZ_COLOR":
         from ..color import xyz_to_rgb
@@ -439,7 +461,7 @@ def read_alta(path: str | Path, param_in: str | None = None) -> MeasuredBrdf:
         wo=wo,
         values=values,
         weights=np.ones(n),
-        valid=np.ones(n, dtype=bool),
+        valid=valid,
         channels=channels,
         color_space=color_space,
         isotropic=PARAMETRIZATIONS[param][1],

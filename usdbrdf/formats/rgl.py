@@ -69,7 +69,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import BrdfFormatError, InputError
 from ..geometry import from_spherical, half_vector, reflect, to_spherical
-from ..samples import MeasuredBrdf, SourceInfo, file_sha256
+from ..samples import GRAZING_DIVIDE_COS, GRAZING_INVALID_COS, MeasuredBrdf, SourceInfo, divide_by_cosine, file_sha256
 from . import FormatSpec, register_format
 
 __all__ = [
@@ -83,6 +83,7 @@ __all__ = [
     "rgl_samples",
     "read_rgl",
     "GRAZING_COS",
+    "EVAL_GRAZING_COS",
     "theta2u",
     "u2theta",
     "phi2u",
@@ -570,16 +571,23 @@ class RglBrdf:
         return np.where(finite[:, None], value, np.nan)
 
     def eval(self, wi, wo) -> np.ndarray:
-        """The BRDF f(wi, wo) in 1/sr, without the cosine: :meth:`eval_cos` / cosθ_o; 0 below the horizon.
+        """The BRDF f(wi, wo) in 1/sr, without the cosine: :meth:`eval_cos` / max(cosθ_o, :data:`EVAL_GRAZING_COS`).
 
-        ``wi`` is the direction on the file's incidence grid side (the light,
-        by reciprocity either may be), ``wo`` the outgoing one.
+        0 below the horizon. ``wi`` is the direction on the file's incidence
+        grid side (the light, by reciprocity either may be), ``wo`` the
+        outgoing one. The guard: the file stores f·cosθ_o, whose interpolation
+        does not vanish exactly at the horizon, so a plain division turns it
+        into values without bound (white paper reached 7.2/sr at 89.9°, table
+        cells near the horizon 82,530/sr against a median of 0.28). Closer to
+        the horizon than cosθ_o = 0.05 (87.1°) the division uses 0.05, so f
+        falls to 0 there as f·cosθ_o does; the reader's samples use the same
+        value (:data:`GRAZING_COS` marks the ones it drops).
         """
         wo = np.asarray(wo, dtype=np.float64).reshape(-1, 3)
         value = self.eval_cos(wi, wo)
         cos_o = wo[:, 2:3]
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(cos_o > 0, value / cos_o, 0.0)
+            return np.where(cos_o > 0, value / np.maximum(cos_o, EVAL_GRAZING_COS), 0.0)
 
     __call__ = eval
 
@@ -731,10 +739,14 @@ def _spectra_to_rgb(wavelengths: np.ndarray, spectra: np.ndarray) -> np.ndarray:
 # --- samples ----------------------------------------------------------------------------
 
 
+#: :meth:`RglBrdf.eval` divides f·cosθ_o by at least this cosine (87.1°): the grazing guard
+#: (:func:`usdbrdf.samples.divide_by_cosine`).
+EVAL_GRAZING_COS = GRAZING_DIVIDE_COS
+
 #: Samples whose outgoing direction is closer to the horizon than this (cosθ_o) are
 #: invalid: the file stores f·cosθ_o, and dividing by a vanishing cosine turns
 #: noise into values of 1e8/sr (it happens at the 90° incidence).
-GRAZING_COS = 1e-3
+GRAZING_COS = GRAZING_INVALID_COS
 
 
 def rgl_samples(brdf: RglBrdf):
@@ -787,10 +799,8 @@ def rgl_samples(brdf: RglBrdf):
     if brdf.jacobian:
         u_wi = np.stack([theta2u(theta_i), phi2u(phi_i)], axis=-1)
         values = values * (brdf.ndf.eval(u_wm) / (4.0 * brdf.sigma.eval(u_wi)))[:, None]
-    valid = cos_o > GRAZING_COS
     with np.errstate(divide="ignore", invalid="ignore"):
-        values = np.where(valid[:, None], values / cos_o[:, None], 0.0)
-    valid &= np.all(np.isfinite(values), axis=1)
+        values, valid = divide_by_cosine(values, cos_o)
     values = np.where(valid[:, None], values, 0.0)
 
     d_omega_o = _node_solid_angles(wo.reshape(n_inc, n, n, 3), valid.reshape(n_inc, n, n)).ravel()

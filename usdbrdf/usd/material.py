@@ -135,7 +135,8 @@ def _resampled(fac, resolution: int):
     if not isinstance(resolution, (int, np.integer)) or isinstance(resolution, bool) or resolution < 2:
         raise InputError(f"level of detail must be a Factorization or an integer resolution >= 2, got {resolution!r}")
     st = texel_centers(int(resolution))
-    textures = {k: np.asarray(bilinear_lookup(v, st)) for k, v in fac.textures.items()}
+    fixed = {t.name for t in fac.layout.textures if t.fixed}  # e.g. the 8×8 diffuse body keeps its size
+    textures = {k: (v if k in fixed else np.asarray(bilinear_lookup(v, st))) for k, v in fac.textures.items()}
     return Factorization(
         layout=fac.layout.with_resolution(int(resolution)),
         textures=textures,

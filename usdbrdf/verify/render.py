@@ -110,7 +110,12 @@ class Renderer:
                     prog[f"usdbrdf_tex{slot}"].value = slot
             for name, value in glsl_uniforms(mat.factorization).items():
                 if name in prog:
-                    prog[name].value = value
+                    uniform = prog[name]
+                    if isinstance(value, list):
+                        # a program specialised to its layout keeps only the array elements it reads
+                        n = max(1, int(getattr(uniform, "array_length", len(value))))
+                        value = value[:n] if n > 1 else value[0]
+                    uniform.value = value
         elif kind == "preview":
             p = mat.preview
             prog["u_diffuse"].value = tuple(float(x) for x in p.diffuse)
