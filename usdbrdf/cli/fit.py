@@ -46,7 +46,7 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
             "accepted": ref.get("kept"),
             "measured_on": "held-out samples",
         }
-    elif "refine" in diag:
+    elif diag.get("refine"):
         ref = diag["refine"]
         report["refine"] = {
             "loss": ref.get("loss"),

@@ -76,7 +76,9 @@ def render_pairs(count: int, seed: int = 0, specular_fraction: float = 0.0
     rarely but show most: a sharp lobe a few texels of g wide needs its
     samples. The weights are 1 / (count · mixture density), the measure each
     pair stands for (dω_i dω_o), so :func:`usdbrdf.metrics.render_weights`
-    turns them into importance weights of the render density.
+    turns them into unbiased importance weights of the render density. A
+    specular draw mirrored below the horizon is dropped (its pair has value
+    0), so slightly fewer than ``count`` pairs may come back.
     """
     if not isinstance(count, (int, np.integer)) or count < 1:
         raise InputError(f"sample count must be a positive integer, got {count!r}")
@@ -92,10 +94,8 @@ def render_pairs(count: int, seed: int = 0, specular_fraction: float = 0.0
         s = SPECULAR_S_MAX * rng.random(n_spec)
         h = _g.from_spherical(0.5 * math.pi * s * s, 2.0 * math.pi * rng.random(n_spec))
         wi_s = _g.reflect(wo_s, h)
-        below = wi_s[:, 2] <= _MIN_COS  # mirrored below the horizon: draw a cosine pair instead
-        if np.any(below):
-            wi_s[below] = _g.cosine_hemisphere(int(below.sum()), rng)
-        wi, wo = np.concatenate([wi, wi_s]), np.concatenate([wo, wo_s])
+        above = wi_s[:, 2] > _MIN_COS  # a mirror below the horizon is a pair of value 0: dropped, not redrawn
+        wi, wo = np.concatenate([wi, wi_s[above]]), np.concatenate([wo, wo_s[above]])
     for w in (wi, wo):
         w[:, 2] = np.maximum(w[:, 2], _MIN_COS)
     wi, wo = _g.normalize(wi), _g.normalize(wo)

@@ -1,0 +1,176 @@
+"""Sums of factored lobes: the render-weighted error, the new projections, fit_material, auto choice, assets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from usdbrdf import geometry as g
+from usdbrdf.analytic import Microfacet, as_measurement
+from usdbrdf.factor import get_projection, registered_layouts
+from usdbrdf.factor.lobes import as_stored, auto_material, bound_range, fit_material, held_out_samples
+from usdbrdf.factor.sampling import render_pairs
+from usdbrdf.metrics import render_eps, render_rmse, render_weights
+
+# --- the metric ---------------------------------------------------------------------------
+
+
+def test_render_rmse_closed_forms():
+    wi, wo = render_pairs(2000, seed=3)[:2]
+    f = np.full((2000, 3), 0.2)
+    assert render_rmse(f, f, wi) == 0.0
+    # twice the truth everywhere, with a negligible ε: |ln 2| on every sample
+    assert render_rmse(2 * f, f, wi, eps=1e-300) == pytest.approx(math.log(2.0), rel=1e-12)
+    # ε is RENDER_EPS × the mean of f cosθ_i
+    w = render_weights(wi, wo)
+    assert render_eps(f, wi, w) == pytest.approx(0.02 * np.sum(w * 0.2 * wi[:, 2]) / np.sum(w), rel=1e-12)
+    # dark errors next to ε count little: error 1e-4 of a value 1e-6 against a material of level 0.2
+    dark = f.copy()
+    dark[:10] = 1e-6
+    est = dark.copy()
+    est[:10] = 1e-4
+    assert render_rmse(est, dark, wi, eps=render_eps(f, wi)) < 0.01
+
+
+def test_render_pairs_weights_are_unbiased_importance_weights():
+    # Σ w cosθ_i cosθ_o estimates ∫∫ cosθ_i cosθ_o dω_i dω_o = π², with or without the specular strategy
+    for fraction in (0.0, 0.5):
+        wi, wo, w = render_pairs(200_000, seed=1, specular_fraction=fraction)
+        assert np.all(wi[:, 2] > 0) and np.all(wo[:, 2] > 0)
+        assert np.sum(render_weights(wi, wo, w)) == pytest.approx(math.pi ** 2, rel=0.01)
+    # the same for the specular region alone (θ_h < 10°), where the mixture puts its extra samples
+    estimates = []
+    for fraction, n in ((0.0, 800_000), (0.5, 100_000)):
+        wi, wo, w = render_pairs(n, seed=2, specular_fraction=fraction)
+        theta_h, _, _, _ = g.rusinkiewicz(wi, wo)
+        estimates.append(np.sum(render_weights(wi, wo, w) * (theta_h < math.radians(10.0))))
+    assert estimates[1] == pytest.approx(estimates[0], rel=0.05)
+
+
+# --- projections --------------------------------------------------------------------------
+
+
+def test_theta_io_is_reciprocal_with_known_values():
+    proj = get_projection("theta_io")
+    wi = np.array([[0.0, 0.0, 1.0]])
+    wo = g.from_spherical(np.array([math.pi / 4]), np.array([0.3]))
+    assert np.allclose(proj(wi, wo), [[0.0, 0.5]], atol=1e-12)
+    a, b = render_pairs(500, seed=2)[:2]
+    assert np.array_equal(proj(a, b), proj(b, a))
+
+
+def test_theta_h_phi_d_folds_phi_d():
+    proj = get_projection("theta_h_phi_d")
+    th, tdd = np.full(4, 0.3), np.full(4, 0.5)
+    phi = 0.4
+    wi, wo = g.from_rusinkiewicz(th, np.zeros(4), tdd, np.array([phi, -phi, phi + math.pi, math.pi - phi]))
+    st = proj(wi, wo)
+    assert np.allclose(st[:, 0], math.sqrt(0.3 / (math.pi / 2)), atol=1e-9)
+    assert np.allclose(st[:, 1], phi / (math.pi / 2), atol=1e-9)
+
+
+# --- fitting ----------------------------------------------------------------------------------
+
+
+def _sum_model():
+    """Lambert body + GGX lobe: what a pure product cannot hold."""
+    return Microfacet(distribution="ggx", alpha_x=0.15, masking="separable", fresnel="schlick", f0=(1.0, 1.0, 1.0),
+                      kd=(0.5, 0.35, 0.2))
+
+
+def _product_model():
+    """GGX without Fresnel and with separable masking: exactly p(wo) g(θ_h) p(wi)."""
+    return Microfacet(distribution="ggx", alpha_x=0.3, masking="separable", fresnel="schlick", f0=(1.0, 1.0, 1.0), kd=(0.0, 0.0, 0.0))
+
+
+def _measurement(model):
+    wi, wo = render_pairs(16, seed=0)[:2]  # the evaluator is what the fit samples
+    return as_measurement(model, wi, wo, source_name=model.name)
+
+
+@pytest.fixture(scope="module")
+def sum_fits():
+    brdf = _measurement(_sum_model())
+    data = held_out_samples(brdf, samples=30_000, held_out=8_000)
+    lobes = fit_material(brdf, "d+pgp", 16, refine=True, refine_samples=4000, refine_maxiter=40, data=data)
+    product = fit_material(brdf, "pgp", 16, refine=False, data=data)
+    return brdf, data, lobes, product
+
+
+def test_d_pgp_recovers_a_lambert_plus_ggx_sum(sum_fits):
+    brdf, _, lobes, product = sum_fits
+    held = lobes.diagnostics["holdout_errors"]["render_rmse"]
+    # bound: 0.15 render-weighted (ln units, about 15 % of radiance); the pure product is far worse
+    assert held < 0.15
+    assert product.diagnostics["holdout_errors"]["render_rmse"] > 1.5 * held
+    # the diffuse body: d's scale is near kd/π per channel, at normal incidence and exitance
+    wi = wo = np.array([[0.0, 0.0, 1.0]])
+    lookup = np.asarray(g.bilinear_lookup(lobes.textures["d"], get_projection("theta_io")(wi, wo)))[0]
+    body = lookup * lobes.additive_scale["d"]
+    assert np.allclose(body, np.array([0.5, 0.35, 0.2]) / math.pi, rtol=0.3)
+
+
+def test_refinement_never_raises_the_held_out_error(sum_fits):
+    _, _, lobes, _ = sum_fits
+    info = lobes.diagnostics["refine"]
+    assert info is not None
+    before = info["holdout_before"]["render_rmse"]
+    assert lobes.diagnostics["holdout_errors"]["render_rmse"] <= before + 1e-12
+    assert info["kept"] == (info["holdout_after"]["render_rmse"] < before)
+
+
+def test_auto_picks_a_sum_on_a_sum_and_a_product_on_a_product(sum_fits):
+    brdf, _, _, _ = sum_fits
+    cands = [("d+pgp", 16), ("pgp", 16)]
+    on_sum = auto_material(brdf, 100_000, cands, refine=True, samples=20_000)
+    assert on_sum.layout.name == "d+pgp"
+    on_product = auto_material(_measurement(_product_model()), 100_000, cands, refine=False, samples=20_000)
+    assert on_product.layout.name == "pgp"
+    rows = on_product.diagnostics["auto"]["candidates"]
+    assert [r["layout"] for r in rows] == ["d+pgp", "pgp"] and sum(r["selected"] for r in rows) == 1
+
+
+def test_auto_refuses_a_budget_no_candidate_fits(sum_fits):
+    from usdbrdf.errors import InputError
+
+    with pytest.raises(InputError, match="budget of 100 bytes"):
+        auto_material(sum_fits[0], 100, [("pgp", 16)], refine=False, samples=2000)
+
+
+def test_stored_textures_keep_their_range():
+    """bound_range keeps every factor texture within e^16 of its top, so half float stores it without flushing."""
+    brdf = _measurement(_sum_model())
+    fact = fit_material(brdf, "d+pgp", 16, refine=False, samples=20_000)
+    for spec in fact.layout.factor_textures:
+        a = fact.textures[spec.name]
+        assert a.min() >= a.max(axis=(0, 1)).min() * math.exp(-16.0) * (1 - 1e-12)
+        stored = as_stored(fact).textures[spec.name]
+        assert np.all(stored > 0)
+        assert np.max(np.abs(stored / a - 1)) < 1e-3  # half float's relative precision, no texel flushed
+    assert bound_range(fact) is fact  # already bounded: nothing to change
+
+
+# --- assets of every additive layout verify --------------------------------------------------------
+
+
+@pytest.mark.parametrize("layout", sorted(n for n, lay in registered_layouts().items() if lay.additive))
+def test_additive_layouts_verify_gpu_equals_cpu(layout, tmp_path):
+    pytest.importorskip("moderngl")
+    from usdbrdf.convert import convert_measurement
+    from usdbrdf.verify import verify
+    from usdbrdf.verify.gl import create_context
+
+    try:
+        create_context().release()
+    except Exception as exc:  # noqa: BLE001
+        pytest.skip(f"no headless OpenGL context: {exc}")
+    wi, wo = render_pairs(6000, seed=5)[:2]
+    model = _sum_model()
+    np.savez(tmp_path / "m.npz", wi=wi, wo=wo, f=model(wi, wo))
+    report = convert_measurement(tmp_path / "m.npz", tmp_path / "asset", layout=layout, resolution=8, refine=False)
+    assert report["fit"]["layout"] == layout
+    out = verify(tmp_path / "asset" / report["asset"]["layer"], None, size=64, frames=1, table_shape=None)
+    assert out["gpu_cpu_max_rel_diff"] <= 1e-3
+    assert out["unrolled_max_rel_diff"] <= 1e-3
