@@ -26,14 +26,14 @@ def _tree(root: Path) -> dict[str, str]:
 def rgl_asset(tmp_path_factory, shared_data):
     src = shared_data / "rgl" / "acrylic_felt_green_rgb.bsdf"
     out = tmp_path_factory.mktemp("conv") / "felt"
-    report = convert_measurement(src, out, resolution=16, refine=False, usdz=True, lods=[8])
+    report = convert_measurement(src, out, layout="d+pgp", resolution=16, refine=False, usdz=True, lods=[8])
     return src, out, report
 
 
 def test_real_rgl_asset_validates_and_depends_on_exactly_its_textures(rgl_asset):
     src, out, report = rgl_asset
     layer = out / report["asset"]["layer"]
-    assert report["fit"]["layout"] == "pgp"  # isotropic data -> recommended pgp
+    assert report["fit"]["layout"] == "d+pgp"  # a sum of lobes: the additive diffuse body is authored too
     assert uu.validate_asset(layer).errors == []
     layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(layer)))
     written = sorted(str((out / t).resolve()) for t in report["asset"]["textures"])
@@ -49,11 +49,11 @@ def test_surface_sources_and_read_back_agree_with_measurement_fit(rgl_asset):
     assert material.ComputeSurfaceSource("usdbrdf")[0].GetIdAttr().Get() == "UsdBrdfFactoredSurface"
     assert material.ComputeSurfaceSource()[0].GetIdAttr().Get() == "UsdPreviewSurface"
     fac = uu.read_material_asset(out / report["asset"]["layer"])
-    # the same fit in memory (factorize is deterministic): the asset holds it to half-float precision
-    from usdbrdf.factor import factorize
+    # the same fit in memory (fit_material is deterministic): the asset holds it to half-float precision
+    from usdbrdf.factor.lobes import fit_material
 
     brdf = read(src)
-    mem = factorize(brdf, "pgp", 16)
+    mem = fit_material(brdf, "d+pgp", 16, refine=False)
     m = brdf.valid
     a, b = fac.evaluate(brdf.wi[m], brdf.wo[m]), mem.evaluate(brdf.wi[m], brdf.wo[m])
     big = b > 1e-3 * b.max()
@@ -65,7 +65,7 @@ def test_usdz_resolves_its_textures(rgl_asset):
     usdz = Path(report["usdz"])
     assert usdz.is_file() and uu.validate_asset(usdz).errors == []
     fac = uu.read_material_asset(usdz)
-    assert set(fac.textures) == {"p", "g"}
+    assert set(fac.textures) == {"p", "g", "d"}
 
 
 def test_analytic_asset_is_deterministic_and_matches_the_model(tmp_path, run_cli):

@@ -56,7 +56,8 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
             "accepted": ref.get("accepted"),
         }
     if "auto" in diag:
-        report["candidates"] = diag["auto"].get("candidates", diag["auto"])
+        auto = diag["auto"]
+        report["candidates"] = auto.get("candidates", auto) if isinstance(auto, dict) else auto
     return report
 
 

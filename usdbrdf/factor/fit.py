@@ -202,7 +202,7 @@ def factorize(
     c = brdf.num_channels
     lookups = [system.term_matrix(k) @ textures[term.texture].reshape(-1, c) for k, term in enumerate(lay.terms)]
     f_hat = combine_terms(lay, scale, lookups)  # additive textures are still zero
-    errors = brdf_errors(f_hat, values, wi, weights)  # the kept samples, in the order of the system
+    errors = brdf_errors(f_hat, values, wi, weights, wo=wo)  # the kept samples, in the order of the system
     timings["evaluate"] = time.perf_counter() - t
 
     fit_seconds = time.perf_counter() - t_start

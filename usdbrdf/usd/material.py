@@ -378,7 +378,7 @@ def write_material_asset(
     color_space = color_space or factorization.color_space
     out_dir = Path(out_dir)
     layer_name = f"{name}{_FILE_FORMATS[file_format]}"
-    textures = []
+    textures, written_texels = [], {}
     with atomic_dir(out_dir) as tmp:
         for lod, fac in zip(prepared, chain):
             for spec in fac.layout.textures:
@@ -392,7 +392,13 @@ def write_material_asset(
                     "source_sha256": source[1],
                 }
                 rel = lod.files[spec.name][2:]
+                if rel in written_texels:  # a fixed-size texture (the diffuse body) is shared by every LOD
+                    if not np.array_equal(written_texels[rel], lod.stored[spec.name]):
+                        raise InputError(f"levels of detail disagree on {rel}: a fixed-size texture must be "
+                                         "the same in every level")
+                    continue
                 write_factor_texture(tmp / rel, lod.stored[spec.name], metadata=meta)
+                written_texels[rel] = lod.stored[spec.name]
                 textures.append(rel)
         _author_layer(tmp / layer_name, name, factorization, prepared, preview, source, color_space, errors, up_axis)
     _forget_layers(out_dir / layer_name)
