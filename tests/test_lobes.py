@@ -116,9 +116,9 @@ def test_refinement_never_raises_the_held_out_error(sum_fits):
     _, _, lobes, _ = sum_fits
     info = lobes.diagnostics["refine"]
     assert info is not None
-    before = info["holdout_before"]["render_rmse"]
+    before = info["errors_before"]["render_rmse"]
     assert lobes.diagnostics["holdout_errors"]["render_rmse"] <= before + 1e-12
-    assert info["kept"] == (info["holdout_after"]["render_rmse"] < before)
+    assert info["accepted"] == (info["errors_after"]["render_rmse"] < before)
 
 
 def test_auto_picks_a_sum_on_a_sum_and_a_product_on_a_product(sum_fits):

@@ -12,10 +12,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from .errors import InputError
-from .samples import MeasuredBrdf
+from .samples import MeasuredBrdf, seeded_subset
 
 __all__ = [
     "convert_measurement",
@@ -90,13 +88,6 @@ def in_working_space(brdf: MeasuredBrdf, color_space: str) -> MeasuredBrdf:
     return replace(brdf, values=values, color_space=color_space, evaluator=evaluator)
 
 
-def _preview_subset(brdf: MeasuredBrdf, count: int = PREVIEW_FIT_SAMPLES, seed: int = 0) -> MeasuredBrdf:
-    idx = np.flatnonzero(brdf.valid)
-    if idx.size > count:
-        idx = np.sort(np.random.default_rng(seed).choice(idx, size=count, replace=False))
-    return brdf.subset(np.isin(np.arange(brdf.count), idx))
-
-
 def convert_measurement(
     source: str | Path,
     out_dir: str | Path,
@@ -125,12 +116,11 @@ def convert_measurement(
     :func:`usdbrdf.factor.lobes.fit_material`. ``loss`` is kept for
     compatibility: the fit's refinement minimises the render-weighted error.
     """
-    from .factor import DEFAULT_SMOOTHNESS
-    from .factor.lobes import default_material_candidates
     from . import read
     from .analytic_fit import fit_ggx
     from .cli.fit import fit_report
-    from .factor.lobes import auto_material, fit_material
+    from .factor import DEFAULT_SMOOTHNESS
+    from .factor.lobes import auto_material, default_material_candidates, fit_material
     from .usd import write_material_asset, write_usdz
 
     progress = progress or (lambda stage, fraction: None)
@@ -139,22 +129,24 @@ def convert_measurement(
     out_dir = Path(out_dir)
     brdf = in_working_space(read(source, format=format), color_space)
     smoothness = DEFAULT_SMOOTHNESS if smoothness is None else smoothness
+
+    def fit_progress(stage: str, fraction: float) -> None:
+        progress(f"fit {stage}", fraction)
+
     if layout == "auto":
+        candidates = None
         if resolution is not None:
-            candidates = [(name, resolution) for name, _ in default_material_candidates(brdf)]
-        else:
-            candidates = None
+            candidates = [(candidate, resolution) for candidate, _ in default_material_candidates(brdf)]
         fac = auto_material(brdf, budget, candidates, refine=refine, smoothness=smoothness, backend=backend,
-                            progress=lambda stage, fraction: progress(f"fit {stage}", fraction))
+                            progress=fit_progress)
     else:
         if layout == "recommended":
             layout = recommended_layout(brdf)
         if resolution is None:
             resolution = recommended_resolution(brdf)
-        fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend,
-                           progress=lambda stage, fraction: progress(f"fit {stage}", fraction))
+        fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend, progress=fit_progress)
     progress("preview surface fit", 0.0)
-    ggx = fit_ggx(_preview_subset(brdf))
+    ggx = fit_ggx(seeded_subset(brdf, PREVIEW_FIT_SAMPLES))
     progress("preview surface fit", 1.0)
     preview = dict(ggx.preview_surface_inputs())
     preview["errors"] = dict(ggx.errors)

@@ -22,7 +22,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["SourceInfo", "MeasuredBrdf", "Evaluator", "file_sha256", "NEGATIVE_POLICY", "as_evaluator", "rgb_columns",
-           "divide_by_cosine", "GRAZING_INVALID_COS", "GRAZING_DIVIDE_COS"]
+           "divide_by_cosine", "seeded_subset", "GRAZING_INVALID_COS", "GRAZING_DIVIDE_COS"]
 
 #: Maps (wi (N,3), wo (N,3)) in the local frame to values (N, C) in 1/sr.
 Evaluator = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -219,3 +219,14 @@ def rgb_columns(values, n: int, writer: str) -> np.ndarray:
     if v.shape not in ((n, 1), (n, 3)):
         raise InputError(f"{writer}: the evaluator returned shape {v.shape}, expected ({n}, 3) or ({n}, 1)")
     return np.broadcast_to(v, (n, 3))
+
+
+def seeded_subset(brdf: "MeasuredBrdf", count: int, seed: int = 0, mask=None) -> "MeasuredBrdf":
+    """At most ``count`` samples of ``mask`` (default: the valid ones), drawn without replacement
+    with ``numpy.random.default_rng(seed)`` and kept in file order; all of them if there are fewer."""
+    idx = np.flatnonzero(brdf.valid if mask is None else mask)
+    if idx.size > count:
+        idx = np.sort(np.random.default_rng(seed).choice(idx, size=count, replace=False))
+    keep = np.zeros(brdf.count, dtype=bool)
+    keep[idx] = True
+    return brdf.subset(keep)

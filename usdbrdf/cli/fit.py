@@ -36,17 +36,7 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
     if "holdout_errors" in diag:
         report["holdout_errors"] = diag["holdout_errors"]
         report["fit_samples"] = diag.get("samples_method")
-    if diag.get("refine") and "kept" in diag["refine"]:  # usdbrdf.factor.lobes: kept only if held out improves
-        ref = diag["refine"]
-        report["refine"] = {
-            "loss": ref.get("loss"),
-            "errors_before": ref.get("holdout_before"),
-            "errors_after": ref.get("holdout_after"),
-            "seconds": ref.get("seconds"),
-            "accepted": ref.get("kept"),
-            "measured_on": "held-out samples",
-        }
-    elif diag.get("refine"):
+    if diag.get("refine"):
         ref = diag["refine"]
         report["refine"] = {
             "loss": ref.get("loss"),
@@ -55,6 +45,8 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
             "seconds": ref.get("seconds"),
             "accepted": ref.get("accepted"),
         }
+        if "measured_on" in ref:  # usdbrdf.factor.lobes judges its refinement on held-out samples
+            report["refine"]["measured_on"] = ref["measured_on"]
     if "auto" in diag:
         auto = diag["auto"]
         report["candidates"] = auto.get("candidates", auto) if isinstance(auto, dict) else auto

@@ -31,7 +31,7 @@ the whole sum jointly:
    samples with the render-weighted loss of
    :func:`usdbrdf.metrics.render_rmse`, then the range bound again. It is
    kept only if it lowers the held-out render error; otherwise the
-   initialisation is returned (``diagnostics["refine"]["kept"]``).
+   initialisation is returned (``diagnostics["refine"]["accepted"]``).
 
 Every error in the diagnostics is measured on what the asset will hold:
 textures rounded to half float (:func:`as_stored`).
@@ -49,7 +49,7 @@ import numpy as np
 from .. import geometry as _g
 from ..errors import InputError
 from ..metrics import brdf_errors, render_eps, render_weights
-from ..samples import MeasuredBrdf
+from ..samples import MeasuredBrdf, seeded_subset
 from .fit import DEFAULT_SMOOTHNESS, factorize
 from .layouts import Layout, get_layout
 from .model import Factorization
@@ -89,15 +89,6 @@ REFINE_MAXITER = 150
 HELD_OUT_SAMPLES = 20_000
 
 Progress = Callable[[str, float], None]
-
-
-def _subset(brdf: MeasuredBrdf, count: int, seed: int) -> MeasuredBrdf:
-    idx = np.flatnonzero(brdf.valid & (brdf.weights > 0))
-    if idx.size > count:
-        idx = np.sort(np.random.default_rng(seed).choice(idx, size=count, replace=False))
-    mask = np.zeros(brdf.count, dtype=bool)
-    mask[idx] = True
-    return brdf.subset(mask)
 
 
 def held_out_samples(brdf: MeasuredBrdf, samples: int = DEFAULT_FIT_SAMPLES, seed: int = 0,
@@ -172,9 +163,9 @@ def as_stored(fact: Factorization) -> Factorization:
     return replace_textures(fact, tex)
 
 
-def _errors(fact: Factorization, data: MeasuredBrdf, eps: float) -> dict:
+def _errors(stored: Factorization, data: MeasuredBrdf, eps: float) -> dict:
+    """brdf_errors (with render_rmse) of a stored factorization (:func:`as_stored`) on ``data``."""
     keep = data.valid & (data.weights > 0)
-    stored = as_stored(fact)
     return brdf_errors(stored.evaluate(data.wi[keep], data.wo[keep]), data.values[keep], data.wi[keep],
                        data.weights[keep], wo=data.wo[keep], eps=eps)
 
@@ -212,7 +203,7 @@ def fit_material(
         The :class:`Factorization`; ``diagnostics`` holds ``errors`` (on the
         fit samples) and ``holdout_errors`` (held out), both of the stored
         (half-float) textures with ``render_rmse``; ``samples_method``,
-        ``diffuse``, ``refine`` (before/after, kept) and ``fit_seconds``.
+        ``diffuse``, ``refine`` (held-out errors before/after, accepted) and ``fit_seconds``.
     """
     t0 = time.perf_counter()
     report = progress or (lambda stage, fraction: None)
@@ -250,35 +241,34 @@ def fit_material(
                          color_space=brdf.color_space, additive_scale=add_scale,
                          settings=dict(product.settings), diagnostics={}, source_sha256=brdf.source.sha256)
     init = bound_range(init)
-    init_fit = _errors(init, fit, eps)
-    init_held = _errors(init, held, eps)
+    init_held = _errors(as_stored(init), held, eps)
 
     # 5. joint refinement, kept only where it lowers the held-out render error
-    result, refine_info = init, None
+    result, held_errors, refine_info = init, init_held, None
     if refine:
         from .refine import refine as refine_fn
 
         report("refine", 0.3)
-        sub = _subset(fit, refine_samples, seed)
+        sub = seeded_subset(fit, refine_samples, seed, fit.valid & (fit.weights > 0))
         refined = refine_fn(init, sub, loss="render", maxiter=refine_maxiter, eps=eps)
         refined = bound_range(refined)
-        ref_held = _errors(refined, held, eps)
-        kept = bool(math.isfinite(ref_held["render_rmse"]) and ref_held["render_rmse"] < init_held["render_rmse"])
+        ref_held = _errors(as_stored(refined), held, eps)
+        accepted = bool(math.isfinite(ref_held["render_rmse"]) and ref_held["render_rmse"] < init_held["render_rmse"])
         inner = refined.diagnostics.get("refine", {})
-        refine_info = {
+        refine_info = {  # the keys of usdbrdf.factor.refine's own report, measured on the held-out samples
             "loss": "render",
             "samples": int(sub.valid.sum()),
             "iterations": inner.get("iterations"),
             "seconds": inner.get("seconds"),
-            "holdout_before": init_held,
-            "holdout_after": ref_held,
-            "kept": kept,
+            "errors_before": init_held,
+            "errors_after": ref_held,
+            "accepted": accepted,
+            "measured_on": "held-out samples",
         }
-        if kept:
-            result = refined
+        if accepted:
+            result, held_errors = refined, ref_held
     report("errors", 0.95)
-    errors = _errors(result, fit, eps) if result is not init else init_fit
-    held_errors = _errors(result, held, eps) if result is not init else init_held
+    errors = _errors(as_stored(result), fit, eps)
     result.settings = {
         **product.settings,
         "layout": lay.name,
@@ -373,7 +363,7 @@ def auto_material(
         held = fact.diagnostics["holdout_errors"]
         row.update({"fitted": True, "seconds": time.perf_counter() - t, "holdout_errors": held,
                     "fit_errors": fact.diagnostics["errors"], "error": held["render_rmse"],
-                    "refine_kept": (fact.diagnostics.get("refine") or {}).get("kept")})
+                    "refine_kept": (fact.diagnostics.get("refine") or {}).get("accepted")})
         key = (held["render_rmse"] if math.isfinite(held["render_rmse"]) else math.inf, nbytes)
         if best_key is None or key < best_key:
             best, best_key, best_row = fact, key, row

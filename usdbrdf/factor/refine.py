@@ -275,9 +275,10 @@ def refine(
         for spec in layout.factor_textures:
             lap[spec.name] = jsparse.BCOO.from_scipy_sparse(laplacian(spec.resolution))
     solver, additive_solver, objective, data_loss, textures_of = _solver(layout, loss, int(maxiter), float(tol), smooth)
+    w_render = render_weights(wi, wo, w)
     if eps is None:
-        eps = render_eps(f, wi, render_weights(wi, wo, w))
-    w_loss = render_weights(wi, wo, w) if loss == "render" else w
+        eps = render_eps(f, wi, w_render)
+    w_loss = w_render if loss == "render" else w
     args = (
         jnp.asarray(wi), jnp.asarray(wo), jnp.asarray(f), jnp.asarray(w_loss), jnp.asarray(rel_mask),
         jnp.asarray(float(eps)), jnp.asarray(factorization.scale), {k: jnp.asarray(v) for k, v in add_scale.items()},

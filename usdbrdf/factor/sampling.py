@@ -13,12 +13,12 @@ points).
 
 :func:`fit_samples` therefore resamples every measurement that has an
 evaluator (RGL's tensor evaluation, MERL's cells, UTIA's bilinear table, an
-analytic model) at :func:`render_pairs` — wi and wo drawn independently from
-the cosine-weighted hemisphere, seeded — and keeps the raw samples of
-scattered formats, which have no evaluation of their own beyond
-interpolation. Resampled pairs carry the measure weight π²/(n cosθ_i
-cosθ_o) of that density, so :func:`~usdbrdf.metrics.render_weights` gives
-them all the same weight π²/n.
+analytic model) at :func:`render_pairs` — a seeded mixture of pairs drawn
+from cosθ_i cosθ_o and pairs concentrated near the specular peak — and keeps
+the raw samples of scattered formats, which have no evaluation of their own
+beyond interpolation. Resampled pairs carry the measure weight 1/(n · the
+mixture density), so :func:`~usdbrdf.metrics.render_weights` turns them into
+importance weights of the render density.
 """
 
 from __future__ import annotations
