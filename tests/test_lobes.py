@@ -23,9 +23,14 @@ def test_render_rmse_closed_forms():
     assert render_rmse(f, f, wi) == 0.0
     # twice the truth everywhere, with a negligible ε: |ln 2| on every sample
     assert render_rmse(2 * f, f, wi, eps=1e-300) == pytest.approx(math.log(2.0), rel=1e-12)
-    # ε is RENDER_EPS × the mean of f cosθ_i
-    w = render_weights(wi, wo)
-    assert render_eps(f, wi, w) == pytest.approx(0.02 * np.sum(w * 0.2 * wi[:, 2]) / np.sum(w), rel=1e-12)
+    # ε is 10 % of the weighted lower quartile of f cosθ_i: cosθ_i = 0.005, 0.015, …, 0.995 with equal
+    # weights puts the quartile at the 25th value, 0.245
+    c = (np.arange(100) + 0.5) / 100
+    wq = np.stack([np.sqrt(1 - c * c), np.zeros(100), c], axis=-1)
+    assert render_eps(np.full((100, 3), 0.2), wq) == pytest.approx(0.1 * 0.2 * 0.245, rel=1e-12)
+    # weight on the brighter half only moves the quartile there: the 63rd value (50 + 0.25·50)
+    w = np.where(c > 0.5, 1.0, 0.0)
+    assert render_eps(np.full((100, 3), 0.2), wq, w) == pytest.approx(0.1 * 0.2 * 0.625, rel=1e-12)
     # dark errors next to ε count little: error 1e-4 of a value 1e-6 against a material of level 0.2
     dark = f.copy()
     dark[:10] = 1e-6

@@ -31,7 +31,7 @@ RECOMMENDED_LAYOUTS = ("pgp", "pqp")
 
 #: The UsdPreviewSurface fit uses at most this many valid samples (a seeded
 #: subset): three GGX parameters are determined long before 1.5M samples.
-PREVIEW_FIT_SAMPLES = 60_000
+PREVIEW_FIT_SAMPLES = 20_000
 
 
 #: From this many valid samples on, a measurement counts as dense enough for 64² factors.
@@ -88,6 +88,10 @@ def in_working_space(brdf: MeasuredBrdf, color_space: str) -> MeasuredBrdf:
     return replace(brdf, values=values, color_space=color_space, evaluator=evaluator)
 
 
+#: What ``convert_measurement(judge=...)`` ranks candidates and refinements by.
+JUDGES = ("probe", "held-out")
+
+
 def convert_measurement(
     source: str | Path,
     out_dir: str | Path,
@@ -104,6 +108,7 @@ def convert_measurement(
     budget: int | None = None,
     backend: str = "auto",
     format: str | None = None,
+    judge: str = "probe",
     progress=None,
 ) -> dict:
     """Convert one measurement file into a material asset folder; returns the JSON report.
@@ -112,9 +117,13 @@ def convert_measurement(
     :func:`usdbrdf.factor.lobes.default_material_candidates` (at ``resolution``
     if given) within ``budget`` bytes (default
     :data:`usdbrdf.factor.lobes.DEFAULT_BUDGET`) and keeps the one with the
-    lowest held-out render error; a named layout is fitted by
-    :func:`usdbrdf.factor.lobes.fit_material`. ``loss`` is kept for
-    compatibility: the fit's refinement minimises the render-weighted error.
+    lowest error; a named layout is fitted by
+    :func:`usdbrdf.factor.lobes.fit_material`. ``judge`` says what "error"
+    means for that choice and for keeping the refinement: ``"probe"`` (the
+    default) is the HDR-FLIP of a small CPU render of the verifier's default
+    scene (:func:`usdbrdf.verify.probe.probe_judge`), ``"held-out"`` the
+    held-out ``render_rmse``. ``loss`` is kept for compatibility: the fit's
+    refinement minimises the render-weighted error.
     """
     from . import read
     from .analytic_fit import fit_ggx
@@ -133,18 +142,28 @@ def convert_measurement(
     def fit_progress(stage: str, fraction: float) -> None:
         progress(f"fit {stage}", fraction)
 
+    if judge not in JUDGES:
+        raise InputError(f"judge must be one of {', '.join(JUDGES)}, got {judge!r}")
+    scorer = None
+    if judge == "probe":
+        from .verify.probe import probe_judge
+
+        progress("probe reference render", 0.0)
+        scorer = probe_judge(brdf)
+
     if layout == "auto":
         candidates = None
         if resolution is not None:
             candidates = [(candidate, resolution) for candidate, _ in default_material_candidates(brdf)]
         fac = auto_material(brdf, budget, candidates, refine=refine, smoothness=smoothness, backend=backend,
-                            progress=fit_progress)
+                            judge=scorer, progress=fit_progress)
     else:
         if layout == "recommended":
             layout = recommended_layout(brdf)
         if resolution is None:
             resolution = recommended_resolution(brdf)
-        fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend, progress=fit_progress)
+        fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend, judge=scorer,
+                           progress=fit_progress)
     progress("preview surface fit", 0.0)
     ggx = fit_ggx(seeded_subset(brdf, PREVIEW_FIT_SAMPLES))
     progress("preview surface fit", 1.0)

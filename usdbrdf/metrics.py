@@ -18,16 +18,20 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["log_rmse", "cos_nrmse", "rel_rmse", "render_rmse", "render_eps", "render_weights", "brdf_errors",
-           "REL_FLOOR", "RENDER_EPS"]
+           "REL_FLOOR", "RENDER_EPS", "RENDER_EPS_QUANTILE"]
 
 #: Samples whose true value is below this fraction of the channel's maximum
 #: are left out of :func:`rel_rmse` (relative error is meaningless near zero).
 REL_FLOOR = 1e-3
 
 
-#: ε of :func:`render_rmse` as a fraction of the material's mean reflected radiance (:func:`render_eps`):
-#: radiance errors well below 2 % of what the surface typically shows are not seen in a render.
-RENDER_EPS = 0.02
+#: ε of :func:`render_rmse` as a fraction of the :data:`RENDER_EPS_QUANTILE` quantile of the material's
+#: reflected radiance f cosθ_i over the pairs a render meets (:func:`render_eps`).
+RENDER_EPS = 0.1
+#: The quantile of f cosθ_i that :data:`RENDER_EPS` scales. HDR-FLIP brackets exposures from the
+#: image's brightest pixel down to its median, and with the background counted the median lies in the
+#: darker quarter of the object, so radiance down to a fraction of that level is seen.
+RENDER_EPS_QUANTILE = 0.25
 
 
 def _prepare(f_hat, f, wi, weights, valid):
@@ -100,15 +104,24 @@ def render_weights(wi, wo, weights=None) -> np.ndarray:
 
 
 def render_eps(f, wi, weights=None, valid=None) -> float:
-    """ε of :func:`render_rmse`: :data:`RENDER_EPS` × the weighted mean of f cosθ_i over samples and channels.
+    """ε of :func:`render_rmse`: :data:`RENDER_EPS` × the weighted :data:`RENDER_EPS_QUANTILE` quantile of
+    f cosθ_i (channel mean) over the samples.
 
     A property of the truth ``f`` alone, so that training and held-out errors
-    of one material share it (pass it to :func:`render_rmse` explicitly).
+    of one material share it (pass it to :func:`render_rmse` explicitly). A
+    low quantile, not the mean: on a glossy material the mean is the
+    highlight's, and the body — most of the pixels — would fall below ε.
     """
     _, ft, cos, w = _prepare(f, f, wi, weights, valid)
     if ft.size == 0 or not np.sum(w) > 0:
         return float("nan")
-    level = float(np.sum(w * np.maximum(ft, 0.0) * cos) / (np.sum(w) * ft.shape[1]))
+    radiance = np.mean(np.maximum(ft, 0.0), axis=1) * cos[:, 0]
+    weight = np.broadcast_to(w[:, 0], radiance.shape)
+    order = np.argsort(radiance, kind="stable")
+    cum = np.cumsum(weight[order])
+    level = float(radiance[order][min(np.searchsorted(cum, RENDER_EPS_QUANTILE * cum[-1]), len(cum) - 1)])
+    if not level > 0:  # a mostly black material: fall back to a fraction of its mean
+        level = float(np.sum(weight * radiance) / np.sum(weight)) * RENDER_EPS_QUANTILE
     return RENDER_EPS * level if level > 0 else 1e-12
 
 
@@ -118,7 +131,7 @@ def render_rmse(f_hat, f, wi, weights=None, valid=None, eps: float | None = None
     f cosθ_i is the radiance the surface reflects towards the viewer per unit
     irradiance from wi; a difference of logarithms is a relative error, which
     is how an exposure-adapted viewer (and FLIP) judges brightness, and ε —
-    :func:`render_eps`, a fixed fraction of the material's mean reflected
+    :func:`render_eps`, a fraction of the material's darker reflected
     radiance unless given — keeps radiance that is dark next to the material's
     own brightness from counting. Weights should be :func:`render_weights`
     (the sample measure times cosθ_i cosθ_o); negative values count as 0.

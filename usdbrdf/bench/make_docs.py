@@ -26,7 +26,8 @@ import time
 from pathlib import Path
 
 from .plots import plot_all
-from .report import fmt, machine_info, machine_markdown, markdown_table, summarize, summary_table, write_outputs
+from .report import (RANKED_ERRORS, fmt, machine_info, machine_markdown, markdown_table, rank_agreement, summarize,
+                     summary_table, write_outputs)
 from .runner import fill_analytic_render, load_rows, run_bench
 from .suites import ABC_MERL_SUBSET, abc_merl_suite, file_suite, rgl_files, run_stiff_case, stiff_suite
 
@@ -55,6 +56,9 @@ def _run_suite(mats, work: Path, progress, suite: str, baseline_mats=None) -> tu
     r2 = run_bench(mats if baseline_mats is None else baseline_mats, work, (32,), ("pqp",), ("refined", "svd", "nmf"),
                    verify_size=VERIFY_SIZE, suite=suite, progress=progress, nmf_iterations=NMF_ITERATIONS)
     notes += r2["notes"]
+    r3 = run_bench(mats if baseline_mats is None else baseline_mats, work, (32,), (), ("lobes", "auto"),
+                   verify_size=VERIFY_SIZE, suite=suite, progress=progress)
+    notes += r3["notes"]
     rows = load_rows(work / "results.jsonl")
     fill_analytic_render(rows)
     return rows, notes
@@ -88,6 +92,40 @@ def factorization_table(rows: list[dict], materials: list[str]) -> str:
             line.append("–" if r is None else f"{fmt(r['test_log_rmse'], 3)} / {fmt(r['test_cos_nrmse'], 3)}")
             secs.append("–" if r is None else fmt(r.get("fit_seconds_warm"), 2))
         body.append(line + secs)
+    return markdown_table(header, body)
+
+
+def faithful_table(rows: list[dict], materials: list[str]) -> str:
+    """Per material: rendered FLIP of the plain product, each sum of lobes, the ``convert`` default (with the
+    layout it chose) and the UsdPreviewSurface fallback (the GGX fit), with held-out render_rmse."""
+    from .runner import LOBE_LAYOUTS
+
+    cols = [("homomorphic", "pqp", 64, "pqp 64")] + [("lobes", lay, 32, f"{lay} 32") for lay in LOBE_LAYOUTS] + [
+        ("auto", "auto", 0, "convert default")]
+    header = ["material"] + [f"{c[3]} FLIP / render_rmse" for c in cols] + ["chosen by convert", "fallback FLIP"]
+    body = []
+    for m in materials:
+        line = [m]
+        for method, layout, res, _ in cols:
+            r = next((x for x in rows if x["material"] == m and x["method"] == method and x["layout"] == layout
+                      and x["resolution"] == res and x.get("status") == "ok"), None)
+            line.append("–" if r is None else f"{fmt(r.get('flip'), 3)} / {fmt(r.get('test_render_rmse'), 3)}")
+        auto = _rows_for(rows, m, "auto")
+        line.append("–" if auto is None else str(auto.get("chosen_layout", "–")))
+        line.append("–" if auto is None else fmt(auto.get("flip_fallback"), 3))
+        if any(c != "–" for c in line[1:-2]):
+            body.append(line)
+    return markdown_table(header, body)
+
+
+def rank_table(suites: dict[str, list[dict]]) -> str:
+    """Spearman ρ of each BRDF-space error against the rendered FLIP, per suite (:func:`rank_agreement`)."""
+    header = ["suite", "rows"] + [f"ρ({k.removeprefix('test_')}, FLIP)" for k in RANKED_ERRORS]
+    body = []
+    for name, rows in suites.items():
+        agree = rank_agreement(rows)
+        body.append([name, str(max(a["rows"] for a in agree.values()))] +
+                    [fmt(agree[k]["spearman"], 3) for k in RANKED_ERRORS])
     return markdown_table(header, body)
 
 
@@ -240,6 +278,13 @@ def make_docs(docs_dir: str | Path = "docs", work: str | Path | None = None, pro
         f"allows) run on every other one of them ({', '.join(baseline_names)}), NMF with {NMF_ITERATIONS} HALS "
         "sweeps, to bound the run: SVD and NMF take 25–40 s a fit here, about half of the ABC-MERL time.",
         "- **RGL**: the four real measurements (8,192 scattered samples each), a seeded 20 % held out.",
+        "- **Sums of lobes** (`lobes`, `usdbrdf.factor.lobes.fit_material` at 32²) and the **`convert` default** "
+        "(`auto`: `auto_material` within 100 KB, candidates and refinements judged by the probe render, "
+        "`usdbrdf.verify.probe`) run on the same materials as the baselines. They fit render-distributed "
+        "samples drawn from the measurement's evaluator (as `convert` does), so for RGL the evaluator has seen "
+        "the held-out samples: their held-out errors are optimistic, their FLIP is not.",
+        "- **render_rmse** (`usdbrdf.metrics.render_rmse`): weighted RMS of ln(ε + f̂ cosθ_i) − ln(ε + f cosθ_i), "
+        "ε = 10 % of the lower quartile of f cosθ_i, weights = measure × cosθ_i cosθ_o.",
         "",
     ]
     if notes:
@@ -257,6 +302,18 @@ def make_docs(docs_dir: str | Path = "docs", work: str | Path | None = None, pro
         acc += ["## RGL measurements: headline", ""] + [f"- {x}" for x in headlines(rgl_rows)] + [
                 "", "## RGL measurements: summary", "", summary_table(summarize(rgl_rows)), "", figs_md(rgl_figs), "",
                 "### RGL per material", "", factorization_table(rgl_rows, sorted({r['material'] for r in rgl_rows})), ""]
+    lobe_materials = [n for n in names if any(r["material"] == n and r["method"] == "auto" for r in abc_rows)]
+    acc += ["## Faithful materials: sums of lobes and the convert default", "",
+            f"Rendered FLIP ({VERIFY_SIZE}² px, the verifier) / held-out render_rmse per material; the last columns "
+            "are the layout `convert` chose and the FLIP of its UsdPreviewSurface fallback.", "",
+            "### ABC-MERL", "", faithful_table(abc_rows, lobe_materials), ""]
+    if rgl_rows:
+        acc += ["### RGL", "", faithful_table(rgl_rows, sorted({r["material"] for r in rgl_rows})), ""]
+    acc += ["## Which BRDF-space error ranks like the render", "",
+            "Spearman rank correlation, over every verified row of a suite (every method, layout and resolution "
+            "with a FLIP), between the held-out error and the rendered FLIP. `usdbrdf.metrics.render_rmse` is "
+            "the error the fits minimise; `convert` ranks its candidates by the probe render itself.", "",
+            rank_table({"abc-merl": abc_rows, **({"rgl": rgl_rows} if rgl_rows else {})}), ""]
     acc += ["## Stiff and extreme cases", "",
             "Each case is generated by `usdbrdf.bench.suites.STIFF_CASES` with its expected behaviour next to it; "
             "`tests/test_stiff.py` asserts it (finite outputs, no NaN in the written textures and asset read back, "

@@ -81,6 +81,7 @@ def summarize(rows: list[dict]) -> list[dict]:
             "median_log_rmse": _median(r.get("test_log_rmse") for r in rs),
             "worst_log_rmse": _worst(r.get("test_log_rmse") for r in rs),
             "median_cos_nrmse": _median(r.get("test_cos_nrmse") for r in rs),
+            "median_render_rmse": _median(r.get("test_render_rmse") for r in rs),
             "worst_cos_nrmse": _worst(r.get("test_cos_nrmse") for r in rs),
             "median_train_log_rmse": _median(r.get("train_log_rmse") for r in rs),
             "median_fit_seconds": _median(r.get("fit_seconds_warm") for r in rs),
@@ -89,6 +90,27 @@ def summarize(rows: list[dict]) -> list[dict]:
             "median_flip": _median(r.get("flip") for r in rs),
             "median_render_ms": _median(r.get("render_ms") for r in rs),
         })
+    return out
+
+
+#: BRDF-space errors whose ranking :func:`rank_agreement` compares with the rendered FLIP.
+RANKED_ERRORS = ("test_render_rmse", "test_log_rmse", "test_cos_nrmse")
+
+
+def rank_agreement(rows: list[dict], methods=None) -> dict:
+    """Spearman correlation of each of :data:`RANKED_ERRORS` with the rendered ``flip``, over the rows that
+    have both (optionally only ``methods``): how well a BRDF-space number ranks fits the way the render
+    does. Returns ``{error: {"spearman": ρ, "rows": n}}`` (ρ None with fewer than 3 rows)."""
+    from scipy.stats import spearmanr
+
+    out = {}
+    for key in RANKED_ERRORS:
+        pairs = [(r[key], r["flip"]) for r in rows if r.get("status") == "ok" and
+                 (methods is None or r["method"] in methods) and
+                 isinstance(r.get(key), (int, float)) and isinstance(r.get("flip"), (int, float)) and
+                 math.isfinite(r[key]) and math.isfinite(r["flip"])]
+        rho = float(spearmanr([a for a, _ in pairs], [b for _, b in pairs])[0]) if len(pairs) >= 3 else None
+        out[key] = {"spearman": rho, "rows": len(pairs)}
     return out
 
 
@@ -111,10 +133,12 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
 def summary_table(summary: list[dict]) -> str:
     """The headline table: per suite, method and resolution, held-out errors, fit time, bytes, FLIP, render ms."""
     header = ["suite", "method", "layout", "res", "n", "log_rmse median", "log_rmse worst", "cos_nrmse median",
-              "cos_nrmse worst", "fit s (warm, median)", "fit s (cold)", "texture bytes", "FLIP median", "render ms"]
+              "cos_nrmse worst", "render_rmse median", "fit s (warm, median)", "fit s (cold)", "texture bytes",
+              "FLIP median", "render ms"]
     body = [[s["suite"], s["method"], s["layout"], str(s["resolution"] or "–"), s["materials"], s["median_log_rmse"],
-             s["worst_log_rmse"], s["median_cos_nrmse"], s["worst_cos_nrmse"], s["median_fit_seconds"],
-             s["cold_fit_seconds"], s["texture_bytes"], s["median_flip"], s["median_render_ms"]] for s in summary]
+             s["worst_log_rmse"], s["median_cos_nrmse"], s["worst_cos_nrmse"], s.get("median_render_rmse"),
+             s["median_fit_seconds"], s["cold_fit_seconds"], s["texture_bytes"], s["median_flip"],
+             s["median_render_ms"]] for s in summary]
     return markdown_table(header, body)
 
 

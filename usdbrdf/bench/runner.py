@@ -10,13 +10,19 @@ A configuration is (method, layout, resolution):
   budget of ``pqp`` at that resolution (:func:`~usdbrdf.factor.baselines.terms_for_budget`: one term);
   their texel-pair matrix is built from the measurement's evaluator (as it would be from a MERL or RGL
   file), at resolutions ≤ :data:`SEPARABLE_MAX_RESOLUTION` (the matrix has n⁴ entries);
-* ``analytic`` — :func:`usdbrdf.analytic_fit.fit_ggx`, once per material, no textures.
+* ``analytic`` — :func:`usdbrdf.analytic_fit.fit_ggx`, once per material, no textures;
+* ``lobes`` — :func:`usdbrdf.factor.lobes.fit_material` per layout of :data:`LOBE_LAYOUTS` and
+  resolution, fitted from render-distributed samples of the measurement's evaluator (raw samples
+  without one), refinement kept by held-out render error;
+* ``auto`` — what ``usdbrdf convert`` does by default: :func:`usdbrdf.factor.lobes.auto_material`
+  within the default budget, candidates and refinements judged by the probe render
+  (:func:`usdbrdf.verify.probe.probe_judge`).
 
 Per row: fit seconds — ``fit_seconds_cold`` for the first fit of its shape (method, layout, resolution,
 sample count) in this process, then the fit is repeated and ``fit_seconds_warm`` is the repeat; rows of a
 shape already seen have only a warm time — texture bytes (half float), BRDF-space errors
 (:func:`usdbrdf.metrics.brdf_errors`) on the held-out samples (``test_*``) and on the training samples
-(``train_*``), and for homomorphic/refined with ``verify_size`` > 0 the verifier's FLIP, PSNR and ms per
+(``train_*``) — ``render_rmse`` with ε of the held-out truth — and for the textured methods with ``verify_size`` > 0 the verifier's FLIP, PSNR and ms per
 frame of the asset written from the benchmarked factorization by the writer `convert` uses
 (:func:`usdbrdf.usd.write_material_asset`), against the source measurement file.
 
@@ -40,14 +46,18 @@ from ..analytic_fit import fit_ggx
 from ..errors import InputError
 from ..factor import factorize
 from ..factor.baselines import nmf_factorize, svd_factorize, terms_for_budget
-from ..metrics import brdf_errors
+from ..metrics import brdf_errors, render_eps, render_weights
 from .suites import BenchMaterial
 
 __all__ = ["METHODS", "Config", "configurations", "run_bench", "load_rows", "refine_available",
            "SEPARABLE_MAX_RESOLUTION", "RESULTS_JSONL", "LOW_FLOOR",
            "fill_analytic_render"]
 
-METHODS = ("homomorphic", "homomorphic-lowfloor", "refined", "svd", "nmf", "analytic")
+METHODS = ("homomorphic", "homomorphic-lowfloor", "refined", "svd", "nmf", "analytic", "lobes", "auto")
+#: Layouts of the ``lobes`` method.
+LOBE_LAYOUTS = ("d+pgep", "d+pgp+g", "d+pgp")
+#: Methods whose rows are verified (an asset is written and rendered).
+VERIFIED_METHODS = ("homomorphic", "homomorphic-lowfloor", "refined", "lobes", "auto")
 #: The floor of ``homomorphic-lowfloor`` (× the channel's robust maximum; the library default is
 #: :data:`usdbrdf.factor.DEFAULT_FLOOR`, 1e-4): ABC materials with sharp lobes have most of their
 #: MERL cells below 1e-4 of the peak, which the default floor raises.
@@ -93,6 +103,10 @@ def configurations(methods: Iterable[str], layouts: Iterable[str], resolutions: 
     for m in methods:
         if m in ("homomorphic", "homomorphic-lowfloor", "refined"):
             out += [Config(m, lay, int(r)) for lay in layouts for r in resolutions]
+        elif m == "lobes":
+            out += [Config(m, lay, int(r)) for lay in LOBE_LAYOUTS for r in resolutions]
+        elif m == "auto":
+            out.append(Config(m, "auto", 0))
         elif m in ("svd", "nmf"):
             rs = [int(r) for r in resolutions if int(r) <= SEPARABLE_MAX_RESOLUTION]
             if len(rs) < len(list(resolutions)):
@@ -122,7 +136,9 @@ def load_rows(path: str | Path) -> list[dict]:
 
 def _errors(model, brdf) -> dict:
     m = brdf.valid & (brdf.weights > 0)
-    return brdf_errors(model.evaluate(brdf.wi[m], brdf.wo[m]), brdf.values[m], brdf.wi[m], brdf.weights[m])
+    wi, wo, f, w = brdf.wi[m], brdf.wo[m], brdf.values[m], brdf.weights[m]
+    eps = render_eps(f, wi, render_weights(wi, wo, w))
+    return brdf_errors(model.evaluate(wi, wo), f, wi, w, wo=wo, eps=eps)
 
 
 class _Fitter:
@@ -143,6 +159,17 @@ class _Fitter:
 
                 fac = refine(fac, mat.train, loss="log")
             return fac, fac.texture_bytes("half")
+        if cfg.method in ("lobes", "auto"):
+            from ..factor.lobes import as_stored, auto_material, fit_material
+
+            data = mat.train_with_evaluator()
+            if cfg.method == "lobes":
+                fac = fit_material(data, cfg.layout, cfg.resolution)
+            else:
+                from ..verify.probe import probe_judge
+
+                fac = auto_material(data, judge=probe_judge(data))
+            return as_stored(fac), fac.texture_bytes("half")
         if cfg.method in ("svd", "nmf"):
             c = mat.train.num_channels
             budget = (2 * cfg.resolution**2) * c * 2  # pqp's two R² maps, half float
@@ -251,7 +278,9 @@ def run_bench(
                 row.update({f"train_{k2}": v for k2, v in _errors(model, mat.train).items()})
                 if cfg.method == "refined":
                     row["refine_accepted"] = model.diagnostics.get("refine", {}).get("accepted")
-                if cfg.method in ("homomorphic", "homomorphic-lowfloor", "refined") and verify_size:
+                if cfg.method in ("lobes", "auto"):
+                    row["chosen_layout"] = f"{model.layout.name} {max(t.resolution for t in model.layout.textures)}"
+                if cfg.method in VERIFIED_METHODS and verify_size:
                     row.update(_verify(model, mat, cfg, fitter, work, int(verify_size), frames))
                 row["status"] = "ok"
             except Exception as exc:  # a failing configuration is a result, not the end of the run

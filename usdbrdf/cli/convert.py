@@ -42,6 +42,9 @@ def convert(
     usd_format: str = typer.Option("usda", "--usd-format", help="Layer format: usda or usdc."),
     budget: int = typer.Option(None, "--budget", min=1, help="Texture budget in bytes for --layout auto (default 100000)."),
     format: str = typer.Option(None, "--format", help="Force the input format by name."),
+    judge: str = typer.Option("probe", "--judge",
+                              help="What picks the auto layout and keeps a refinement: probe (FLIP of a small "
+                                   "render of the default scene) or held-out (render_rmse on held-out samples)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
     """Factorize FILE and write DIR/NAME.usda with DIR/textures/ (and optionally DIR.usdz)."""
@@ -53,7 +56,7 @@ def convert(
         report = convert_measurement(
             file, output, name=name, layout=layout, resolution=resolution, smoothness=smoothness,
             refine=refine, lods=parse_lods(lods), color_space=color_space, file_format=usd_format,
-            usdz=usdz, budget=budget, format=format, progress=progress,
+            usdz=usdz, budget=budget, format=format, judge=judge, progress=progress,
         )
     if as_json:
         emit_json(report)

@@ -45,11 +45,16 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
             "seconds": ref.get("seconds"),
             "accepted": ref.get("accepted"),
         }
-        if "measured_on" in ref:  # usdbrdf.factor.lobes judges its refinement on held-out samples
-            report["refine"]["measured_on"] = ref["measured_on"]
+        for key in ("measured_on", "accepted_by", "judge_before", "judge_after"):  # usdbrdf.factor.lobes
+            if key in ref:
+                report["refine"][key] = ref[key]
+    if diag.get("judge") is not None:
+        report["judge"] = diag["judge"]
     if "auto" in diag:
         auto = diag["auto"]
         report["candidates"] = auto.get("candidates", auto) if isinstance(auto, dict) else auto
+        if isinstance(auto, dict) and "error" in auto:
+            report["selected_by"] = auto["error"]
     return report
 
 

@@ -75,6 +75,8 @@ __all__ = [
 
 #: Quantile of the off-specular values that estimates the diffuse body.
 DIFFUSE_QUANTILE = 0.2
+#: Fewest off-specular samples a texel of :func:`diffuse_map` needs for its own quantile.
+DIFFUSE_MIN_CELL = 24
 #: Samples with θ_h above this many degrees count as off-specular for the diffuse estimate.
 OFF_SPECULAR_DEG = 30.0
 #: The residual's log fit raises values below this fraction of the diffuse level to it.
@@ -89,6 +91,9 @@ REFINE_MAXITER = 150
 HELD_OUT_SAMPLES = 20_000
 
 Progress = Callable[[str, float], None]
+#: A score of a factorization as the asset stores it (:func:`as_stored`), lower is better (see ``judge`` of
+#: :func:`fit_material`).
+Judge = Callable[[Factorization], float]
 
 
 def held_out_samples(brdf: MeasuredBrdf, samples: int = DEFAULT_FIT_SAMPLES, seed: int = 0,
@@ -118,6 +123,42 @@ def diffuse_estimate(brdf: MeasuredBrdf) -> np.ndarray:
     if values.shape[0] == 0:
         return np.zeros(brdf.num_channels)
     return np.maximum(np.quantile(values, DIFFUSE_QUANTILE, axis=0), 0.0)
+
+
+def diffuse_map(brdf: MeasuredBrdf, n: int, level: np.ndarray) -> np.ndarray:
+    """(n, n, C) diffuse body on the ``theta_io`` grid: per texel, the :data:`DIFFUSE_QUANTILE` quantile of the
+    off-specular values whose (s, t) falls in it; texels with fewer than :data:`DIFFUSE_MIN_CELL` such
+    samples take their nearest filled neighbour along t, then ``level``.
+
+    The body of a real material is not constant: it darkens or brightens towards grazing angles
+    (Fresnel transmission, retro-reflection), which a constant start leaves to the refinement.
+    """
+    from .projections import get_projection
+
+    keep = brdf.valid & (brdf.weights > 0)
+    wi, wo, values = brdf.wi[keep], brdf.wo[keep], brdf.values[keep]
+    theta_h, _, _, _ = _g.rusinkiewicz(wi, wo)
+    off = theta_h > math.radians(OFF_SPECULAR_DEG)
+    st = np.asarray(get_projection("theta_io")(wi[off], wo[off]))
+    i = np.clip((st[:, 0] * n).astype(int), 0, n - 1)
+    j = np.clip((st[:, 1] * n).astype(int), 0, n - 1)
+    cell = j * n + i
+    out = np.full((n * n, values.shape[1]), np.nan)
+    order = np.argsort(cell, kind="stable")
+    cells, starts = np.unique(cell[order], return_index=True)
+    bounds = np.append(starts, len(order))
+    vals = values[off][order]
+    for c, a, b in zip(cells, bounds[:-1], bounds[1:]):
+        if b - a >= DIFFUSE_MIN_CELL:
+            out[c] = np.quantile(vals[a:b], DIFFUSE_QUANTILE, axis=0)
+    out = out.reshape(n, n, -1)
+    for jj in range(n):  # fill along the row (θ_min), then from the level
+        row = out[jj]
+        filled = np.flatnonzero(np.isfinite(row[:, 0]))
+        for ii in range(n):
+            if not np.isfinite(row[ii, 0]):
+                row[ii] = row[filled[np.argmin(np.abs(filled - ii))]] if len(filled) else level
+    return np.maximum(out, 0.0)
 
 
 def bound_range(fact: Factorization, log_range: float = LOG_RANGE) -> Factorization:
@@ -170,6 +211,48 @@ def _errors(stored: Factorization, data: MeasuredBrdf, eps: float) -> dict:
                        data.weights[keep], wo=data.wo[keep], eps=eps)
 
 
+#: Settings keys fit_material writes itself (the rest come from the log solve).
+_OWN_SETTINGS = ("layout", "resolution", "method", "samples", "refine", "residual_floor", "diffuse_quantile",
+                 "log_range", "seed", "auto")
+#: Projections whose factors the log solve fits in a second stage, on the quotient of the others.
+SECOND_STAGE_PROJECTIONS = ("theta_h_phi_d",)
+
+
+def _staged_solve(data: MeasuredBrdf, product: Layout, smoothness: float, backend: str, rotate, seed: int
+                  ) -> Factorization:
+    """:func:`usdbrdf.factor.factorize` of ``product``, in two stages when it has factors on
+    :data:`SECOND_STAGE_PROJECTIONS`.
+
+    e(θ_h, φ_d) shares θ_h with g(θ_h, θ_d): any c(θ_h) moves between them at
+    no cost, a gauge the joint solve converges through slowly (165 PCG
+    iterations against 23 without e, 6× the time). Fitting the other factors
+    first and e on the quotient f / (p g p) fixes that gauge — e holds only
+    what (θ_h, θ_d) cannot — and costs two small solves.
+    """
+    second = [t for t in product.terms if t.projection in SECOND_STAGE_PROJECTIONS]
+    first = [t for t in product.terms if t.projection not in SECOND_STAGE_PROJECTIONS]
+    if not second or not first:
+        return factorize(data, product, None, smoothness, backend, rotate_isotropic=rotate, seed=seed)
+    names1 = {t.texture for t in first}
+    names2 = {t.texture for t in second}
+    lay1 = replace(product, name=f"{product.name}:stage1", terms=tuple(first),
+                   textures=tuple(t for t in product.textures if t.name in names1))
+    lay2 = replace(product, name=f"{product.name}:stage2", terms=tuple(second),
+                   textures=tuple(t for t in product.textures if t.name in names2))
+    a = factorize(data, lay1, None, smoothness, backend, rotate_isotropic=rotate, seed=seed)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        quotient = data.values / np.maximum(a.evaluate(data.wi, data.wo), 1e-300)
+    b = factorize(replace(data, values=np.where(np.isfinite(quotient), quotient, 0.0)), lay2, None, smoothness,
+                  backend, rotate_isotropic=rotate, seed=seed)
+    its = [x.diagnostics.get("iterations") for x in (a, b)]
+    return Factorization(layout=product, textures={**a.textures, **b.textures}, scale=a.scale * b.scale,
+                         channels=a.channels, color_space=a.color_space, settings=dict(a.settings),
+                         diagnostics={"iterations": sum(i for i in its if i is not None),
+                                      "converged": bool(a.diagnostics.get("converged") and
+                                                        b.diagnostics.get("converged"))},
+                         source_sha256=a.source_sha256)
+
+
 def fit_material(
     brdf: MeasuredBrdf,
     layout: str | Layout = "d+pgp",
@@ -183,6 +266,8 @@ def fit_material(
     seed: int = 0,
     backend: str = "auto",
     data: tuple[MeasuredBrdf, MeasuredBrdf, str] | None = None,
+    judge: Judge | None = None,
+    start: Factorization | None = None,
     progress: Progress | None = None,
 ) -> Factorization:
     """Fit ``layout`` (a product, or a ``d+`` sum of lobes) to ``brdf`` as the module docstring describes.
@@ -198,6 +283,12 @@ def fit_material(
         backend: linear solver backend of the log solve.
         data: (fit, held-out, method) from :func:`held_out_samples`, to share
             one draw between several candidates.
+        judge: optional score of a factorization, lower is better (e.g. the
+            FLIP of a probe render, :class:`usdbrdf.verify.probe.Probe`); the
+            refinement is then kept only where it lowers the judge's score of
+            the stored textures, instead of the held-out render error.
+        start: an unrefined result of this function for the same layout and
+            ``data``: the initialisation (steps 2–4) is taken from it.
         progress: optional ``progress(stage, fraction)``.
     Returns:
         The :class:`Factorization`; ``diagnostics`` holds ``errors`` (on the
@@ -216,30 +307,51 @@ def fit_material(
     eps = render_eps(fit.values[keep], fit.wi[keep], render_weights(fit.wi[keep], fit.wo[keep], fit.weights[keep]))
     diffuse_names = [t.texture for t in lay.additive if t.projection == "theta_io"]
 
-    # 2. diffuse estimate; 3. log-space solve of the positive residual
-    report("diffuse estimate", 0.0)
-    c = brdf.num_channels
-    level = diffuse_estimate(fit) if diffuse_names else np.zeros(c)
-    residual = fit.values - level
-    floor = np.maximum(RESIDUAL_FLOOR * level, 0.0)
-    if diffuse_names:
-        residual = np.where(residual > floor, residual, floor)
-    solve_input = replace(fit, values=residual, weights=render_weights(fit.wi, fit.wo, fit.weights))
-    report("log-space solve", 0.05)
-    rotate = None if method.startswith("raw") else False
-    product = factorize(solve_input, lay.product, None, smoothness, backend, rotate_isotropic=rotate, seed=seed)
-    textures = dict(product.textures)
-    add_scale = {}
-    for spec in lay.additive_textures:
-        if spec.name in diffuse_names:
-            textures[spec.name] = np.ones((spec.resolution, spec.resolution, c))
-            # the lobe's tail sits at the floor, so the body starts at level − floor
-            add_scale[spec.name] = np.maximum(level - floor, 0.0)
+    if start is not None:  # an unrefined fit of this layout on the same draw: refine it
+        if start.layout.name != lay.name:
+            raise InputError(f"start is a {start.layout.name} fit, not {lay.name}")
+        init = replace_textures(start, start.textures)
+        init.diagnostics = {}
+        level = np.asarray(start.diagnostics["diffuse"], dtype=np.float64)
+        product_settings = {k: v for k, v in start.settings.items() if k not in _OWN_SETTINGS}
+        solve_diag = {k: start.diagnostics.get(k) for k in ("iterations", "converged")}
+    else:
+        # 2. diffuse estimate; 3. log-space solve of the positive residual
+        report("diffuse estimate", 0.0)
+        c = brdf.num_channels
+        level = diffuse_estimate(fit) if diffuse_names else np.zeros(c)
+        floor = np.maximum(RESIDUAL_FLOOR * level, 0.0)
+        body = None
+        if diffuse_names:
+            n_d = next(t.resolution for t in lay.additive_textures if t.name == diffuse_names[0])
+            body = diffuse_map(fit, n_d, level)
+            from .projections import get_projection
+
+            at = _g.bilinear_lookup(body, np.asarray(get_projection("theta_io")(fit.wi, fit.wo)))
+            residual = fit.values - at
+            residual = np.where(residual > floor, residual, floor)
         else:
-            textures[spec.name] = np.zeros((spec.resolution, spec.resolution, c))
-    init = Factorization(layout=lay, textures=textures, scale=product.scale, channels=brdf.channels,
-                         color_space=brdf.color_space, additive_scale=add_scale,
-                         settings=dict(product.settings), diagnostics={}, source_sha256=brdf.source.sha256)
+            residual = fit.values
+        solve_input = replace(fit, values=residual, weights=render_weights(fit.wi, fit.wo, fit.weights))
+        report("log-space solve", 0.05)
+        rotate = None if method.startswith("raw") else False
+        product = _staged_solve(solve_input, lay.product, smoothness, backend, rotate, seed)
+        textures = dict(product.textures)
+        add_scale = {}
+        for spec in lay.additive_textures:
+            if spec.name in diffuse_names:
+                # the lobe's tail sits at the floor, so the body starts at (its map) − floor
+                d = np.maximum(body - floor, 0.05 * level)
+                top = np.maximum(d.max(axis=(0, 1)), 1e-30)
+                textures[spec.name] = d / top
+                add_scale[spec.name] = top
+            else:
+                textures[spec.name] = np.zeros((spec.resolution, spec.resolution, c))
+        init = Factorization(layout=lay, textures=textures, scale=product.scale, channels=brdf.channels,
+                             color_space=brdf.color_space, additive_scale=add_scale,
+                             settings=dict(product.settings), diagnostics={}, source_sha256=brdf.source.sha256)
+        product_settings = dict(product.settings)
+        solve_diag = {k: product.diagnostics.get(k) for k in ("iterations", "converged")}
     init = bound_range(init)
     init_held = _errors(as_stored(init), held, eps)
 
@@ -250,10 +362,15 @@ def fit_material(
 
         report("refine", 0.3)
         sub = seeded_subset(fit, refine_samples, seed, fit.valid & (fit.weights > 0))
-        refined = refine_fn(init, sub, loss="render", maxiter=refine_maxiter, eps=eps)
+        # the start already holds a fitted body: no separate stage for the additive terms
+        refined = refine_fn(init, sub, loss="render", maxiter=refine_maxiter, eps=eps, additive_stage=False)
         refined = bound_range(refined)
         ref_held = _errors(as_stored(refined), held, eps)
-        accepted = bool(math.isfinite(ref_held["render_rmse"]) and ref_held["render_rmse"] < init_held["render_rmse"])
+        if judge is not None:
+            judged = (float(judge(as_stored(init))), float(judge(as_stored(refined))))
+            accepted = bool(math.isfinite(judged[1]) and judged[1] < judged[0])
+        else:
+            accepted = bool(math.isfinite(ref_held["render_rmse"]) and ref_held["render_rmse"] < init_held["render_rmse"])
         inner = refined.diagnostics.get("refine", {})
         refine_info = {  # the keys of usdbrdf.factor.refine's own report, measured on the held-out samples
             "loss": "render",
@@ -264,13 +381,20 @@ def fit_material(
             "errors_after": ref_held,
             "accepted": accepted,
             "measured_on": "held-out samples",
+            "accepted_by": "judge" if judge is not None else "held-out render_rmse",
         }
+        if judge is not None:
+            refine_info.update(judge_before=judged[0], judge_after=judged[1])
         if accepted:
             result, held_errors = refined, ref_held
     report("errors", 0.95)
     errors = _errors(as_stored(result), fit, eps)
+    judged_result = None
+    if judge is not None:
+        judged_result = (judged[1] if refine_info["accepted"] else judged[0]) if refine_info else float(
+            judge(as_stored(result)))
     result.settings = {
-        **product.settings,
+        **product_settings,
         "layout": lay.name,
         "resolution": {s.name: s.resolution for s in lay.textures},
         "method": "lobes",
@@ -290,9 +414,9 @@ def fit_material(
         "samples_used": int(np.count_nonzero(keep)),
         "samples_held_out": int(np.count_nonzero(held.valid & (held.weights > 0))),
         "diffuse": level.tolist(),
-        "iterations": product.diagnostics.get("iterations"),
-        "converged": product.diagnostics.get("converged"),
+        **solve_diag,
         "refine": refine_info,
+        "judge": judged_result,
         "fit_seconds": time.perf_counter() - t0,
     }
     report("done", 1.0)
@@ -301,7 +425,9 @@ def fit_material(
 
 #: Texture budget of :func:`auto_material` when none is given: 100 KB of half-float texels.
 DEFAULT_BUDGET = 100_000
-#: Refinement size per candidate of :func:`auto_material`.
+#: How many candidates :func:`auto_material` refines: those whose initialisation scores best.
+AUTO_REFINED = 2
+#: Refinement size per refined candidate of :func:`auto_material`.
 AUTO_REFINE_SAMPLES = 8_000
 AUTO_REFINE_MAXITER = 80
 
@@ -327,15 +453,20 @@ def auto_material(
     samples: int = DEFAULT_FIT_SAMPLES,
     seed: int = 0,
     backend: str = "auto",
+    judge: Judge | None = None,
     progress: Progress | None = None,
 ) -> Factorization:
-    """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest held-out render error.
+    """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest error.
 
-    Each candidate is fitted by :func:`fit_material` (refined on
-    :data:`AUTO_REFINE_SAMPLES` samples) and judged by ``render_rmse`` of its
+    Each candidate is initialised by :func:`fit_material` and scored; the
+    :data:`AUTO_REFINED` best initialisations are refined (on
+    :data:`AUTO_REFINE_SAMPLES` samples; each refinement compiles its own
+    program, the largest cost of a convert). Scores are ``judge``'s when given
+    (``convert`` passes the FLIP of a probe render,
+    :class:`usdbrdf.verify.probe.Probe`), else by ``render_rmse`` of its
     stored textures on the held-out samples, which no candidate saw; ties
     go to fewer texture bytes. ``diagnostics["auto"]`` lists every candidate
-    with its bytes, held-out errors and seconds.
+    with its bytes, held-out errors, score and seconds.
     """
     from .auto import candidate_texture_bytes
 
@@ -347,24 +478,43 @@ def auto_material(
     report = progress or (lambda stage, fraction: None)
     report("samples", 0.0)
     data = held_out_samples(brdf, samples, seed)
-    rows, best, best_key = [], None, None
+    rows, fits = [], []
     for k, (layout, resolution) in enumerate(cands):
         nbytes = candidate_texture_bytes(layout, int(resolution), brdf.num_channels)
         row = {"layout": str(layout), "resolution": int(resolution), "texture_bytes": int(nbytes),
-               "within_budget": bool(nbytes <= budget), "fitted": False, "selected": False}
+               "within_budget": bool(nbytes <= budget), "fitted": False, "refined": False, "selected": False}
         rows.append(row)
         if not row["within_budget"]:
             continue
-        report(f"{layout} {resolution}²", k / len(cands))
+        report(f"{layout} {resolution}²", 0.5 * k / len(cands))
         t = time.perf_counter()
-        fact = fit_material(brdf, layout, resolution, smoothness, refine, samples=samples,
-                            refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER, seed=seed,
-                            backend=backend, data=data)
+        fact = fit_material(brdf, layout, resolution, smoothness, False, samples=samples, seed=seed,
+                            backend=backend, data=data, judge=judge)
+        row.update({"fitted": True, "seconds": time.perf_counter() - t})
+        fits.append((row, fact))
+
+    def score(fact) -> float:
+        value = fact.diagnostics["judge"] if judge is not None else fact.diagnostics["holdout_errors"]["render_rmse"]
+        return value if math.isfinite(value) else math.inf
+
+    # 2. the most promising initialisations are refined (the refinement costs most, a compilation each)
+    if refine:
+        ranked = sorted(fits, key=lambda rf: (score(rf[1]), rf[0]["texture_bytes"]))
+        for k, (row, fact) in enumerate(ranked[:AUTO_REFINED]):
+            report(f"refine {row['layout']} {row['resolution']}²", 0.5 + 0.5 * k / AUTO_REFINED)
+            t = time.perf_counter()
+            refined = fit_material(brdf, row["layout"], row["resolution"], smoothness, True, samples=samples,
+                                   refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER,
+                                   seed=seed, backend=backend, data=data, judge=judge, start=fact)
+            row["seconds"] += time.perf_counter() - t
+            row["refined"] = True
+            row["refine_kept"] = (refined.diagnostics.get("refine") or {}).get("accepted")
+            fits = [(r, refined if r is row else f) for r, f in fits]
+    best, best_key, best_row = None, None, None
+    for row, fact in fits:
         held = fact.diagnostics["holdout_errors"]
-        row.update({"fitted": True, "seconds": time.perf_counter() - t, "holdout_errors": held,
-                    "fit_errors": fact.diagnostics["errors"], "error": held["render_rmse"],
-                    "refine_kept": (fact.diagnostics.get("refine") or {}).get("accepted")})
-        key = (held["render_rmse"] if math.isfinite(held["render_rmse"]) else math.inf, nbytes)
+        row.update({"holdout_errors": held, "fit_errors": fact.diagnostics["errors"], "error": score(fact)})
+        key = (score(fact), row["texture_bytes"])
         if best_key is None or key < best_key:
             best, best_key, best_row = fact, key, row
     if best is None:
@@ -372,9 +522,10 @@ def auto_material(
         raise InputError(f"no candidate layout fits the texture budget of {budget} bytes (the smallest needs "
                          f"{smallest})")
     best_row["selected"] = True
-    best.diagnostics["auto"] = {"budget_bytes": int(budget), "error": "render_rmse (held out)",
+    criterion = getattr(judge, "name", "judge") if judge is not None else "render_rmse (held out)"
+    best.diagnostics["auto"] = {"budget_bytes": int(budget), "error": criterion,
                                 "samples": data[2], "candidates": rows, "seconds": time.perf_counter() - t0}
     best.diagnostics["fit_seconds"] = time.perf_counter() - t0
-    best.settings["auto"] = {"budget_bytes": int(budget), "error": "render_rmse"}
+    best.settings["auto"] = {"budget_bytes": int(budget), "error": criterion}
     report("done", 1.0)
     return best

@@ -160,25 +160,22 @@ def _loss_terms(loss: str, jnp, fh, f, cos, w, rel_mask, eps):
     return jnp.sum(wm * r * r) / jnp.sum(wm)
 
 
-@lru_cache(maxsize=32)
-def _solver(layout: Layout, loss: str, maxiter: int, tol: float, smooth: bool):
-    """(L-BFGS solver, objective, data loss, texture map) for one layout and loss, jit-compiled once per shape."""
-    import jaxopt
-
-    from ._jax import jnp
-
+def _functions(layout: Layout, loss: str, smooth: bool, xp):
+    """(objective, data loss, texture map) of one layout and loss in the array module ``xp`` (jax.numpy for
+    the solver, numpy for the losses before and after: op-by-op jax would compile every primitive once,
+    seconds on a cold process)."""
     factor_names = tuple(t.name for t in layout.factor_textures)
     additive_names = tuple(t.name for t in layout.additive_textures)
 
     def textures_of(params):
-        tex = {name: jnp.exp(params["log"][name]) for name in factor_names}
+        tex = {name: xp.exp(params["log"][name]) for name in factor_names}
         tex.update({name: params["add"][name] for name in additive_names})
         return tex
 
     def data_loss(params, wi, wo, f, w, rel_mask, eps, scale, add_scale):
         fh = evaluate_layout(layout, textures_of(params), scale, wi, wo, add_scale)
-        cos = jnp.clip(wi[:, 2:3], 0.0, 1.0)
-        return _loss_terms(loss, jnp, fh, f, cos, w[:, None], rel_mask, eps)
+        cos = xp.clip(wi[:, 2:3], 0.0, 1.0)
+        return _loss_terms(loss, xp, fh, f, cos, w[:, None], rel_mask, eps)
 
     def objective(params, wi, wo, f, w, rel_mask, eps, scale, add_scale, lap, lam):
         value = data_loss(params, wi, wo, f, w, rel_mask, eps, scale, add_scale)
@@ -187,8 +184,20 @@ def _solver(layout: Layout, loss: str, maxiter: int, tol: float, smooth: bool):
                 theta = params["log"][name]
                 r = theta.shape[0]
                 flat = theta.reshape(r * r, -1)
-                value = value + lam * (r * r) * jnp.sum((lap[name] @ flat) ** 2) / flat.shape[1]
+                value = value + lam * (r * r) * xp.sum((lap[name] @ flat) ** 2) / flat.shape[1]
         return value
+
+    return objective, data_loss, textures_of
+
+
+@lru_cache(maxsize=32)
+def _solver(layout: Layout, loss: str, maxiter: int, tol: float, smooth: bool):
+    """(L-BFGS solver, additive-stage solver) for one layout and loss, jit-compiled once per shape."""
+    import jaxopt
+
+    from ._jax import jnp
+
+    objective, _, _ = _functions(layout, loss, smooth, jnp)
 
     def additive_objective(add, log, *args):
         return objective({"log": log, "add": add}, *args)
@@ -196,9 +205,7 @@ def _solver(layout: Layout, loss: str, maxiter: int, tol: float, smooth: bool):
     solver = jaxopt.ScipyBoundedMinimize(fun=objective, method="L-BFGS-B", maxiter=maxiter, tol=tol, jit=True)
     additive_solver = jaxopt.ScipyBoundedMinimize(fun=additive_objective, method="L-BFGS-B", maxiter=maxiter,
                                                   tol=tol, jit=True)
-    # the solvers compile value-and-gradient once; the few evaluations outside them run op by op,
-    # which costs milliseconds where three more compilations would cost seconds
-    return solver, additive_solver, objective, data_loss, textures_of
+    return solver, additive_solver
 
 
 def refine(
@@ -212,6 +219,7 @@ def refine(
     rotate_isotropic: bool | None = None,
     seed: int | None = None,
     eps: float | None = None,
+    additive_stage: bool = True,
 ) -> Factorization:
     """Refine every texture of ``factorization`` against ``brdf`` (see the module docstring).
 
@@ -227,6 +235,9 @@ def refine(
             follows ``factorization.settings``.
         seed: seed of that rotation (None: the solve's).
         eps: ε of the "render" loss (None: :func:`usdbrdf.metrics.render_eps` of the samples).
+        additive_stage: first fit the additive terms alone with the product held (for starts whose
+            additive terms are zero); off, everything is fitted jointly from the start (one compiled
+            program instead of two).
     Returns:
         A new :class:`Factorization`; its ``diagnostics["refine"]`` holds the
         loss, iterations, the data loss and objective before and after,
@@ -274,7 +285,8 @@ def refine(
 
         for spec in layout.factor_textures:
             lap[spec.name] = jsparse.BCOO.from_scipy_sparse(laplacian(spec.resolution))
-    solver, additive_solver, objective, data_loss, textures_of = _solver(layout, loss, int(maxiter), float(tol), smooth)
+    solver, additive_solver = _solver(layout, loss, int(maxiter), float(tol), smooth)
+    objective, data_loss, textures_of = _functions(layout, loss, smooth, np)
     w_render = render_weights(wi, wo, w)
     if eps is None:
         eps = render_eps(f, wi, w_render)
@@ -288,23 +300,31 @@ def refine(
              "add": {k: jnp.zeros(v.shape) for k, v in params["add"].items()}}
     upper = {"log": {k: jnp.full(v.shape, jnp.inf) for k, v in params["log"].items()},
              "add": {k: jnp.full(v.shape, jnp.inf) for k, v in params["add"].items()}}
-    before = float(data_loss(params, *args[:8]))
-    objective_before = float(objective(params, *args))
+    lap_np = {name: laplacian(spec.resolution) for spec in layout.factor_textures for name in [spec.name]} if smooth else {}
+    args_np = (wi, wo, f, np.asarray(w_loss), rel_mask, float(eps), np.asarray(factorization.scale), add_scale,
+               lap_np, float(smoothness))
+
+    def as_np(p):
+        return {"log": {k: np.asarray(v, dtype=np.float64) for k, v in p["log"].items()},
+                "add": {k: np.asarray(v, dtype=np.float64) for k, v in p["add"].items()}}
+
+    before = float(data_loss(as_np(params), *args_np[:8]))
+    objective_before = float(objective(as_np(params), *args_np))
     additive_iterations = 0
-    if params["add"]:
+    if params["add"] and additive_stage:
         # stage 1: the additive terms alone, the product held (convex for "cos" and "rel")
         stage = additive_solver.run(params["add"], (lower["add"], upper["add"]), params["log"], *args)
         params = {"log": params["log"], "add": stage.params}
         additive_iterations = int(stage.state.iter_num)
     result = solver.run(params, (lower, upper), *args)
-    after = float(data_loss(result.params, *args[:8]))
-    objective_after = float(objective(result.params, *args))
+    after = float(data_loss(as_np(result.params), *args_np[:8]))
+    objective_after = float(objective(as_np(result.params), *args_np))
     iterations = int(result.state.iter_num)
     evaluations = int(getattr(result.state, "num_fun_eval", -1))
     accepted = bool(np.isfinite(after) and after < before)
 
     if accepted:
-        new_tex = {k: np.asarray(v, dtype=np.float64) for k, v in textures_of(result.params).items()}
+        new_tex = {k: np.asarray(v, dtype=np.float64) for k, v in textures_of(as_np(result.params)).items()}
         new_add = {**factorization.additive_scale, **add_scale}
     else:
         new_tex = dict(factorization.textures)
