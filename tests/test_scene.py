@@ -111,7 +111,8 @@ def test_three_measured_materials_convert_exactly_the_rendered_one(tmp_path, pap
     assert out_layer.GetPrimAtPath("/World/Looks/Hidden") is None
     assert len(list((tmp_path / "out" / "materials").iterdir())) == 1
     textures = list((tmp_path / "out" / "materials").rglob("*.exr"))
-    assert textures and all(t.name.endswith("_r16.exr") for t in textures)
+    # the lobes at the resolution asked for; a sum of lobes adds its fixed 8×8 diffuse body d
+    assert textures and all(t.name.endswith("_r16.exr") or t.name.endswith("_d_r8.exr") for t in textures)
 
     stage = Usd.Stage.Open(out_layer)
     mat = UsdShade.Material(stage.GetPrimAtPath("/World/Looks/Used"))
@@ -277,7 +278,8 @@ def test_budget_mode_and_failures_through_the_cli(tmp_path, paper, run_cli):
     _sphere(stage, "/W/A", ok)
     _sphere(stage, "/W/B", missing)
     stage.GetRootLayer().Save()
-    budget = sc.texture_bytes_for("pqp", 8)
+    budget = sc.texture_bytes_for("auto", 8)  # the default layout: its largest candidate at 8² (d+pgep)
+    assert budget == (3 * 8 * 8 + 8 * 8) * 3 * 2
     code, stdout, stderr = run_cli("scene", tmp_path / "s.usda", "-o", tmp_path / "out", "--budget", str(budget),
                                    "--no-refine", "--json")
     assert code == 1  # one needed material failed

@@ -31,7 +31,7 @@ RECOMMENDED_LAYOUTS = ("pgp", "pqp")
 
 #: The UsdPreviewSurface fit uses at most this many valid samples (a seeded
 #: subset): three GGX parameters are determined long before 1.5M samples.
-PREVIEW_FIT_SAMPLES = 20_000
+PREVIEW_FIT_SAMPLES = 60_000
 
 
 #: From this many valid samples on, a measurement counts as dense enough for 64² factors.
@@ -132,6 +132,8 @@ def convert_measurement(
     from .factor.lobes import auto_material, default_material_candidates, fit_material
     from .usd import write_material_asset, write_usdz
 
+    if judge not in JUDGES:
+        raise InputError(f"judge must be one of {', '.join(JUDGES)}, got {judge!r}")
     progress = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     name = name or asset_name_for(source)
@@ -142,8 +144,6 @@ def convert_measurement(
     def fit_progress(stage: str, fraction: float) -> None:
         progress(f"fit {stage}", fraction)
 
-    if judge not in JUDGES:
-        raise InputError(f"judge must be one of {', '.join(JUDGES)}, got {judge!r}")
     scorer = None
     if judge == "probe":
         from .verify.probe import probe_judge

@@ -128,7 +128,7 @@ def diffuse_estimate(brdf: MeasuredBrdf) -> np.ndarray:
 def diffuse_map(brdf: MeasuredBrdf, n: int, level: np.ndarray) -> np.ndarray:
     """(n, n, C) diffuse body on the ``theta_io`` grid: per texel, the :data:`DIFFUSE_QUANTILE` quantile of the
     off-specular values whose (s, t) falls in it; texels with fewer than :data:`DIFFUSE_MIN_CELL` such
-    samples take their nearest filled neighbour along t, then ``level``.
+    samples take the nearest such texel of their row (θ_min), else of their column (θ_max), else ``level``.
 
     The body of a real material is not constant: it darkens or brightens towards grazing angles
     (Fresnel transmission, retro-reflection), which a constant start leaves to the refinement.
@@ -152,12 +152,15 @@ def diffuse_map(brdf: MeasuredBrdf, n: int, level: np.ndarray) -> np.ndarray:
         if b - a >= DIFFUSE_MIN_CELL:
             out[c] = np.quantile(vals[a:b], DIFFUSE_QUANTILE, axis=0)
     out = out.reshape(n, n, -1)
-    for jj in range(n):  # fill along the row (θ_min), then from the level
-        row = out[jj]
-        filled = np.flatnonzero(np.isfinite(row[:, 0]))
-        for ii in range(n):
-            if not np.isfinite(row[ii, 0]):
-                row[ii] = row[filled[np.argmin(np.abs(filled - ii))]] if len(filled) else level
+    own = np.isfinite(out[..., 0])
+    for axis in (1, 0):  # along the row (θ_min) first, then along the column (θ_max)
+        for k in range(n):
+            line = out[k] if axis == 1 else out[:, k]
+            filled = np.flatnonzero(own[k] if axis == 1 else own[:, k])
+            for m in range(n):
+                if not np.isfinite(line[m, 0]) and len(filled):
+                    line[m] = line[filled[np.argmin(np.abs(filled - m))]]
+    out[~np.isfinite(out[..., 0])] = level
     return np.maximum(out, 0.0)
 
 
@@ -432,13 +435,14 @@ AUTO_REFINE_SAMPLES = 8_000
 AUTO_REFINE_MAXITER = 80
 
 
-def default_material_candidates(brdf: MeasuredBrdf) -> list[tuple[str, int]]:
+def default_material_candidates(brdf: MeasuredBrdf | None, isotropic: bool = True) -> list[tuple[str, int]]:
     """(layout, resolution) pairs :func:`auto_material` tries: sums of lobes and the plain product.
 
     Isotropic data: ``d+pgep`` (sees φ_d), ``d+pgp+g`` (two lobes), ``d+pgp``
     and ``pgp`` at 32²; anisotropic data: ``d+pqp`` and ``pqp`` at 32².
+    Without a measurement, ``isotropic`` says which.
     """
-    if brdf.isotropic:
+    if (brdf.isotropic if brdf is not None else isotropic):
         return [("d+pgep", 32), ("d+pgp+g", 32), ("d+pgp", 32), ("pgp", 32)]
     return [("d+pqp", 32), ("pqp", 32)]
 

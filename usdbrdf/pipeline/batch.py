@@ -77,13 +77,16 @@ def parse_setting(key: str, value, where: str):
         raise InputError(f"{where}: 'path' is not a setting")
     if key not in _SETTING_TYPES:
         raise InputError(f"{where}: unknown setting {key!r}; known: {', '.join(sorted(_SETTING_TYPES))}")
-    if key == "resolution":
+    if key in ("resolution", "budget"):
+        if value in (None, "", "none"):
+            return None
+        low, high = (2, 4096) if key == "resolution" else (1, 1 << 40)
         try:
             value = int(value)
         except (TypeError, ValueError):
-            raise InputError(f"{where}: resolution must be an integer, got {value!r}") from None
-        if not 2 <= value <= 4096:
-            raise InputError(f"{where}: resolution must be in [2, 4096], got {value}")
+            raise InputError(f"{where}: {key} must be an integer, got {value!r}") from None
+        if not low <= value <= high:
+            raise InputError(f"{where}: {key} must be in [{low}, {high}], got {value}")
     elif key == "refine":
         if isinstance(value, str):
             low = value.strip().lower()
@@ -364,6 +367,8 @@ def run_batch(
             texture_bytes=asset["texture_bytes"],
             key=entry["key"],
             log_rmse=entry["fit"].get("log_rmse"),
+            fitted_layout=entry["fit"].get("layout"),
+            resolution=entry["asset"].get("resolution", row.get("resolution")),
         )
     counts = {s: sum(r["status"] == s for r in rows) for s in ("converted", "reused", "failed")}
     return {

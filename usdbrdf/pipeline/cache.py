@@ -49,14 +49,16 @@ class ConvertSettings:
     """The :func:`~usdbrdf.convert.convert_measurement` arguments that change an asset's bytes."""
 
     name: str
-    layout: str = "recommended"
-    resolution: int = 64
+    layout: str = "auto"
+    resolution: int | None = None
     refine: bool = True
     smoothness: float | None = None
     loss: str = "log"
     color_space: str = "lin_rec709"
     file_format: str = "usda"
     format: str | None = None
+    budget: int | None = None
+    judge: str = "probe"
 
     def to_dict(self) -> dict:
         """Plain dict (JSON-serialisable, stable key order)."""
@@ -132,7 +134,7 @@ class Cache:
                 source, tmp / "asset", name=settings.name, layout=settings.layout,
                 resolution=settings.resolution, smoothness=settings.smoothness, refine=settings.refine,
                 loss=settings.loss, color_space=settings.color_space, file_format=settings.file_format,
-                format=settings.format, progress=progress,
+                format=settings.format, budget=settings.budget, judge=settings.judge, progress=progress,
             )
             asset = report["asset"]
             entry = {

@@ -34,7 +34,9 @@ with ``budget``, the largest power of two R in [4, 512] such that the texel
 bytes of all needed distinct conversions — each texture R×R RGB half floats
 (6·R² bytes), no mip chain; pinned materials at their own resolution — fit in
 the budget (:func:`allocate_budget`); else 64. Layout: the material's
-``usdbrdf:measurement:layout``, else ``pqp``. Each distinct (measurement
+``usdbrdf:measurement:layout``, else ``auto`` (as ``convert``: sums of lobes
+judged by a probe render; without a resolution from the material, the CLI or
+the budget, its candidates at their own resolution within 100 KB). Each distinct (measurement
 content, settings) is converted once, through the cache.
 
 **Output** (everything inside ``out_dir``)::
@@ -100,7 +102,7 @@ MEASURED_SCHEMA = "UsdBrdfMeasuredMaterialAPI"
 DEFAULT_RESOLUTION = 64
 #: Resolutions the budget allocation chooses from.
 BUDGET_RESOLUTIONS = (4, 8, 16, 32, 64, 128, 256, 512)
-_DEFAULT_LAYOUT = "recommended"
+_DEFAULT_LAYOUT = "auto"
 _PRIM_LIST_LIMIT = 20
 
 
@@ -263,6 +265,13 @@ def texture_bytes_for(layout: str, resolution: int) -> int:
 
     if layout == "recommended":  # resolved per measurement at conversion: count the larger
         return max(texture_bytes_for(name, resolution) for name in RECOMMENDED_LAYOUTS)
+    if layout == "auto":  # chosen per measurement among the candidates: count the largest
+        from ..factor.auto import candidate_texture_bytes
+        from ..factor.lobes import default_material_candidates
+
+        names = {lay for lay, _ in default_material_candidates(None)} | {
+            lay for lay, _ in default_material_candidates(None, isotropic=False)}
+        return max(candidate_texture_bytes(name, resolution, 3) for name in names)
     lay = get_layout(layout, resolution)
     return sum(spec.resolution * spec.resolution * 3 * 2 for spec in lay.textures)
 
@@ -330,9 +339,7 @@ def _plan(prim, resolution_cli: int | None) -> _Job:
     attr = prim.GetAttribute("usdbrdf:measurement:layout")
     if attr and attr.HasAuthoredValue():
         layout = str(attr.Get())
-        if layout == "auto":
-            raise InputError("layout 'auto' is not supported in scenes (it needs a per-material budget)")
-        if layout != "recommended":
+        if layout not in ("recommended", "auto"):
             get_layout(layout)  # InputError for an unknown name
     pinned = None
     attr = prim.GetAttribute("usdbrdf:measurement:resolution")
@@ -610,7 +617,7 @@ def convert_scene(
             if not j.pinned:
                 j.resolution = r
     for j in jobs:
-        if j.resolution is None:
+        if j.resolution is None and j.layout != "auto":  # auto without a resolution: its own candidates
             j.resolution = DEFAULT_RESOLUTION
 
     # Distinct conversions: (content, settings); the name comes from the first material (path order).
@@ -620,7 +627,9 @@ def convert_scene(
     tasks, task_groups = [], []
     for (sha, layout, res), members in groups.items():
         name = asset_name_for(members[0].source)
-        settings = ConvertSettings(name=name, layout=layout, resolution=res, refine=refine)
+        # auto at a resolution the budget chose may take what its largest candidate needs there
+        auto_budget = texture_bytes_for("auto", res) if layout == "auto" and res is not None else None
+        settings = ConvertSettings(name=name, layout=layout, resolution=res, refine=refine, budget=auto_budget)
         key = cache_key(sha, settings)
         for j in members:
             j.name, j.key = name, key
@@ -664,7 +673,9 @@ def convert_scene(
                     reason = "cache hit: converted earlier from the same measurement bytes and settings" if result["cached"] else None
                 else:
                     status, reason = "reused", f"same measurement and settings as {members[0].path}"
-                j.row.update(status=status, resolution=j.resolution, layout=j.layout, key=entry["key"],
+                j.row.update(status=status, resolution=j.resolution if j.resolution is not None else
+                             entry["asset"].get("resolution"),
+                             layout=j.layout, fitted_layout=entry["fit"].get("layout"), key=entry["key"],
                              asset=str(Path(asset["layer_path"]).relative_to(out_dir)),
                              texture_bytes=asset["texture_bytes"], fit=_summary_of(entry))
                 if reason:
