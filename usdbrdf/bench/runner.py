@@ -19,8 +19,9 @@ A configuration is (method, layout, resolution):
   (:func:`usdbrdf.verify.probe.probe_judge`).
 
 Per row: fit seconds — ``fit_seconds_cold`` for the first fit of its shape (method, layout, resolution,
-sample count) in this process, then the fit is repeated and ``fit_seconds_warm`` is the repeat; rows of a
-shape already seen have only a warm time — texture bytes (half float), BRDF-space errors
+sample count) in this process, then the fit is repeated and ``fit_seconds_warm`` is the repeat (not for
+``lobes`` and ``auto``, whose fits take tens of seconds); rows of a shape already seen have only a warm
+time — texture bytes (half float), BRDF-space errors
 (:func:`usdbrdf.metrics.brdf_errors`) on the held-out samples (``test_*``) and on the training samples
 (``train_*``) — ``render_rmse`` with ε of the held-out truth — and for the textured methods with ``verify_size`` > 0 the verifier's FLIP, PSNR and ms per
 frame of the asset written from the benchmarked factorization by the writer `convert` uses
@@ -191,6 +192,9 @@ class _Fitter:
         cold = warm = None
         if shape in self.seen:
             warm = first
+        elif cfg.method in ("lobes", "auto"):  # tens of seconds a fit: timed once, not repeated for a warm time
+            self.seen.add(shape)
+            cold = first
         else:
             self.seen.add(shape)
             cold = first

@@ -66,7 +66,8 @@ def bench(
     resolutions: str = typer.Option("16,32,64,128", "--resolutions", help="Comma-separated texture resolutions."),
     layouts: str = typer.Option("pqp", "--layouts", help="Comma-separated factor layouts (pqp, pq, pgp)."),
     methods: str = typer.Option("homomorphic,refined,svd,nmf,analytic", "--methods",
-                                help="Comma-separated methods: homomorphic, homomorphic-lowfloor, refined, svd, nmf, analytic."),
+                                help="Comma-separated methods: homomorphic, homomorphic-lowfloor, refined, svd, nmf, analytic, "
+                                     "lobes (the sums of lobes), auto (convert's default)."),
     suite: str = typer.Option(None, "--suite", help="Built-in suite: abc-merl, rgl or stiff."),
     materials: str = typer.Option(None, "--materials",
                                   help="abc-merl: a count N (the first N of the documented subset) or comma-separated names."),

@@ -7,55 +7,10 @@ from pathlib import Path
 
 import typer
 
+from ..convert import fit_report
 from ..errors import InputError
 from .app import app, console, emit_json
 from .progress import stage_progress
-
-
-def fit_report(brdf, fac, wall_seconds: float) -> dict:
-    """The report keys of `usdbrdf fit --json` (README command reference)."""
-    diag = fac.diagnostics
-    resolution = max(spec.resolution for spec in fac.layout.textures)
-    errors = diag.get("errors", {})
-    report = {
-        "source": brdf.source.path,
-        "layout": fac.layout.name,
-        "resolution": resolution,
-        "samples": brdf.count,
-        "valid_samples": brdf.valid_count,
-        "log_rmse": errors.get("log_rmse"),
-        "cos_nrmse": errors.get("cos_nrmse"),
-        "rel_rmse": errors.get("rel_rmse"),
-        "render_rmse": errors.get("render_rmse"),
-        "fit_seconds": diag.get("fit_seconds"),
-        "wall_seconds": wall_seconds,
-        "iterations": diag.get("iterations"),
-        "converged": diag.get("converged"),
-        "texture_bytes": fac.texture_bytes(),
-    }
-    if "holdout_errors" in diag:
-        report["holdout_errors"] = diag["holdout_errors"]
-        report["fit_samples"] = diag.get("samples_method")
-    if diag.get("refine"):
-        ref = diag["refine"]
-        report["refine"] = {
-            "loss": ref.get("loss"),
-            "errors_before": ref.get("errors_before"),
-            "errors_after": ref.get("errors_after"),
-            "seconds": ref.get("seconds"),
-            "accepted": ref.get("accepted"),
-        }
-        for key in ("measured_on", "accepted_by", "judge_before", "judge_after"):  # usdbrdf.factor.lobes
-            if key in ref:
-                report["refine"][key] = ref[key]
-    if diag.get("judge") is not None:
-        report["judge"] = diag["judge"]
-    if "auto" in diag:
-        auto = diag["auto"]
-        report["candidates"] = auto.get("candidates", auto) if isinstance(auto, dict) else auto
-        if isinstance(auto, dict) and "error" in auto:
-            report["selected_by"] = auto["error"]
-    return report
 
 
 def run_fit(brdf, layout: str, resolution: int, smoothness: float | None, refine: bool, loss: str,

@@ -14,14 +14,18 @@ the whole sum jointly:
    seeded held-out split of raw samples) is kept aside to judge.
 2. **Diffuse estimate**: per channel, the :data:`DIFFUSE_QUANTILE` quantile of
    the values of the off-specular samples (θ_h > :data:`OFF_SPECULAR_DEG`):
-   a low quantile, so the highlight's tail and noise do not lift it. d starts
-   constant at that value (texels 1, its per-channel scale the estimate).
+   a low quantile, so the highlight's tail and noise do not lift it — the
+   level, and per texel of d's ``theta_io`` grid the same quantile of the
+   samples that fall in it (:func:`diffuse_map`): a body that darkens or
+   brightens towards grazing starts with that shape.
 3. **Log-space solve of the positive residual**: f − d, with every value at
    or below :data:`RESIDUAL_FLOOR` × the diffuse level raised to that level
    (the floor policy: the lobe's log fit sees the highlight and a flat tail
    at a level the body hides, never ln 0 and never noise below the body),
    fitted by :func:`usdbrdf.factor.factorize` with the samples' render
-   weights. Without a diffuse term the product is fitted to f itself.
+   weights; factors on :data:`SECOND_STAGE_PROJECTIONS` (e(θ_h, φ_d)) in a
+   second solve on the quotient of the others (:func:`_staged_solve`).
+   Without a diffuse term the product is fitted to f itself.
 4. **Storable range**: each factor texture's texels are kept within
    :data:`LOG_RANGE` (natural-log units) of its largest, so that half-float
    storage neither flushes texels to zero nor overflows
@@ -30,8 +34,10 @@ the whole sum jointly:
    L-BFGS-B) of every texture on at most :data:`REFINE_SAMPLES` of the fit
    samples with the render-weighted loss of
    :func:`usdbrdf.metrics.render_rmse`, then the range bound again. It is
-   kept only if it lowers the held-out render error; otherwise the
-   initialisation is returned (``diagnostics["refine"]["accepted"]``).
+   kept only if it lowers the judge's score (``judge``: ``convert`` passes
+   the FLIP of a probe render, :mod:`usdbrdf.verify.probe`) or, without a
+   judge, the held-out render error; otherwise the initialisation is
+   returned (``diagnostics["refine"]["accepted"]``).
 
 Every error in the diagnostics is measured on what the asset will hold:
 textures rounded to half float (:func:`as_stored`).
@@ -431,8 +437,8 @@ DEFAULT_BUDGET = 100_000
 #: How many candidates :func:`auto_material` refines: those whose initialisation scores best.
 AUTO_REFINED = 2
 #: Refinement size per refined candidate of :func:`auto_material`.
-AUTO_REFINE_SAMPLES = 8_000
-AUTO_REFINE_MAXITER = 80
+AUTO_REFINE_SAMPLES = 16_000
+AUTO_REFINE_MAXITER = 200
 
 
 def default_material_candidates(brdf: MeasuredBrdf | None, isotropic: bool = True) -> list[tuple[str, int]]:
