@@ -154,3 +154,18 @@ def test_separable_baseline_rows_are_fitted_at_the_pqp_budget(tmp_path):
     # one term of two 8×8 RGB half-float maps: the texture budget of pqp at 8²
     assert row["texture_bytes"] == 2 * 8 * 8 * 3 * 2
     assert math.isfinite(row["test_log_rmse"])
+
+
+def test_rank_agreement_is_spearman_over_rows_with_both_numbers():
+    from usdbrdf.bench.report import rank_agreement
+
+    rows = [{"status": "ok", "method": "lobes", "flip": f, "test_render_rmse": r, "test_log_rmse": -r,
+             "test_cos_nrmse": c} for f, r, c in [(0.1, 1.0, 3.0), (0.2, 2.0, 1.0), (0.3, 3.0, 2.0), (0.4, 4.0, 4.0)]]
+    rows.append({"status": "ok", "method": "lobes", "flip": None, "test_render_rmse": 9.0})  # no FLIP: left out
+    rows.append({"status": "error", "method": "lobes", "flip": 0.0, "test_render_rmse": 9.0})
+    agree = rank_agreement(rows)
+    assert agree["test_render_rmse"] == {"spearman": pytest.approx(1.0), "rows": 4}
+    assert agree["test_log_rmse"]["spearman"] == pytest.approx(-1.0)
+    # ranks (3, 1, 2, 4) against (1, 2, 3, 4): ρ = 1 − 6 Σd² / (n (n² − 1)) = 1 − 6·6 / 60 = 0.4
+    assert agree["test_cos_nrmse"]["spearman"] == pytest.approx(0.4)
+    assert rank_agreement(rows, methods=["auto"])["test_render_rmse"] == {"spearman": None, "rows": 0}
