@@ -38,8 +38,8 @@ def test_real_rgl_asset_validates_and_depends_on_exactly_its_textures(rgl_asset)
     layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(layer)))
     written = sorted(str((out / t).resolve()) for t in report["asset"]["textures"])
     assert sorted(str(Path(a).resolve()) for a in assets) == written and not unresolved
-    # every texture of both resolutions is on disk, nothing else
-    assert set(_tree(out)) == {report["asset"]["layer"], *report["asset"]["textures"]}
+    # every texture of both resolutions is on disk, nothing else but the output marker
+    assert set(_tree(out)) == {report["asset"]["layer"], *report["asset"]["textures"], ".usdbrdf-output"}
 
 
 def test_surface_sources_and_read_back_agree_with_measurement_fit(rgl_asset):

@@ -73,7 +73,7 @@ def _stage(path):
 def test_asset_folder_holds_the_layer_and_its_textures(asset):
     fac, out, report = asset
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
-    assert files == ["Brass.usda", "textures/Brass_p_r16.exr", "textures/Brass_q_r16.exr"]
+    assert files == [".usdbrdf-output", "Brass.usda", "textures/Brass_p_r16.exr", "textures/Brass_q_r16.exr"]
     assert report["textures"] == ["textures/Brass_p_r16.exr", "textures/Brass_q_r16.exr"]
     assert report["asset"] == str(out / "Brass.usda")
     assert report["texture_bytes"] == sum((out / t).stat().st_size for t in report["textures"])

@@ -135,6 +135,28 @@ def fit_report(brdf, fac, wall_seconds: float) -> dict:
     return report
 
 
+def usdz_path_for(out_dir: Path) -> Path:
+    """``DIR.usdz`` beside the asset folder: the folder's whole name plus ``.usdz`` (``o_v1.2`` → ``o_v1.2.usdz``)."""
+    return out_dir.parent / f"{out_dir.name}.usdz"
+
+
+def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
+    """Refuse, before any work, outputs that would replace what the tool did not write (one line each)."""
+    from .atomic import check_output_dir
+
+    check_output_dir(out_dir)
+    try:
+        inside = source.resolve().is_relative_to(out_dir.resolve())
+    except OSError:
+        inside = False
+    if inside:
+        raise InputError(f"{out_dir}: holds the input {source}; the output folder is replaced whole, so write it "
+                         "elsewhere")
+    pkg = usdz_path_for(out_dir)
+    if usdz and (pkg.is_symlink() or pkg.is_dir()):
+        raise InputError(f"{pkg}: exists and is not a package file; choose another -o")
+
+
 #: What ``convert_measurement(judge=...)`` ranks candidates and refinements by.
 JUDGES = ("probe", "held-out")
 
@@ -184,6 +206,7 @@ def convert_measurement(
     t0 = time.perf_counter()
     name = name or asset_name_for(source)
     out_dir = Path(out_dir)
+    _check_outputs(Path(source), out_dir, usdz)
     brdf = in_working_space(read(source, format=format), color_space)
     smoothness = DEFAULT_SMOOTHNESS if smoothness is None else smoothness
 
@@ -234,6 +257,6 @@ def convert_measurement(
     }
     if usdz:
         layer = out_dir / written["layer"]
-        report["usdz"] = str(write_usdz(layer, out_dir.with_suffix(".usdz")))
+        report["usdz"] = str(write_usdz(layer, usdz_path_for(out_dir)))
     report["seconds"] = time.perf_counter() - t0
     return report

@@ -194,12 +194,15 @@ def publish_modes(path: str | Path) -> None:
 
 
 def trees_equal(a: Path, b: Path) -> bool:
-    """Whether two folders hold the same relative file names with the same bytes."""
+    """Whether two folders hold the same relative file names with the same bytes (the output marker,
+    :data:`usdbrdf.atomic.OUTPUT_MARKER`, aside)."""
+    from ..atomic import OUTPUT_MARKER
+
     a, b = Path(a), Path(b)
     if not (a.is_dir() and b.is_dir()):
         return False
-    files_a = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
-    files_b = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file())
+    files_a = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != OUTPUT_MARKER)
+    files_b = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != OUTPUT_MARKER)
     return files_a == files_b and all(filecmp.cmp(a / f, b / f, shallow=False) for f in files_a)
 
 
