@@ -90,3 +90,23 @@ def test_usdz_name_keeps_the_whole_folder_name(tmp_path):
     assert usdz_path_for(tmp_path / "o_v1.2") == tmp_path / "o_v1.2.usdz"
     assert usdz_path_for(Path("out/paper_white")) == Path("out/paper_white.usdz")
     assert os.sep not in usdz_path_for(Path("a")).name
+
+
+def test_error_lines_print_paths_literally_and_os_errors_are_one_line(tmp_path, run_cli):
+    odd = tmp_path / "[bold]x[/bold].binary"  # not a file: the error names it as typed
+    code, _, err = run_cli("info", odd)
+    assert code == 2 and "[bold]x[/bold].binary" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    if os.geteuid() != 0:  # root writes anywhere: the permission case needs an ordinary user
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o500)
+        code, _, err = run_cli("synth", "lambert", "-o", locked / "sub" / "l.binary")
+        assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_verify_refuses_a_non_finite_max_flip(tmp_path):
+    from usdbrdf.verify import verify
+
+    with pytest.raises(InputError, match="max_flip must be a finite number"):
+        verify(tmp_path / "missing.usda", max_flip=float("nan"))

@@ -16,6 +16,8 @@ material drawn with its UsdPreviewSurface in every image):
 
 from __future__ import annotations
 
+import math
+
 import time
 from pathlib import Path
 
@@ -71,6 +73,8 @@ def verify(
     flip_mode = flip_mode.upper()
     if flip_mode not in ("HDR", "LDR"):
         raise InputError(f"flip mode must be HDR or LDR, got {flip_mode!r}")
+    if max_flip is not None and not (isinstance(max_flip, (int, float)) and math.isfinite(max_flip) and max_flip >= 0):
+        raise InputError(f"max_flip must be a finite number >= 0, got {max_flip!r}")
     if not isinstance(size, int) or not 16 <= size <= 8192:
         raise InputError(f"size must be an integer in [16, 8192], got {size!r}")
     t_start = time.perf_counter()
