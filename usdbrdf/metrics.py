@@ -116,7 +116,7 @@ def render_eps(f, wi, weights=None, valid=None) -> float:
     if ft.size == 0 or not np.sum(w) > 0:
         return float("nan")
     radiance = np.mean(np.maximum(ft, 0.0), axis=1) * cos[:, 0]
-    weight = np.broadcast_to(w[:, 0], radiance.shape)
+    weight = w[:, 0]
     order = np.argsort(radiance, kind="stable")
     cum = np.cumsum(weight[order])
     level = float(radiance[order][min(np.searchsorted(cum, RENDER_EPS_QUANTILE * cum[-1]), len(cum) - 1)])

@@ -296,8 +296,9 @@ def fit_material(
             FLIP of a probe render, :class:`usdbrdf.verify.probe.Probe`); the
             refinement is then kept only where it lowers the judge's score of
             the stored textures, instead of the held-out render error.
-        start: an unrefined result of this function for the same layout and
-            ``data``: the initialisation (steps 2–4) is taken from it.
+        start: an unrefined result of this function for the same layout,
+            ``data`` and ``judge``: the initialisation (steps 2–4), its
+            held-out errors and its score are taken from it.
         progress: optional ``progress(stage, fraction)``.
     Returns:
         The :class:`Factorization`; ``diagnostics`` holds ``errors`` (on the
@@ -361,11 +362,16 @@ def fit_material(
                              settings=dict(product.settings), diagnostics={}, source_sha256=brdf.source.sha256)
         product_settings = dict(product.settings)
         solve_diag = {k: product.diagnostics.get(k) for k in ("iterations", "converged")}
-    init = bound_range(init)
-    init_held = _errors(as_stored(init), held, eps)
+    if start is not None:  # already bounded and measured
+        init_held, init_score = start.diagnostics["holdout_errors"], start.diagnostics.get("judge")
+    else:
+        init = bound_range(init)
+        init_held, init_score = _errors(as_stored(init), held, eps), None
+    if judge is not None and init_score is None:
+        init_score = float(judge(as_stored(init)))
 
-    # 5. joint refinement, kept only where it lowers the held-out render error
-    result, held_errors, refine_info = init, init_held, None
+    # 5. joint refinement, kept only where it lowers the judge's score (without one: the held-out render error)
+    result, held_errors, result_score, refine_info = init, init_held, init_score, None
     if refine:
         from .refine import refine as refine_fn
 
@@ -376,8 +382,8 @@ def fit_material(
         refined = bound_range(refined)
         ref_held = _errors(as_stored(refined), held, eps)
         if judge is not None:
-            judged = (float(judge(as_stored(init))), float(judge(as_stored(refined))))
-            accepted = bool(math.isfinite(judged[1]) and judged[1] < judged[0])
+            refined_score = float(judge(as_stored(refined)))
+            accepted = bool(math.isfinite(refined_score) and refined_score < init_score)
         else:
             accepted = bool(math.isfinite(ref_held["render_rmse"]) and ref_held["render_rmse"] < init_held["render_rmse"])
         inner = refined.diagnostics.get("refine", {})
@@ -393,15 +399,12 @@ def fit_material(
             "accepted_by": "judge" if judge is not None else "held-out render_rmse",
         }
         if judge is not None:
-            refine_info.update(judge_before=judged[0], judge_after=judged[1])
+            refine_info.update(judge_before=init_score, judge_after=refined_score)
         if accepted:
             result, held_errors = refined, ref_held
+            result_score = refined_score if judge is not None else None
     report("errors", 0.95)
     errors = _errors(as_stored(result), fit, eps)
-    judged_result = None
-    if judge is not None:
-        judged_result = (judged[1] if refine_info["accepted"] else judged[0]) if refine_info else float(
-            judge(as_stored(result)))
     result.settings = {
         **product_settings,
         "layout": lay.name,
@@ -425,7 +428,7 @@ def fit_material(
         "diffuse": level.tolist(),
         **solve_diag,
         "refine": refine_info,
-        "judge": judged_result,
+        "judge": result_score,
         "fit_seconds": time.perf_counter() - t0,
     }
     report("done", 1.0)

@@ -279,12 +279,12 @@ def refine(
         params["add"][spec.name] = jnp.asarray(np.maximum(tex, 0.0))
 
     smooth = smoothness > 0
+    lap_np = {spec.name: laplacian(spec.resolution) for spec in layout.factor_textures} if smooth else {}
     lap = {}
     if smooth:
         from jax.experimental import sparse as jsparse
 
-        for spec in layout.factor_textures:
-            lap[spec.name] = jsparse.BCOO.from_scipy_sparse(laplacian(spec.resolution))
+        lap = {name: jsparse.BCOO.from_scipy_sparse(m) for name, m in lap_np.items()}
     solver, additive_solver = _solver(layout, loss, int(maxiter), float(tol), smooth)
     objective, data_loss, textures_of = _functions(layout, loss, smooth, np)
     w_render = render_weights(wi, wo, w)
@@ -300,7 +300,6 @@ def refine(
              "add": {k: jnp.zeros(v.shape) for k, v in params["add"].items()}}
     upper = {"log": {k: jnp.full(v.shape, jnp.inf) for k, v in params["log"].items()},
              "add": {k: jnp.full(v.shape, jnp.inf) for k, v in params["add"].items()}}
-    lap_np = {name: laplacian(spec.resolution) for spec in layout.factor_textures for name in [spec.name]} if smooth else {}
     args_np = (wi, wo, f, np.asarray(w_loss), rel_mask, float(eps), np.asarray(factorization.scale), add_scale,
                lap_np, float(smoothness))
 
@@ -308,8 +307,9 @@ def refine(
         return {"log": {k: np.asarray(v, dtype=np.float64) for k, v in p["log"].items()},
                 "add": {k: np.asarray(v, dtype=np.float64) for k, v in p["add"].items()}}
 
-    before = float(data_loss(as_np(params), *args_np[:8]))
-    objective_before = float(objective(as_np(params), *args_np))
+    start_np = as_np(params)
+    before = float(data_loss(start_np, *args_np[:8]))
+    objective_before = float(objective(start_np, *args_np))
     additive_iterations = 0
     if params["add"] and additive_stage:
         # stage 1: the additive terms alone, the product held (convex for "cos" and "rel")
@@ -317,14 +317,15 @@ def refine(
         params = {"log": params["log"], "add": stage.params}
         additive_iterations = int(stage.state.iter_num)
     result = solver.run(params, (lower, upper), *args)
-    after = float(data_loss(as_np(result.params), *args_np[:8]))
-    objective_after = float(objective(as_np(result.params), *args_np))
+    result_np = as_np(result.params)
+    after = float(data_loss(result_np, *args_np[:8]))
+    objective_after = float(objective(result_np, *args_np))
     iterations = int(result.state.iter_num)
     evaluations = int(getattr(result.state, "num_fun_eval", -1))
     accepted = bool(np.isfinite(after) and after < before)
 
     if accepted:
-        new_tex = {k: np.asarray(v, dtype=np.float64) for k, v in textures_of(as_np(result.params)).items()}
+        new_tex = {k: np.asarray(v, dtype=np.float64) for k, v in textures_of(result_np).items()}
         new_add = {**factorization.additive_scale, **add_scale}
     else:
         new_tex = dict(factorization.textures)

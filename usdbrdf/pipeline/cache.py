@@ -201,8 +201,11 @@ def trees_equal(a: Path, b: Path) -> bool:
     a, b = Path(a), Path(b)
     if not (a.is_dir() and b.is_dir()):
         return False
-    files_a = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != OUTPUT_MARKER)
-    files_b = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != OUTPUT_MARKER)
+
+    def files(root: Path) -> list[Path]:
+        return sorted(p.relative_to(root) for p in root.rglob("*") if p.is_file() and p.name != OUTPUT_MARKER)
+
+    files_a, files_b = files(a), files(b)
     return files_a == files_b and all(filecmp.cmp(a / f, b / f, shallow=False) for f in files_a)
 
 

@@ -19,7 +19,6 @@ pixels); it is not the verifier's number, which ``usdbrdf verify`` reports.
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np
@@ -33,19 +32,24 @@ __all__ = ["Probe", "PROBE_SIZE", "probe_judge", "sphere_gbuffer"]
 
 #: Pixels per side of the probe render.
 PROBE_SIZE = 128
-#: Field of view of the framing camera (degrees) and the fraction of it the sphere fills.
-_FOV_DEG = 30.0
-_FILL = 0.9
+
+
+def _default_camera():
+    """The camera :func:`usdbrdf.verify.scene.default_scene` frames the unit sphere with (Y up)."""
+    from .scene import DrawMesh, _framing_camera, uv_sphere
+
+    p, n, t = uv_sphere(1.0)
+    return _framing_camera([DrawMesh("sphere", p, n, t, None)], "Y")
 
 
 def sphere_gbuffer(size: int = PROBE_SIZE) -> tuple[GBuffer, np.ndarray]:
     """(G-buffer, eye) of the unit sphere seen by the default framing camera, ray-traced at ``size``²."""
-    half = math.radians(_FOV_DEG) / 2.0
-    dist = 1.0 / math.sin(half) / _FILL
-    eye = np.array([0.0, 0.0, dist])
+    camera = _default_camera()
+    eye = np.asarray(camera.eye, dtype=np.float64)
     c = (np.arange(size) + 0.5) / size * 2.0 - 1.0
-    x, y = np.meshgrid(c * math.tan(half), -c * math.tan(half), indexing="xy")  # row 0 = top of the image
-    d = np.stack([x, y, -np.ones_like(x)], axis=-1)
+    x, y = np.meshgrid(c, -c, indexing="xy")  # NDC at pixel centres; row 0 = top of the image
+    far = np.stack([x, y, np.ones_like(x), np.ones_like(x)], axis=-1) @ np.linalg.inv(camera.view_projection).T
+    d = far[..., :3] / far[..., 3:] - eye
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     b = np.einsum("ijk,k->ij", d, eye)  # ray eye + s d against |p| = 1
     disc = b * b - (eye @ eye - 1.0)
@@ -53,7 +57,7 @@ def sphere_gbuffer(size: int = PROBE_SIZE) -> tuple[GBuffer, np.ndarray]:
     s = -b - np.sqrt(np.where(hit, disc, 0.0))
     p = eye + s[..., None] * d
     n = np.where(hit[..., None], p, 0.0)
-    phi = np.arctan2(n[..., 0], n[..., 2])
+    phi = np.arctan2(n[..., 0], n[..., 2])  # the UV sphere's azimuth; its tangent dP/dφ as uv_sphere has it
     t = np.stack([np.cos(phi), np.zeros_like(phi), -np.sin(phi)], axis=-1)
     material = np.where(hit, 0, -1)
     return GBuffer(np.where(hit[..., None], p, 0.0), n, np.where(hit[..., None], t, 0.0), material), eye
