@@ -1,7 +1,9 @@
 """Outputs never replace what the tool did not write (usdbrdf.atomic): refusals before any work, one line,
 exit 2, every user file intact."""
 
+import json
 import os
+import socket
 import shutil
 from pathlib import Path
 
@@ -9,6 +11,8 @@ import pytest
 
 from usdbrdf.atomic import OUTPUT_MARKER, atomic_dir, check_output_dir
 from usdbrdf.errors import InputError
+
+PAPER_FILE = Path(__file__).resolve().parents[1] / "examples" / "data" / "paper_white_rgb.bsdf"
 
 
 def _tree(root: Path) -> dict:
@@ -110,3 +114,156 @@ def test_verify_refuses_a_non_finite_max_flip(tmp_path):
 
     with pytest.raises(InputError, match="max_flip must be a finite number"):
         verify(tmp_path / "missing.usda", max_flip=float("nan"))
+
+
+def test_a_killed_swap_is_recovered_and_dead_writers_temporaries_are_removed(tmp_path):
+    from usdbrdf.atomic import TEMP_OWNER
+
+    out = tmp_path / "out"
+    with atomic_dir(out) as tmp:
+        (tmp / "a.txt").write_text("old")
+    # what a kill between the two renames of the fallback swap leaves: only .out.old and a temporary
+    os.rename(out, tmp_path / ".out.old")
+    dead = subprocess_pid_that_ended()
+    stale = tmp_path / ".out.abc123.tmp"
+    stale.mkdir()
+    (stale / TEMP_OWNER).write_text(f"{socket.gethostname()} {dead}\n")
+    (stale / "half.txt").write_text("half")
+    alive = tmp_path / ".out.live.tmp"  # a writer that still runs (this process's parent): kept
+    alive.mkdir()
+    (alive / TEMP_OWNER).write_text(f"{socket.gethostname()} {os.getppid()}\n")
+    foreign = tmp_path / ".out.user.tmp"  # no owner line: not the tool's, kept
+    foreign.mkdir()
+    (foreign / "mine.txt").write_text("mine")
+    with atomic_dir(out) as tmp:
+        assert (out / "a.txt").read_text() == "old"  # put back before the new output is made
+        (tmp / "b.txt").write_text("new")
+    assert (out / "b.txt").read_text() == "new" and not (out / "a.txt").exists()
+    assert not (out / TEMP_OWNER).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.live.tmp", ".out.user.tmp", "out"]
+    assert (foreign / "mine.txt").read_text() == "mine"
+
+
+def subprocess_pid_that_ended() -> int:
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_the_swap_is_one_exchange_where_the_system_has_it(tmp_path):
+    from usdbrdf.atomic import _exchange
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "x").write_text("from a")
+    (b / "y").write_text("from b")
+    if not _exchange(a, b):
+        pytest.skip("no renameat2(RENAME_EXCHANGE) on this system: the two-rename fallback is used")
+    assert (b / "x").read_text() == "from a" and (a / "y").read_text() == "from b"
+
+
+def test_outputs_follow_the_umask_not_the_private_modes_of_temporaries(tmp_path):
+    old = os.umask(0o022)
+    try:
+        with atomic_dir(tmp_path / "out") as tmp:
+            (tmp / "sub").mkdir()
+            (tmp / "sub" / "f.txt").write_text("x")
+    finally:
+        os.umask(old)
+    mode = lambda p: p.stat().st_mode & 0o777  # noqa: E731
+    assert mode(tmp_path / "out") == 0o755 and mode(tmp_path / "out" / "sub") == 0o755
+    assert mode(tmp_path / "out" / "sub" / "f.txt") == 0o644 and mode(tmp_path / "out" / OUTPUT_MARKER) == 0o644
+
+
+def _scene(tmp_path: Path) -> Path:
+    from test_scene import PAPER, _three_material_scene
+
+    return _three_material_scene(tmp_path / "scene" / "scene.usda", str(PAPER))
+
+
+def test_scene_keeps_user_folders_and_never_follows_a_materials_link(tmp_path, run_cli):
+    scene = _scene(tmp_path)
+    fast = ("--resolution", "16", "--no-refine")
+    # a folder the tool did not write as -o: refused before any work
+    user = tmp_path / "so_user"
+    (user / "materials" / "mine").mkdir(parents=True)
+    (user / "materials" / "mine" / "l.usda").write_text("#usda 1.0\n")
+    before = _tree(tmp_path)
+    code, _, err = run_cli("scene", scene, "-o", user, *fast)
+    assert code == 2 and "did not write" in err and len(err.strip().splitlines()) == 1
+    assert _tree(tmp_path) == before
+    # materials/ as a link out of DIR: refused, the linked folder untouched
+    ext = tmp_path / "ext"
+    (ext / "keep").mkdir(parents=True)
+    (ext / "keep" / "k.txt").write_text("k")
+    linked = tmp_path / "so_link"
+    linked.mkdir()
+    (linked / OUTPUT_MARKER).write_text("")  # even in a previous output
+    (linked / "materials").symlink_to(ext)
+    code, _, err = run_cli("scene", scene, "-o", linked, *fast)
+    assert code == 2 and "materials" in err and (ext / "keep" / "k.txt").read_text() == "k"
+    assert sorted(p.name for p in ext.rglob("*")) == ["k.txt", "keep"]
+    # a folder a user adds inside a previous output's materials/: kept by the next run
+    out = tmp_path / "so"
+    code, _, err = run_cli("scene", scene, "-o", out, *fast)
+    assert code == 0, err
+    (out / "materials" / "mine").mkdir()
+    (out / "materials" / "mine" / "l.usda").write_text("#usda 1.0\n")
+    code, _, err = run_cli("scene", scene, "-o", out, "--resolution", "8", "--no-refine")
+    assert code == 0, err
+    assert (out / "materials" / "mine" / "l.usda").read_text() == "#usda 1.0\n"
+    report = json.loads((out / "report.json").read_text())
+    assert len(report["removed_material_folders"]) == 1 and "mine" not in report["removed_material_folders"]
+
+
+def test_verify_refuses_a_file_or_user_folder_as_its_output_before_rendering(tmp_path, run_cli):
+    keep = tmp_path / "f.txt"
+    keep.write_text("keep")
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.json").write_text("{}")
+    for target in (keep, mine):
+        code, _, err = run_cli("verify", tmp_path / "missing.usda", "-o", target)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and str(target.name) in err
+    assert keep.read_text() == "keep" and (mine / "report.json").read_text() == "{}"
+
+
+@pytest.mark.parametrize("table", ["2000,2000,2000", "1025,2,2", "400,400,400"])
+def test_verify_table_is_bounded(table):
+    from usdbrdf.cli.verify import parse_table
+
+    with pytest.raises(InputError, match="at most"):
+        parse_table(table)
+    assert parse_table("90,90,180") == (90, 90, 180)
+
+
+def test_scene_measurement_authored_as_a_string_is_one_failed_row(tmp_path):
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+    from test_scene import _sphere
+    from usdbrdf.pipeline import scene as sc
+
+    path = tmp_path / "s.usda"
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.ImportFromString('#usda 1.0\n(\n defaultPrim = "World"\n)\ndef Xform "World" {\n'
+                           ' def Material "M" (prepend apiSchemas = ["UsdBrdfMeasuredMaterialAPI"]) {\n'
+                           '  custom string usdbrdf:measurement = "./paper.bsdf"\n }\n}\n')
+    layer.Save()
+    stage = Usd.Stage.Open(str(path))
+    _sphere(stage, "/World/Ball", UsdShade.Material(stage.GetPrimAtPath("/World/M")))
+    stage.GetRootLayer().Save()
+    report = sc.convert_scene(path, tmp_path / "out", resolution=8, refine=False)
+    row = report["materials"][0]
+    assert report["failed"] == 1 and row["status"] == "failed" and "must be an asset path" in row["reason"]
+
+
+def test_an_overlong_name_is_refused_before_the_fit(tmp_path, run_cli):
+    code, _, err = run_cli("convert", PAPER_FILE, "-o", tmp_path / "o", "--name", "a" * 300)
+    assert code == 2 and "at most 96" in err and not (tmp_path / "o").exists()
+    from usdbrdf.convert import asset_name_for
+
+    assert len(asset_name_for(tmp_path / ("b" * 200 + ".bsdf"))) <= 96

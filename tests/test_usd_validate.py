@@ -137,3 +137,41 @@ def test_an_asset_folder_validates_through_its_one_layer(good_asset, tmp_path):
     (tmp_path / "b.usda").write_text(GOOD_PLAIN)
     with pytest.raises(InputError, match="exactly one"):
         uu.validate_asset(tmp_path)
+
+
+def _damage(kind: str, path, tmp_path):
+    """Replace one factor texture with what a broken copy, a bad sync or a wrong link leaves."""
+    import OpenImageIO as oiio
+
+    path.unlink()
+    if kind == "truncated":
+        good = next((p for p in path.parent.glob("*.exr")), None)
+        path.write_bytes(good.read_bytes()[: good.stat().st_size // 3])
+    elif kind == "random":
+        path.write_bytes(np.random.default_rng(1).integers(0, 256, 4096, dtype=np.uint8).tobytes())
+    elif kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "folder":
+        path.mkdir()
+    elif kind in ("nan", "non-square", "negative"):
+        shape = (8, 4, 3) if kind == "non-square" else (8, 8, 3)
+        texels = np.ones(shape, np.float32)
+        texels[0, 0, 0] = np.nan if kind == "nan" else (-1.0 if kind == "negative" else 1.0)
+        buf = oiio.ImageBuf(oiio.ImageSpec(shape[1], shape[0], 3, oiio.FLOAT))
+        buf.set_pixels(oiio.ROI(), texels)
+        assert buf.write(str(path))
+    elif kind == "system file":
+        path.symlink_to("/etc/hostname" if __import__("os").path.exists("/etc/hostname") else "/etc/passwd")
+
+
+@pytest.mark.parametrize("kind", ["truncated", "random", "empty", "folder", "nan", "non-square", "negative",
+                                  "system file"])
+def test_validate_opens_every_texture_and_names_a_broken_one(tmp_path, good_asset, kind):
+    folder = tmp_path / "Damaged"
+    shutil.copytree(good_asset.parent, folder)
+    textures = sorted((folder / "textures").glob("*.exr"))
+    assert len(textures) >= 2
+    _damage(kind, textures[-1], tmp_path)
+    report = uu.validate_asset(folder / good_asset.name)
+    bad = [i for i in report.errors if i.name == "BadTextureFile"]
+    assert len(bad) == 1 and textures[-1].name in bad[0].message, [i.as_dict() for i in report.issues]

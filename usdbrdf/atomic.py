@@ -6,22 +6,40 @@ target is replaced only when it is such a folder (a previous output) or an
 empty one; a file, a symlink, a folder with other contents, the current
 folder or one of its parents is refused with an :class:`~usdbrdf.errors.InputError`
 naming it, before anything is written.
+
+Kill safety: the new folder is built beside the target under a temporary name
+that records its writer (:data:`TEMP_OWNER`: host and process id). A previous
+output is swapped with it in one ``renameat2(RENAME_EXCHANGE)`` call where the
+system has it (Linux), so at every instant the target is either the old or the
+new output. Elsewhere the swap is two renames; a kill between them leaves the
+old output as ``.NAME.old``, which the next write to ``NAME`` puts back first.
+Temporaries of writers that no longer run (same host, process gone) are
+removed by the next write beside them; nothing else is touched.
+
+Outputs get the modes the umask gives ordinary files (:func:`publish_modes`),
+not the private 0600/0700 of temporary files.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
+import errno
 import os
 import shutil
+import socket
 import tempfile
 from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "OUTPUT_MARKER"]
+__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "publish_modes", "OUTPUT_MARKER", "TEMP_OWNER"]
 
 #: File in every folder :func:`atomic_dir` writes: the mark of a folder the tool may replace.
 OUTPUT_MARKER = ".usdbrdf-output"
+#: File in a folder being written: ``host pid`` of its writer (removed before the folder is published).
+TEMP_OWNER = ".usdbrdf-writing"
 
 
 def check_output_dir(path: str | Path) -> None:
@@ -46,6 +64,70 @@ def check_output_dir(path: str | Path) -> None:
                          "replaced: choose a new or empty folder")
 
 
+def publish_modes(path: str | Path) -> None:
+    """Give a file, or a folder and everything in it, the umask's ordinary modes (0666/0777 less the umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    path = Path(path)
+    items = [path] + (list(path.rglob("*")) if path.is_dir() and not path.is_symlink() else [])
+    for p in items:
+        if not p.is_symlink():
+            p.chmod((0o777 if p.is_dir() else 0o666) & ~mask)
+
+
+def _owner_line() -> str:
+    return f"{socket.gethostname()} {os.getpid()}\n"
+
+
+def _writer_gone(folder: Path) -> bool:
+    """Whether ``folder`` is a temporary of :func:`atomic_dir` whose writer ran on this host and has ended."""
+    try:
+        host, pid = (folder / TEMP_OWNER).read_text(encoding="utf-8").split()
+        pid = int(pid)
+    except (OSError, ValueError):
+        return False  # not ours, or being set up right now
+    if host != socket.gethostname() or pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False  # alive, another user's
+    return False
+
+
+def _recover(path: Path) -> None:
+    """Undo what a killed run left beside ``path``: put a lone previous output back, remove dead temporaries."""
+    old = path.with_name(f".{path.name}.old")
+    if not path.exists() and not path.is_symlink() and old.is_dir() and not old.is_symlink() \
+            and (old / OUTPUT_MARKER).is_file():
+        os.rename(old, path)
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        if tmp.is_dir() and not tmp.is_symlink() and _writer_gone(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one system call (Linux ``renameat2``); False where the system cannot."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):  # this system or file system cannot exchange
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path):
     """Yield a temporary path beside ``path``; on success rename it onto ``path``, else delete it."""
@@ -56,6 +138,8 @@ def atomic_path(path: str | Path):
     tmp = Path(tmp)
     try:
         yield tmp
+        if tmp.exists():
+            publish_modes(tmp)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -72,19 +156,26 @@ def atomic_dir(path: str | Path):
     path = Path(path)
     check_output_dir(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _recover(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
+        (tmp / TEMP_OWNER).write_text(_owner_line(), encoding="utf-8")
         yield tmp
+        (tmp / TEMP_OWNER).unlink()
         (tmp / OUTPUT_MARKER).write_text("written by usdbrdf; replaced whole by the next run into this folder\n",
                                          encoding="utf-8")
+        publish_modes(tmp)
         check_output_dir(path)  # again: the target may have changed while the output was made
         if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            if old.exists():
+            # the previous output, once swapped out to the temporary name, is this writer's to remove
+            (path / TEMP_OWNER).write_text(_owner_line(), encoding="utf-8")
+            if not _exchange(tmp, path):
+                old = path.with_name(f".{path.name}.old")
+                if old.exists():
+                    shutil.rmtree(old)
+                os.replace(path, old)
+                os.replace(tmp, path)
                 shutil.rmtree(old)
-            os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old)
         else:
             os.replace(tmp, path)
     finally:

@@ -63,8 +63,10 @@ def recommended_resolution(brdf: MeasuredBrdf) -> int:
 
 def asset_name_for(path: str | Path) -> str:
     """A USD identifier from a file name: letters, digits and underscores, not starting with a digit."""
+    from .usd.material import MAX_NAME_LENGTH
+
     stem = Path(path).name.split(".")[0]
-    name = re.sub(r"[^A-Za-z0-9_]", "_", stem) or "material"
+    name = re.sub(r"[^A-Za-z0-9_]", "_", stem)[:MAX_NAME_LENGTH - 2] or "material"
     return f"m_{name}" if name[0].isdigit() else name
 
 
@@ -205,6 +207,9 @@ def convert_measurement(
     progress = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     name = name or asset_name_for(source)
+    from .usd.material import check_identifier
+
+    check_identifier("asset name", name)  # before the fit, not after it
     out_dir = Path(out_dir)
     _check_outputs(Path(source), out_dir, usdz)
     brdf = in_working_space(read(source, format=format), color_space)

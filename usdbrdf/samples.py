@@ -13,6 +13,7 @@ needs the true BRDF at every pixel.
 from __future__ import annotations
 
 import hashlib
+import stat
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
@@ -63,8 +64,38 @@ def divide_by_cosine(values, cos):
 NEGATIVE_POLICY = "negative values: 'not measured' where the format says so, else noise kept as measured"
 
 
+#: Largest measurement file read (bytes): MERL tables are 33.5 MB, RGL and UTIA files tens of MB; a text
+#: table this size already takes several GB to parse. Larger inputs are refused before they are read.
+MAX_MEASUREMENT_BYTES = 512 << 20
+
+
+def check_measurement_file(path: str | Path) -> int:
+    """The size of ``path`` in bytes, or ``InputError``: not a regular file (a FIFO, a device, a folder) or
+    larger than :data:`MAX_MEASUREMENT_BYTES`. Checked before any read, so nothing hangs or fills memory."""
+    path = Path(path)
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a pipe, device or socket)"
+        raise InputError(f"{path}: {kind}; a measurement must be a regular file")
+    if st.st_size > MAX_MEASUREMENT_BYTES:
+        raise InputError(f"{path}: {st.st_size:,} bytes, larger than any supported measurement "
+                         f"(at most {MAX_MEASUREMENT_BYTES:,}); nothing was read")
+    return st.st_size
+
+
+def read_measurement_bytes(path: str | Path) -> bytes:
+    """A measurement file's bytes, after :func:`check_measurement_file`."""
+    check_measurement_file(path)
+    return Path(path).read_bytes()
+
+
 def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
-    """Hex SHA-256 of a file's bytes (the measurement identity recorded in every asset)."""
+    """Hex SHA-256 of a measurement file's bytes (the identity recorded in every asset; the file is checked
+    first with :func:`check_measurement_file`)."""
+    check_measurement_file(path)
     h = hashlib.sha256()
     with open(path, "rb") as f:
         while block := f.read(chunk):

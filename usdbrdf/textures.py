@@ -32,6 +32,7 @@ __all__ = [
     "half_range_scale",
     "write_factor_texture",
     "read_factor_texture",
+    "MAX_TEXTURE_BYTES",
     "TextureError",
 ]
 
@@ -138,22 +139,56 @@ def write_factor_texture(
     return path
 
 
+#: Largest factor texture file read (bytes): a 1024² RGBA float map with its MIP chain is about 22 MB.
+MAX_TEXTURE_BYTES = 256 << 20
+
+
 def read_factor_texture(path: str | Path) -> tuple[np.ndarray, dict]:
-    """Read the top MIP level of a factor texture: (R, R, C) float64 texels and its metadata."""
+    """Read the top MIP level of a factor texture: (R, R, C) float64 texels and its metadata.
+
+    Refused with :class:`TextureError` naming the file: not a regular file,
+    larger than :data:`MAX_TEXTURE_BYTES`, unreadable, not square, not 1, 3 or
+    4 channels, larger than ``MAX_RESOLUTION`` texels per side, non-finite or
+    negative texels (factors are positive), or metadata that is not JSON.
+    """
+    import stat
+
     import OpenImageIO as oiio
 
+    from .factor.layouts import MAX_RESOLUTION
+
     path = Path(path)
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise TextureError(f"{path}: cannot open texture ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise TextureError(f"{path}: not a regular file; a factor texture is an EXR file")
+    if st.st_size > MAX_TEXTURE_BYTES:
+        raise TextureError(f"{path}: {st.st_size:,} bytes, larger than any factor texture "
+                           f"(at most {MAX_TEXTURE_BYTES:,})")
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise TextureError(f"{path}: cannot open texture: {oiio.geterror()}")
+        raise TextureError(f"{path}: cannot open texture: {' '.join(oiio.geterror().split())}")
     try:
         spec = inp.spec()
+        if spec.width != spec.height or spec.nchannels not in (1, 3, 4) or not 2 <= spec.width <= MAX_RESOLUTION:
+            raise TextureError(f"{path}: a factor texture is R×R with 1, 3 or 4 channels, R in [2, {MAX_RESOLUTION}];"
+                               f" got {spec.width}×{spec.height} with {spec.nchannels}")
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
         if pixels is None:
-            raise TextureError(f"{path}: cannot read pixels: {inp.geterror()}")
+            raise TextureError(f"{path}: cannot read pixels: {' '.join(inp.geterror().split())}")
         raw = spec.getattribute("usdbrdf:metadata")
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float64).reshape(spec.height, spec.width, spec.nchannels)
-    meta = json.loads(raw) if raw else {}
+    bad = ~np.isfinite(pixels) | (pixels < 0)
+    if bad.any():
+        raise TextureError(f"{path}: {int(bad.sum())} texels are non-finite or negative; factors are positive")
+    try:
+        meta = json.loads(raw) if raw else {}
+    except json.JSONDecodeError as exc:
+        raise TextureError(f"{path}: usdbrdf:metadata is not JSON ({exc.msg} at character {exc.pos})") from None
+    if not isinstance(meta, dict):
+        raise TextureError(f"{path}: usdbrdf:metadata must be a JSON object")
     return to_image_rows(pixels), meta

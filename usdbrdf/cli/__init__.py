@@ -1,8 +1,9 @@
 """The pipeline CLI: a thin layer over the Python API, one module per command.
 
-User errors (:class:`usdbrdf.errors.UsdBrdfError`, and ``OSError`` such as a
-permission refused) end as one line on stderr, printed literally, and exit
-code 2, never a traceback.
+User errors (:class:`usdbrdf.errors.UsdBrdfError`, ``OSError`` such as a
+permission refused, and usage errors such as an unknown flag or a value out of
+range) end as one line on stderr, printed literally, and exit code 2, never a
+traceback or a multi-line panel. An interrupt (Ctrl-C) exits 130.
 """
 
 from __future__ import annotations
@@ -24,10 +25,30 @@ for _name in _COMMAND_MODULES:
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
     from rich.markup import escape
+    from typer import Abort
+
+    try:  # newer typer carries its own copy of click
+        from typer._click.exceptions import ClickException, UsageError
+    except ImportError:
+        from click.exceptions import ClickException, UsageError
+
+    def fail(message: str, code: int = 2):
+        # the message is printed literally: a path with [brackets] is not Rich markup
+        console.print(f"[bold red]usdbrdf: error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+        sys.exit(code)
 
     try:
-        app(args=argv, standalone_mode=True)
+        code = app(args=argv, standalone_mode=False, prog_name="usdbrdf")
     except (UsdBrdfError, OSError) as exc:  # a file the system refuses (permissions, space) is the user's too
-        # the message is printed literally: a path with [brackets] is not Rich markup
-        console.print(f"[bold red]usdbrdf: error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
-        sys.exit(2)
+        fail(" ".join(str(exc).split("\n")))
+    except UsageError as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # a bare command: its help, as a usage error
+            console.print(exc.ctx.get_help(), highlight=False, markup=False)
+            sys.exit(2)
+        command = exc.ctx.command_path if exc.ctx is not None else "usdbrdf"
+        fail(f"{' '.join(exc.format_message().split())} (see '{command} --help')")
+    except ClickException as exc:
+        fail(" ".join(exc.format_message().split()))
+    except Abort:
+        fail("interrupted", 130)
+    sys.exit(code if isinstance(code, int) else 0)

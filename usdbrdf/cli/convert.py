@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from ..errors import InputError
+from ..factor.layouts import MAX_RESOLUTION
 from .app import app, console, emit_json
 from .progress import stage_progress
 
@@ -19,8 +20,8 @@ def parse_lods(text: str | None) -> list[int] | None:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise InputError(f"--lods {text!r}: expected comma-separated integers, e.g. 32,64,128") from None
-    if not values or any(v < 2 for v in values):
-        raise InputError(f"--lods {text!r}: every resolution must be >= 2")
+    if not values or any(not 2 <= v <= MAX_RESOLUTION for v in values):
+        raise InputError(f"--lods {text!r}: every resolution must be in [2, {MAX_RESOLUTION}]")
     return values
 
 
@@ -29,7 +30,7 @@ def convert(
     file: Path = typer.Argument(..., help="Measurement file."),
     output: Path = typer.Option(..., "-o", "--output", help="Asset folder to write (replaced whole, atomically)."),
     name: str = typer.Option(None, "--name", help="Asset and material name (default: from the file name)."),
-    resolution: int = typer.Option(None, "--resolution", min=2, max=4096,
+    resolution: int = typer.Option(None, "--resolution", min=2, max=MAX_RESOLUTION,
                                    help="Texels per side of each factor map (default: 32; auto tries its candidates at it)."),
     layout: str = typer.Option("auto", "--layout",
                                help="Factor layout: auto (candidates within --budget, chosen by held-out render "

@@ -9,6 +9,7 @@ import typer
 
 from ..convert import fit_report
 from ..errors import InputError
+from ..factor.layouts import MAX_RESOLUTION
 from .app import app, console, emit_json
 from .progress import stage_progress
 
@@ -47,7 +48,7 @@ def fit(
     file: Path = typer.Argument(..., help="Measurement file."),
     output: Path = typer.Option(..., "-o", "--output", help="Output factorization (.npz, with its JSON metadata inside)."),
     layout: str = typer.Option("pqp", "--layout", help="Factor layout: pqp, pq, pgp, pqp+s, or auto."),
-    resolution: int = typer.Option(64, "--resolution", min=2, max=4096, help="Texels per side of each factor map."),
+    resolution: int = typer.Option(64, "--resolution", min=2, max=MAX_RESOLUTION, help="Texels per side of each factor map."),
     smoothness: float = typer.Option(None, "--smoothness", help="Laplacian smoothness strength λ (default: the library's)."),
     refine: bool = typer.Option(False, "--refine/--no-refine", help="Refine with jaxopt LBFGS on what the GPU computes."),
     loss: str = typer.Option("log", "--loss", help="Refinement error: log, cos or rel."),

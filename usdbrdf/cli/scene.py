@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from ..errors import InputError
+from ..factor.layouts import MAX_RESOLUTION
 from .app import app, console, emit_json
 from .progress import stage_progress
 
@@ -58,7 +59,7 @@ def scene(
     scene_file: Path = typer.Argument(..., metavar="SCENE", help="The scene's root layer (.usda/.usdc/.usd)."),
     output: Path = typer.Option(..., "-o", "--output", help="Output folder (new root layer, materials/, report.json, .cache/)."),
     budget: str = typer.Option(None, "--budget", help="Texel bytes for all materials (e.g. 1500000, 512K, 4M): largest power-of-two resolution that fits."),
-    resolution: int = typer.Option(None, "--resolution", min=2, max=4096, help="Texels per side (materials may pin their own)."),
+    resolution: int = typer.Option(None, "--resolution", min=2, max=MAX_RESOLUTION, help="Texels per side (materials may pin their own)."),
     verify: bool = typer.Option(False, "--verify", help="Render the result with the verifier into DIR/verify."),
     refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Conversion cache (default DIR/.cache)."),

@@ -16,6 +16,11 @@ from .app import app, console, emit_json
 from .progress import stage_progress
 
 
+#: Bounds of ``--table``: 4 × the default's cells (each cell costs an evaluation and 12 bytes of GPU texture).
+MAX_TABLE_SIDE = 1024
+MAX_TABLE_CELLS = 4 * 90 * 90 * 180
+
+
 def parse_table(text: str | None):
     """``"90,90,180"`` → (90, 90, 180); ``"none"`` → None (no tabulated shader)."""
     if text is None or text.strip().lower() in ("none", "off", "0"):
@@ -26,6 +31,9 @@ def parse_table(text: str | None):
         raise InputError(f"--table {text!r}: expected n_theta_h,n_theta_d,n_phi_d, e.g. 90,90,180, or none") from None
     if len(shape) != 3 or min(shape) < 2:
         raise InputError(f"--table {text!r}: expected three sizes >= 2")
+    if max(shape) > MAX_TABLE_SIDE or shape[0] * shape[1] * shape[2] > MAX_TABLE_CELLS:
+        raise InputError(f"--table {text!r}: at most {MAX_TABLE_SIDE} per side and {MAX_TABLE_CELLS:,} cells "
+                         "(the default 90,90,180 has 1,458,000)")
     return shape
 
 
@@ -33,7 +41,7 @@ def parse_table(text: str | None):
 def verify(
     scene: Path = typer.Argument(..., help="Material asset (layer or folder) or a scene layer."),
     out: Path = typer.Option(None, "--out", "-o", help="Folder for images, contact sheet and report.json."),
-    size: int = typer.Option(512, "--size", min=16, max=8192, help="Image width and height in pixels."),
+    size: int = typer.Option(512, "--size", min=16, help="Image width and height in pixels (at most 4096)."),
     max_flip: float = typer.Option(None, "--max-flip", help="Exit 1 when a material's mean FLIP exceeds this."),
     lights: str = typer.Option(
         "stage", "--lights",

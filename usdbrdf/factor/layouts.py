@@ -53,6 +53,7 @@ from ..errors import InputError
 from .projections import get_projection
 
 __all__ = [
+    "MAX_RESOLUTION",
     "TextureSpec",
     "Term",
     "Layout",
@@ -65,6 +66,9 @@ __all__ = [
 
 #: Texture resolution of the named layouts when none is given.
 DEFAULT_RESOLUTION = 64
+#: Largest texels per side of a factor map: 3 × 1024² unknowns per map and channel already take minutes
+#: to solve; larger maps ask for more memory than the fit's samples can constrain.
+MAX_RESOLUTION = 1024
 
 
 @dataclass(frozen=True)
@@ -81,8 +85,9 @@ class TextureSpec:
     fixed: bool = False
 
     def __post_init__(self):
-        if not isinstance(self.resolution, int) or self.resolution < 2:
-            raise InputError(f"texture {self.name!r}: resolution must be an integer >= 2, got {self.resolution!r}")
+        if not isinstance(self.resolution, int) or not 2 <= self.resolution <= MAX_RESOLUTION:
+            raise InputError(f"texture {self.name!r}: resolution must be an integer in [2, {MAX_RESOLUTION}], "
+                             f"got {self.resolution!r}")
 
 
 @dataclass(frozen=True)

@@ -88,11 +88,10 @@ def find_format(path: str | Path, format: str | None = None) -> FormatSpec:
 
 def read_measurement(path: str | Path, format: str | None = None, **options) -> MeasuredBrdf:
     """Read a measurement file into a :class:`MeasuredBrdf`."""
+    from ..samples import check_measurement_file
+
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if not path.is_file():
-        raise InputError(f"{path}: not a regular file")
+    check_measurement_file(path)
     spec = find_format(path, format)
     return spec.read(path, **options)
 

@@ -81,7 +81,7 @@ import numpy as np
 
 from .. import geometry
 from ..errors import BrdfFormatError
-from ..samples import MeasuredBrdf, SourceInfo, divide_by_cosine, file_sha256
+from ..samples import MeasuredBrdf, SourceInfo, divide_by_cosine, file_sha256, read_measurement_bytes
 from . import FormatSpec, register_format
 
 __all__ = ["PARAMETRIZATIONS", "read_alta", "sniff_alta", "alta_to_directions", "HORIZON_TOL"]
@@ -366,7 +366,7 @@ def read_alta(path: str | Path, param_in: str | None = None) -> MeasuredBrdf:
     header lacks ``#PARAM_IN``.
     """
     path = Path(path)
-    raw = path.read_bytes()
+    raw = read_measurement_bytes(path)
     head = raw[:4096].decode("utf-8", "replace")
     is_binary = re.search(r"^#FORMAT[ \t]+binary", head, flags=re.MULTILINE | re.IGNORECASE) is not None
     if is_binary:

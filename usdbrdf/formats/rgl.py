@@ -69,7 +69,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import BrdfFormatError, InputError
 from ..geometry import from_spherical, half_vector, reflect, to_spherical
-from ..samples import GRAZING_DIVIDE_COS, GRAZING_INVALID_COS, MeasuredBrdf, SourceInfo, divide_by_cosine, file_sha256
+from ..samples import GRAZING_DIVIDE_COS, GRAZING_INVALID_COS, MeasuredBrdf, SourceInfo, divide_by_cosine, file_sha256, read_measurement_bytes
 from . import FormatSpec, register_format
 
 __all__ = [
@@ -127,7 +127,7 @@ def read_tensor_file(path: str | Path) -> dict[str, np.ndarray]:
     was expected.
     """
     path = Path(path)
-    data = path.read_bytes()
+    data = read_measurement_bytes(path)
     size = len(data)
 
     def fail(message, where=None):

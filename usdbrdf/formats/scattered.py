@@ -40,7 +40,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import BrdfFormatError, InputError
-from ..samples import MeasuredBrdf, SourceInfo, file_sha256
+from ..samples import MeasuredBrdf, SourceInfo, file_sha256, read_measurement_bytes
 from . import FormatSpec, register_format
 
 __all__ = [
@@ -149,7 +149,7 @@ class _LineNumbers:
 def _csv_table(path: Path):
     """(column names, header line, data (N, M) float64, line numbers) of a CSV file; checks fields and numbers."""
     try:
-        text = path.read_bytes().decode("utf-8-sig")
+        text = read_measurement_bytes(path).decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise BrdfFormatError(path, f"not a text file (undecodable byte at offset {exc.start})",
                               f"byte {exc.start}") from None
@@ -292,7 +292,37 @@ def _brdf(path, fmt, wi, wo, values, weights, channels, color_space, isotropic, 
 # --- NPZ reading ------------------------------------------------------------------------
 
 
+def _check_npz_members(path: Path) -> None:
+    """Refuse an archive whose members would unpack past :data:`~usdbrdf.samples.MAX_MEASUREMENT_BYTES`, or
+    whose array headers claim more data than the member holds (a zip bomb, a forged shape), before unpacking."""
+    from ..samples import MAX_MEASUREMENT_BYTES
+
+    with zipfile.ZipFile(path) as zf:
+        members = zf.infolist()
+        total = sum(m.file_size for m in members)
+        if total > MAX_MEASUREMENT_BYTES:
+            raise BrdfFormatError(path, f"members unpack to {total:,} bytes, more than the "
+                                  f"{MAX_MEASUREMENT_BYTES:,} a measurement may hold")
+        for m in members:
+            with zf.open(m) as f:
+                try:
+                    version = np.lib.format.read_magic(f)
+                    shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
+                                       else np.lib.format.read_array_header_2_0(f))
+                except ValueError as exc:
+                    raise BrdfFormatError(path, f"member {m.filename!r} is not an .npy array ({exc})",
+                                          m.filename) from None
+            claimed = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+            if claimed > m.file_size:
+                raise BrdfFormatError(path, f"member {m.filename!r} claims shape {shape} ({claimed:,} bytes) but "
+                                      f"holds {m.file_size:,} bytes", m.filename)
+
+
 def _npz_arrays(path: Path) -> dict:
+    try:
+        _check_npz_members(path)
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise BrdfFormatError(path, f"not a readable NPZ archive ({exc})") from None
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from ..errors import InputError, UsdBrdfError
+from ..factor.layouts import MAX_RESOLUTION
 from .cache import Cache, ConvertSettings, materialize
 
 __all__ = [
@@ -80,7 +81,7 @@ def parse_setting(key: str, value, where: str):
     if key in ("resolution", "budget"):
         if value in (None, "", "none"):
             return None
-        low, high = (2, 4096) if key == "resolution" else (1, 1 << 40)
+        low, high = (2, MAX_RESOLUTION) if key == "resolution" else (1, 1 << 40)
         try:
             value = int(value)
         except (TypeError, ValueError):

@@ -35,10 +35,10 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from ..atomic import atomic_dir
+from ..atomic import atomic_dir, publish_modes
 from ..errors import InputError
 
-__all__ = ["CACHE_FORMAT", "ConvertSettings", "Cache", "cache_key", "materialize", "trees_equal", "publish_modes"]
+__all__ = ["CACHE_FORMAT", "ConvertSettings", "Cache", "cache_key", "materialize", "trees_equal"]
 
 #: Version of the entry layout; part of every key.
 CACHE_FORMAT = 1
@@ -150,6 +150,7 @@ class Cache:
                 "seconds": time.perf_counter() - t0,
             }
             (tmp / "entry.json").write_text(json.dumps(entry, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+            publish_modes(tmp)  # a cache shared by a team is read by all of it
             try:
                 os.rename(tmp, final)
             except OSError:
@@ -178,32 +179,17 @@ def _forget_layer(path: Path) -> None:
         layer.Reload(force=True)
 
 
-def publish_modes(path: str | Path) -> None:
-    """Give a file, or a folder and everything in it, the umask's ordinary modes.
-
-    Temporary files and folders (``mkstemp``/``mkdtemp``, used for atomic
-    writes) are private (0600/0700); outputs meant for a team should not be.
-    """
-    mask = os.umask(0)
-    os.umask(mask)
-    path = Path(path)
-    items = [path] + (list(path.rglob("*")) if path.is_dir() else [])
-    for p in items:
-        if not p.is_symlink():
-            p.chmod((0o777 if p.is_dir() else 0o666) & ~mask)
-
-
 def trees_equal(a: Path, b: Path) -> bool:
-    """Whether two folders hold the same relative file names with the same bytes (the output marker,
-    :data:`usdbrdf.atomic.OUTPUT_MARKER`, aside)."""
-    from ..atomic import OUTPUT_MARKER
+    """Whether two folders hold the same relative file names with the same bytes (the marks of
+    :mod:`usdbrdf.atomic`, :data:`~usdbrdf.atomic.OUTPUT_MARKER` and :data:`~usdbrdf.atomic.TEMP_OWNER`, aside)."""
+    from ..atomic import OUTPUT_MARKER, TEMP_OWNER
 
     a, b = Path(a), Path(b)
     if not (a.is_dir() and b.is_dir()):
         return False
 
     def files(root: Path) -> list[Path]:
-        return sorted(p.relative_to(root) for p in root.rglob("*") if p.is_file() and p.name != OUTPUT_MARKER)
+        return sorted(p.relative_to(root) for p in root.rglob("*") if p.is_file() and p.name not in (OUTPUT_MARKER, TEMP_OWNER))
 
     files_a, files_b = files(a), files(b)
     return files_a == files_b and all(filecmp.cmp(a / f, b / f, shallow=False) for f in files_a)
@@ -240,7 +226,6 @@ def materialize(entry: dict, dest: str | Path, source_path: str | None = None) -
         if not trees_equal(staging, dest):
             with atomic_dir(dest) as tmp:
                 shutil.copytree(staging, tmp, dirs_exist_ok=True)
-                publish_modes(tmp)
             _forget_layer(dest / layer_name)
             written = True
     finally:

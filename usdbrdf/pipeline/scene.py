@@ -81,8 +81,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from ..atomic import atomic_path
+from ..atomic import OUTPUT_MARKER, atomic_path, check_output_dir
 from ..errors import InputError, UsdBrdfError
+from ..factor.layouts import MAX_RESOLUTION
 
 __all__ = [
     "MEASURED_SCHEMA",
@@ -319,6 +320,9 @@ def _measurement_of(prim) -> tuple[str, Path]:
 
     attr = prim.GetAttribute("usdbrdf:measurement")
     value = attr.Get() if attr else None
+    if value is not None and not isinstance(value, Sdf.AssetPath):
+        raise InputError(f"usdbrdf:measurement is authored as {attr.GetTypeName()} {value!r}; it must be an "
+                         "asset path (asset usdbrdf:measurement = @./file.bsdf@)")
     if not value or not value.path:
         raise InputError("no usdbrdf:measurement authored")
     if value.resolvedPath:
@@ -345,8 +349,8 @@ def _plan(prim, resolution_cli: int | None) -> _Job:
     attr = prim.GetAttribute("usdbrdf:measurement:resolution")
     if attr and attr.HasAuthoredValue():
         pinned = int(attr.Get())
-        if not 2 <= pinned <= 4096:
-            raise InputError(f"usdbrdf:measurement:resolution must be in [2, 4096], got {pinned}")
+        if not 2 <= pinned <= MAX_RESOLUTION:
+            raise InputError(f"usdbrdf:measurement:resolution must be in [2, {MAX_RESOLUTION}], got {pinned}")
     try:
         sha = file_sha256(source)
     except OSError as exc:
@@ -500,13 +504,25 @@ def _summary_of(entry: dict) -> dict:
     return {k: fit.get(k) for k in ("log_rmse", "cos_nrmse", "rel_rmse")} | {"preview_log_rmse": entry.get("preview", {}).get("log_rmse")}
 
 
-def _write_report(out_dir: Path, report: dict, t0: float) -> None:
-    from .cache import publish_modes
+def _claim_output_dir(out_dir: Path) -> None:
+    """Refuse an ``out_dir`` the tool did not write (:func:`usdbrdf.atomic.check_output_dir`) or whose
+    ``materials`` is not a real folder, before any work; then mark it as an output."""
+    check_output_dir(out_dir)
+    materials = out_dir / "materials"
+    if materials.is_symlink() or (materials.exists() and not materials.is_dir()):
+        raise InputError(f"{materials}: not a real folder (a link or a file); the scene's materials are written "
+                         "only inside the output folder: remove it or choose another -o")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    marker = out_dir / OUTPUT_MARKER
+    if not marker.is_file():
+        marker.write_text("written by usdbrdf scene; materials/ folders it wrote are replaced or removed by the "
+                          "next run\n", encoding="utf-8")
 
+
+def _write_report(out_dir: Path, report: dict, t0: float) -> None:
     report["seconds"] = time.perf_counter() - t0
     with atomic_path(out_dir / "report.json") as tmp:
         tmp.write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
-        publish_modes(tmp)
 
 
 def convert_scene(
@@ -549,7 +565,7 @@ def convert_scene(
     from .. import __version__
     from ..convert import asset_name_for
     from .batch import execute
-    from .cache import ConvertSettings, _forget_layer, cache_key, materialize, publish_modes
+    from .cache import ConvertSettings, _forget_layer, cache_key, materialize
 
     t0 = time.perf_counter()
     progress = progress or (lambda stage, fraction: None)
@@ -557,8 +573,8 @@ def convert_scene(
         raise InputError("give --resolution or --budget, not both")
     if budget is not None and budget <= 0:
         raise InputError(f"--budget must be a positive number of bytes, got {budget}")
-    if resolution is not None and not 2 <= resolution <= 4096:
-        raise InputError(f"--resolution must be in [2, 4096], got {resolution}")
+    if resolution is not None and not 2 <= resolution <= MAX_RESOLUTION:
+        raise InputError(f"--resolution must be in [2, {MAX_RESOLUTION}], got {resolution}")
     if verify:
         try:
             from ..verify import verify as run_verify
@@ -572,6 +588,7 @@ def convert_scene(
     if out_layer_path == scene:
         raise InputError(f"{out_dir}: would overwrite the scene itself; choose another output folder")
     cache_root = Path(cache_dir).absolute() if cache_dir else out_dir / ".cache"
+    _claim_output_dir(out_dir)
 
     progress("scan scene", 0.0)
     stage = _open_stage(scene)
@@ -717,7 +734,6 @@ def convert_scene(
             del out_stage, asset_stages
             text = layer.ExportToString()
             del layer
-            publish_modes(tmp)
         _forget_layer(out_layer_path)
     except BaseException:
         # Leave out_dir as it was: the old layer still references only the old folders.
@@ -731,7 +747,8 @@ def convert_scene(
     removed = []
     if materials_dir.is_dir():
         for child in sorted(materials_dir.iterdir()):
-            if child.is_dir() and child.name not in keep and not child.name.startswith("."):
+            if (child.is_dir() and not child.is_symlink() and (child / OUTPUT_MARKER).is_file()
+                    and child.name not in keep and not child.name.startswith(".")):
                 shutil.rmtree(child)
                 removed.append(child.name)
 

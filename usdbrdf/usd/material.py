@@ -93,11 +93,19 @@ class _Lod:
     additive_scale: dict  # texture name -> (C,)
 
 
-def _check_identifier(kind: str, value: str) -> None:
+#: Longest asset or texture name: texture files are named after both, and file names stop at 255 bytes.
+MAX_NAME_LENGTH = 96
+
+
+def check_identifier(kind: str, value: str) -> None:
+    """Refuse (``InputError``) a name that is not a USD identifier or longer than :data:`MAX_NAME_LENGTH`."""
     from pxr import Tf
 
-    if not Tf.IsValidIdentifier(value):
+    if not isinstance(value, str) or not Tf.IsValidIdentifier(value):
         raise InputError(f"{kind} {value!r} is not a valid USD identifier (letters, digits, underscore)")
+    if len(value) > MAX_NAME_LENGTH:
+        raise InputError(f"{kind} is {len(value)} characters long; at most {MAX_NAME_LENGTH} (file names are "
+                         "made from it)")
 
 
 def _check_layout(fac) -> None:
@@ -111,7 +119,7 @@ def _check_layout(fac) -> None:
     for term in layout.terms + layout.additive:
         projection_code(term.projection)
     for spec in layout.textures:
-        _check_identifier("texture name", spec.name)
+        check_identifier("texture name", spec.name)
     if fac.num_channels not in (1, 3):
         raise InputError(f"factorization has {fac.num_channels} channels; a material needs 1 or 3")
 
@@ -361,7 +369,7 @@ def write_material_asset(
         raise InputError(f"file_format must be one of {sorted(_FILE_FORMATS)}, got {file_format!r}")
     if up_axis not in ("Y", "Z"):
         raise InputError(f"up_axis must be 'Y' or 'Z', got {up_axis!r}")
-    _check_identifier("asset name", name)
+    check_identifier("asset name", name)
     _check_layout(factorization)
     chain = [factorization]
     for lod in lods or ():

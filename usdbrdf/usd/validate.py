@@ -81,6 +81,8 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
     """(severity, name, message, site path) of what is wrong with one Material prim's factored network."""
     from pxr import Sdf, UsdShade
 
+    from ..textures import TextureError
+
     out = []
 
     def add(severity, name, message, site=prim):
@@ -140,6 +142,7 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
                 used.add(slot)
             if proj not in codes:
                 add("error", "BadProjection", f"{prefix}{k}Projection = {proj} is no projection code", node)
+    opened: set[str] = set()
     for slot in sorted(used):
         inp = node.GetInput(f"tex{slot}")
         sources = inp.GetConnectedSources()[0] if inp else []
@@ -162,7 +165,40 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
             add("error", "MissingTextureFile", "inputs:file has no asset path", tex)
         elif not asset.resolvedPath:
             add("error", "UnresolvedTextureFile", f"{asset.path} does not resolve", tex)
+        elif asset.resolvedPath not in opened:
+            opened.add(asset.resolvedPath)
+            try:  # the texels themselves: a file that resolves may still be truncated, empty or not a map
+                _read_resolved_texture(asset.resolvedPath)
+            except TextureError as exc:
+                add("error", "BadTextureFile", f"{asset.path}: {str(exc).split(': ', 1)[-1]}", tex)
     return out
+
+
+def _read_resolved_texture(resolved: str) -> None:
+    """Read a texture the resolver found: a file, or a member of a package (copied to a scratch file that is
+    deleted right after, since OpenImageIO reads files only)."""
+    import tempfile
+
+    from pxr import Ar
+
+    from ..textures import MAX_TEXTURE_BYTES, TextureError, read_factor_texture
+
+    if not Ar.IsPackageRelativePath(resolved):
+        read_factor_texture(resolved)
+        return
+    asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
+    if asset is None:
+        raise TextureError(f"{resolved}: cannot open the packaged texture")
+    if asset.GetSize() > MAX_TEXTURE_BYTES:
+        raise TextureError(f"{resolved}: {asset.GetSize():,} bytes, larger than any factor texture")
+    data = bytes(asset.GetBuffer())
+    with tempfile.TemporaryDirectory(prefix="usdbrdf-validate-") as scratch:
+        path = Path(scratch) / Path(Ar.SplitPackageRelativePathInner(resolved)[1]).name
+        path.write_bytes(data)
+        try:
+            read_factor_texture(path)
+        except TextureError as exc:
+            raise TextureError(str(exc).replace(str(path), resolved)) from None
 
 
 def _register_validator() -> None:

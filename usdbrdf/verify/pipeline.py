@@ -23,11 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_dir, check_output_dir
 from ..errors import InputError
 from . import compare
 from .reference import DEFAULT_TABLE_SHAPE, PreviewGgx, load_measurement, resolve_source, shade, table_bytes, tabulate
 from .render import MaterialGpu, Renderer
-from .scene import load_scene
+from .scene import MAX_VERIFY_SIZE, load_scene
 
 __all__ = ["verify"]
 
@@ -75,8 +76,10 @@ def verify(
         raise InputError(f"flip mode must be HDR or LDR, got {flip_mode!r}")
     if max_flip is not None and not (isinstance(max_flip, (int, float)) and math.isfinite(max_flip) and max_flip >= 0):
         raise InputError(f"max_flip must be a finite number >= 0, got {max_flip!r}")
-    if not isinstance(size, int) or not 16 <= size <= 8192:
-        raise InputError(f"size must be an integer in [16, 8192], got {size!r}")
+    if not isinstance(size, int) or not 16 <= size <= MAX_VERIFY_SIZE:
+        raise InputError(f"size must be an integer in [16, {MAX_VERIFY_SIZE}], got {size!r}")
+    if out_dir is not None:
+        check_output_dir(out_dir)  # refused before any work, not after it
     t_start = time.perf_counter()
     scene = load_scene(path, lights=lights)
     stage = scene.stage
@@ -228,15 +231,18 @@ def verify(
         "notes": scene.notes,
         "exposure": exposure,
     }
-    if out_dir is not None and write_images:
-        progress("write outputs", 0.0)
-        report["outputs"] = _write_outputs(Path(out_dir), reference, images, maps, covered, exposure, report)
-        progress("write outputs", 1.0)
-    report["seconds"] = time.perf_counter() - t_start
     if out_dir is not None:
         from .report import write_report
 
-        write_report(Path(out_dir) / "report.json", report)
+        progress("write outputs", 0.0)
+        with atomic_dir(out_dir) as tmp:  # the whole folder at once: never a report beside older images
+            if write_images:
+                report["outputs"] = _write_outputs(tmp, reference, images, maps, covered, exposure, report)
+            report["seconds"] = time.perf_counter() - t_start
+            write_report(tmp / "report.json", report)
+        progress("write outputs", 1.0)
+    else:
+        report["seconds"] = time.perf_counter() - t_start
     return report
 
 

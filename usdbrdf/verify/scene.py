@@ -38,6 +38,9 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import frame_from_normal, normalize
 
+#: Largest verifier image side: a 4096² float RGBA image is 256 MiB, and a render keeps several.
+MAX_VERIFY_SIZE = 4096
+
 __all__ = [
     "Light",
     "Camera",
