@@ -103,7 +103,10 @@ def test_api_schema_is_applied_and_filled(asset, source_file):
     assert list(get("textureNames")) == ["p", "q"]
     assert get("resolution") == R
     assert get("scaleColorSpace") == "lin_rec709"
-    assert get("source:path") == str(source_file)
+    # recorded relative to the asset folder (no path of this machine), and it leads back to the file
+    recorded = get("source:path")
+    assert not Path(recorded).is_absolute() and "\\" not in recorded
+    assert (out / recorded).resolve() == source_file.resolve()
     assert get("source:sha256") == hashlib.sha256(source_file.read_bytes()).hexdigest()
     np.testing.assert_allclose(list(get("scale")), report["scale"], rtol=1e-6)
     for key, name in (("log_rmse", "logRmse"), ("cos_nrmse", "cosNrmse"), ("rel_rmse", "relRmse")):

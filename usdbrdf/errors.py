@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
-__all__ = ["UsdBrdfError", "InputError", "BrdfFormatError"]
+__all__ = ["UsdBrdfError", "InputError", "BrdfFormatError", "about_file"]
 
 
 class UsdBrdfError(Exception):
@@ -28,3 +29,18 @@ class BrdfFormatError(InputError):
         self.message = message
         loc = f"{self.path}" + (f" ({where})" if where else "")
         super().__init__(f"{loc}: {message}")
+
+
+@contextlib.contextmanager
+def about_file(path: str | Path):
+    """Name ``path`` in every :class:`UsdBrdfError` raised inside that does not name it already.
+
+    Deep in a fit, a message such as "fewer than 8 valid samples" knows no file;
+    the command that read the file adds it, so a pipeline log says which input failed.
+    """
+    try:
+        yield
+    except UsdBrdfError as exc:
+        if str(path) in str(exc):
+            raise
+        raise InputError(f"{path}: {exc}") from exc

@@ -13,6 +13,7 @@ needs the true BRDF at every pixel.
 from __future__ import annotations
 
 import hashlib
+import os
 import stat
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -65,13 +66,28 @@ NEGATIVE_POLICY = "negative values: 'not measured' where the format says so, els
 
 
 #: Largest measurement file read (bytes): MERL tables are 33.5 MB, RGL and UTIA files tens of MB; a text
-#: table this size already takes several GB to parse. Larger inputs are refused before they are read.
+#: table this size already takes several GB to parse. Larger inputs are refused before they are read;
+#: the environment variable ``USDBRDF_MAX_INPUT_BYTES`` raises (or lowers) the bound.
 MAX_MEASUREMENT_BYTES = 512 << 20
+
+
+def max_measurement_bytes() -> int:
+    """:data:`MAX_MEASUREMENT_BYTES`, or ``USDBRDF_MAX_INPUT_BYTES`` when set (a positive integer)."""
+    text = os.environ.get("USDBRDF_MAX_INPUT_BYTES")
+    if not text:
+        return MAX_MEASUREMENT_BYTES
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise InputError(f"USDBRDF_MAX_INPUT_BYTES={text!r}: expected a positive number of bytes")
+    return value
 
 
 def check_measurement_file(path: str | Path) -> int:
     """The size of ``path`` in bytes, or ``InputError``: not a regular file (a FIFO, a device, a folder) or
-    larger than :data:`MAX_MEASUREMENT_BYTES`. Checked before any read, so nothing hangs or fills memory."""
+    larger than :func:`max_measurement_bytes`. Checked before any read, so nothing hangs or fills memory."""
     path = Path(path)
     try:
         st = path.stat()
@@ -80,9 +96,10 @@ def check_measurement_file(path: str | Path) -> int:
     if not stat.S_ISREG(st.st_mode):
         kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a pipe, device or socket)"
         raise InputError(f"{path}: {kind}; a measurement must be a regular file")
-    if st.st_size > MAX_MEASUREMENT_BYTES:
-        raise InputError(f"{path}: {st.st_size:,} bytes, larger than any supported measurement "
-                         f"(at most {MAX_MEASUREMENT_BYTES:,}); nothing was read")
+    limit = max_measurement_bytes()
+    if st.st_size > limit:
+        raise InputError(f"{path}: {st.st_size:,} bytes, larger than the {limit:,} a measurement may have "
+                         "(set USDBRDF_MAX_INPUT_BYTES to raise it); nothing was read")
     return st.st_size
 
 

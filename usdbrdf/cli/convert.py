@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ..errors import InputError
+from ..errors import InputError, about_file
 from ..factor.layouts import MAX_RESOLUTION
 from .app import app, console, emit_json
 from .progress import stage_progress
@@ -53,7 +53,7 @@ def convert(
 
     if usd_format not in ("usda", "usdc"):
         raise InputError(f"--usd-format must be usda or usdc, got {usd_format!r}")
-    with stage_progress(enabled=not as_json) as progress:
+    with about_file(file), stage_progress(enabled=not as_json) as progress:
         report = convert_measurement(
             file, output, name=name, layout=layout, resolution=resolution, smoothness=smoothness,
             refine=refine, lods=parse_lods(lods), color_space=color_space, file_format=usd_format,

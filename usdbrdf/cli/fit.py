@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from ..convert import fit_report
-from ..errors import InputError
+from ..errors import InputError, about_file
 from ..factor.layouts import MAX_RESOLUTION
 from .app import app, console, emit_json
 from .progress import stage_progress
@@ -65,8 +65,8 @@ def fit(
     if layout == "auto" and budget is None:
         raise InputError("--layout auto needs --budget BYTES")
     t0 = time.perf_counter()
-    brdf = read(file, format=format)
-    with stage_progress(enabled=not as_json) as progress:
+    with about_file(file), stage_progress(enabled=not as_json) as progress:
+        brdf = read(file, format=format)
         fac = run_fit(brdf, layout, resolution, smoothness, refine, loss, backend, budget, progress)
     fac.save(output)
     report = fit_report(brdf, fac, time.perf_counter() - t0)

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
+from ..errors import about_file
 from .app import app, console, emit_json
 
 
@@ -20,7 +21,8 @@ def info(
     from .. import read
     from ..analysis import describe
 
-    facts = describe(read(file, format=format))
+    with about_file(file):
+        facts = describe(read(file, format=format))
     if as_json:
         emit_json(facts)
         return

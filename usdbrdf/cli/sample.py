@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..errors import about_file
 from .app import app, console
 
 
@@ -25,7 +26,8 @@ def sample(
     from ..formats.scattered import read_direction_pairs, write_scattered
     from ..interpolate import with_interpolator
 
-    brdf = with_interpolator(read(file, format=format))
+    with about_file(file):
+        brdf = with_interpolator(read(file, format=format))
     wi, wo = read_direction_pairs(at)
     values = brdf.evaluate(wi, wo)
     write_scattered(output, wi, wo, values, brdf.channels)

@@ -34,6 +34,7 @@ import io
 import re
 import warnings
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -293,16 +294,17 @@ def _brdf(path, fmt, wi, wo, values, weights, channels, color_space, isotropic, 
 
 
 def _check_npz_members(path: Path) -> None:
-    """Refuse an archive whose members would unpack past :data:`~usdbrdf.samples.MAX_MEASUREMENT_BYTES`, or
+    """Refuse an archive whose members would unpack past :func:`~usdbrdf.samples.max_measurement_bytes`, or
     whose array headers claim more data than the member holds (a zip bomb, a forged shape), before unpacking."""
-    from ..samples import MAX_MEASUREMENT_BYTES
+    from ..samples import max_measurement_bytes
 
+    limit = max_measurement_bytes()
     with zipfile.ZipFile(path) as zf:
         members = zf.infolist()
         total = sum(m.file_size for m in members)
-        if total > MAX_MEASUREMENT_BYTES:
-            raise BrdfFormatError(path, f"members unpack to {total:,} bytes, more than the "
-                                  f"{MAX_MEASUREMENT_BYTES:,} a measurement may hold")
+        if total > limit:
+            raise BrdfFormatError(path, f"members unpack to {total:,} bytes, more than the {limit:,} a measurement "
+                                  "may hold (USDBRDF_MAX_INPUT_BYTES raises it)")
         for m in members:
             with zf.open(m) as f:
                 try:
@@ -321,12 +323,12 @@ def _check_npz_members(path: Path) -> None:
 def _npz_arrays(path: Path) -> dict:
     try:
         _check_npz_members(path)
-    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise BrdfFormatError(path, f"not a readable NPZ archive ({exc})") from None
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise BrdfFormatError(path, f"not a readable NPZ archive ({exc})") from None
     unknown = [k for k in arrays if k not in _NPZ_KEYS]
     if unknown:

@@ -35,7 +35,7 @@ Output is deterministic: the same factorization gives byte-identical files.
 
 from __future__ import annotations
 
-import hashlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -184,18 +184,22 @@ def _prepare_lod(fac, name: str) -> _Lod:
     return _Lod(f"r{resolution}", resolution, files, stored, tscale, scale, additive)
 
 
-def _source_identity(source_path, fac) -> tuple[str, str]:
+def _source_identity(source_path, fac, out_dir: Path) -> tuple[str, str]:
+    """(path as recorded, sha256) of the measurement: the path relative to the asset folder ``out_dir`` with
+    forward slashes, so that the folder moves with its measurement and records no path of this machine."""
+    from ..samples import file_sha256
+
     if source_path is None:
         return "", fac.source_sha256 or ""
     path = Path(source_path)
+    try:
+        recorded = Path(os.path.relpath(path.absolute(), Path(out_dir).absolute())).as_posix()
+    except ValueError:  # another drive: no relative path exists
+        recorded = path.name
     if path.is_file():
-        digest = hashlib.sha256()
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
-        return str(source_path), digest.hexdigest()
+        return recorded, file_sha256(path)
     if fac.source_sha256:
-        return str(source_path), fac.source_sha256
+        return recorded, fac.source_sha256
     raise InputError(f"{source_path}: source measurement not found (needed for its sha256)")
 
 
@@ -381,7 +385,7 @@ def write_material_asset(
     variants = [p.variant for p in prepared]
     if len(set(variants)) != len(variants):
         raise InputError(f"levels of detail need distinct resolutions, got {variants}")
-    source = _source_identity(source_path, factorization)
+    source = _source_identity(source_path, factorization, Path(out_dir))
     errors = errors if errors is not None else dict(factorization.diagnostics.get("errors", {}) or {})
     color_space = color_space or factorization.color_space
     out_dir = Path(out_dir)
