@@ -68,6 +68,7 @@ def test_missing_layer_metadata_is_reported_by_usd_core(tmp_path):
         ("int inputs:term1Projection = 2", "int inputs:term1Projection = 9", "BadProjection"),
         ("int inputs:termCount = 2", "int inputs:termCount = 7", "BadTermCount"),
         ('uniform token usdbrdf:layout = "pq"', 'uniform token usdbrdf:layout = ""', "MissingLayout"),
+        ('uniform token usdbrdf:layout = "pq"', 'uniform token usdbrdf:layout = "pqq"', "UnknownLayout"),
     ],
 )
 def test_our_validator_finds_broken_factored_materials(tmp_path, good_asset, old, new, error):

@@ -100,8 +100,16 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
     def attr(name):
         return prim.GetAttribute(f"usdbrdf:{name}").Get()
 
-    if not attr("layout"):
+    layout = attr("layout")
+    if not layout:
         add("error", "MissingLayout", "usdbrdf:layout is empty")
+    else:
+        from ..factor import get_layout
+
+        try:
+            get_layout(str(layout))
+        except InputError as exc:
+            add("error", "UnknownLayout", f"usdbrdf:layout: {exc}")
     scale = list(attr("scale") or [])
     if len(scale) not in (1, 3) or not all(math.isfinite(s) and s >= 0 for s in scale):
         add("error", "BadScale", f"usdbrdf:scale must be 1 or 3 finite values >= 0, got {scale}")
