@@ -54,7 +54,7 @@ from .errors import InputError
 from .metrics import brdf_errors
 from .samples import MeasuredBrdf
 
-__all__ = ["GgxFit", "fit_ggx", "ggx_jax", "ALPHA_MIN", "ALPHA_STARTS", "LOSSES"]
+__all__ = ["GgxFit", "fit_ggx", "ggx_jax", "ggx_geometry", "ggx_from_geometry", "ALPHA_MIN", "ALPHA_STARTS", "LOSSES"]
 
 #: Smallest roughness the reparameterisation can reach.
 ALPHA_MIN = 1e-3
@@ -71,33 +71,43 @@ def _jax():
     return jax, jnp
 
 
-def ggx_jax(wi, wo, kd, f0, alpha):
-    """The GGX model of :class:`usdbrdf.analytic.Microfacet` (isotropic, height-correlated, Schlick) in JAX.
-
-    ``wi``, ``wo`` (N, 3) strictly above the horizon; ``kd``, ``f0`` (C,);
-    ``alpha`` scalar. Returns (N, C) in 1/sr. Mirrors ``Microfacet._eval``:
-    the same D, Λ, G2, cosθ_d and Schlick expressions.
-    """
+def ggx_geometry(wi, wo) -> tuple:
+    """What :func:`ggx_jax` needs of a direction pair that does not depend on the parameters: (|h_xy|², h_z,
+    tan²θ_i, tan²θ_o, 1/(4 cosθ_i cosθ_o), (1 − cosθ_d)⁵), each (N,). A fit computes them once."""
     _, jnp = _jax()
     wi, wo = jnp.asarray(wi, dtype=jnp.float64), jnp.asarray(wo, dtype=jnp.float64)
     h = wi + wo
     h = h / jnp.sqrt(jnp.sum(h * h, axis=-1, keepdims=True))
     cd = jnp.sqrt(jnp.maximum(0.5 + 0.5 * jnp.sum(wi * wo, axis=-1), 0.0))
-    x2 = (h[:, 0] ** 2 + h[:, 1] ** 2) / (alpha * alpha)
-    z = h[:, 2]
-    d = jnp.where(z > 0.0, 1.0 / (math.pi * alpha * alpha * (x2 + z * z) ** 2), 0.0)
-
-    def smith_lambda(w):
-        a2t2 = (alpha * alpha) * (w[:, 0] ** 2 + w[:, 1] ** 2) / (w[:, 2] ** 2)
-        return 0.5 * (jnp.sqrt(1.0 + a2t2) - 1.0)
-
-    g2 = 1.0 / (1.0 + smith_lambda(wi) + smith_lambda(wo))
-    spec = d * g2 / (4.0 * wi[:, 2] * wo[:, 2])
-    c = jnp.clip(cd, 0.0, 1.0)[:, None]
-    w = 1.0 - c
+    w = 1.0 - jnp.clip(cd, 0.0, 1.0)
     w2 = w * w
-    fresnel = f0 + (1.0 - f0) * (w2 * w2 * w)
+    return (h[:, 0] ** 2 + h[:, 1] ** 2, h[:, 2], (wi[:, 0] ** 2 + wi[:, 1] ** 2) / (wi[:, 2] ** 2),
+            (wo[:, 0] ** 2 + wo[:, 1] ** 2) / (wo[:, 2] ** 2), 1.0 / (4.0 * wi[:, 2] * wo[:, 2]), w2 * w2 * w)
+
+
+def ggx_from_geometry(geometry: tuple, kd, f0, alpha):
+    """:func:`ggx_jax` from :func:`ggx_geometry`'s terms: the parameter-dependent half of the formula."""
+    _, jnp = _jax()
+    hxy2, z, ti, to, inv4, schlick = geometry
+    a2 = alpha * alpha
+    x2 = hxy2 / a2
+    d = jnp.where(z > 0.0, 1.0 / (math.pi * a2 * (x2 + z * z) ** 2), 0.0)
+    g2 = 1.0 / (1.0 + 0.5 * (jnp.sqrt(1.0 + a2 * ti) - 1.0) + 0.5 * (jnp.sqrt(1.0 + a2 * to) - 1.0))
+    spec = d * g2 * inv4
+    fresnel = f0 + (1.0 - f0) * schlick[:, None]
     return fresnel * spec[:, None] + kd * (1.0 / math.pi)
+
+
+def ggx_jax(wi, wo, kd, f0, alpha):
+    """The GGX model of :class:`usdbrdf.analytic.Microfacet` (isotropic, height-correlated, Schlick) in JAX.
+
+    ``wi``, ``wo`` (N, 3) strictly above the horizon; ``kd``, ``f0`` (C,);
+    ``alpha`` scalar. Returns (N, C) in 1/sr. Mirrors ``Microfacet._eval``:
+    the same D, Λ, G2, cosθ_d and Schlick expressions, split into the
+    pair's geometry (:func:`ggx_geometry`) and the parameters' part
+    (:func:`ggx_from_geometry`).
+    """
+    return ggx_from_geometry(ggx_geometry(wi, wo), kd, f0, alpha)
 
 
 @dataclass(frozen=True)
@@ -197,10 +207,9 @@ def _unpack(theta, channels: int):
 def _make_loss(loss: str, channels: int):
     jax, jnp = _jax()
 
-    def objective(theta, wi, wo, f, w):
+    def objective(theta, geometry, cos, f, w):
         kd, f0, alpha = _unpack(theta, channels)
-        fh = ggx_jax(wi, wo, kd, f0, alpha)
-        cos = wi[:, 2:3]
+        fh = ggx_from_geometry(geometry, kd, f0, alpha)
         if loss == "log":
             d = jnp.log1p(fh * cos) - jnp.log1p(jnp.maximum(f, 0.0) * cos)
             return jnp.sum(w[:, None] * d * d) / (jnp.sum(w) * channels)
@@ -257,13 +266,15 @@ def fit_ggx(
     kd0 = np.clip(math.pi * np.quantile(fv, 0.1, axis=0), 0.01, 0.95)
     f00 = np.full(c, 0.3)
     solver, objective = _solver(loss, c, int(maxiter), float(tol))
+    geometry = jax.jit(ggx_geometry)(wi, wo)  # fixed per pair: computed once, not in every evaluation
+    cos = wi[:, 2:3]
 
     starts = []
     best = None
     for a0 in alpha_starts:
         theta0 = jnp.asarray(np.concatenate([_logit(kd0), _logit(f00), [_inv_softplus(max(a0 - ALPHA_MIN, 1e-6))]]))
-        params, state = solver.run(theta0, wi, wo, f, w)
-        value = float(objective(params, wi, wo, f, w))
+        params, state = solver.run(theta0, geometry, cos, f, w)
+        value = float(objective(params, geometry, cos, f, w))
         starts.append({"alpha_start": a0, "loss": value, "iterations": int(state.iter_num)})
         if np.isfinite(value) and (best is None or value < best[0]):
             best = (value, params, int(state.iter_num))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -225,6 +226,12 @@ def convert_measurement(
         progress("probe reference render", 0.0)
         scorer = probe_judge(brdf)
 
+    # The preview fit needs only the measurement: it runs beside the factor fit, on the second core (its
+    # work is compiled JAX, which releases the interpreter while it computes). Results do not depend on it.
+    preview_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="usdbrdf-preview")
+    preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES))
+    preview_pool.shutdown(wait=False)
+
     if layout == "auto":
         candidates = None
         if resolution is not None:
@@ -239,7 +246,7 @@ def convert_measurement(
         fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend, judge=scorer,
                            progress=fit_progress)
     progress("preview surface fit", 0.0)
-    ggx = fit_ggx(seeded_subset(brdf, PREVIEW_FIT_SAMPLES))
+    ggx = preview_future.result()
     progress("preview surface fit", 1.0)
     preview = dict(ggx.preview_surface_inputs())
     preview["errors"] = dict(ggx.errors)

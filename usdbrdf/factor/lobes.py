@@ -277,6 +277,7 @@ def fit_material(
     data: tuple[MeasuredBrdf, MeasuredBrdf, str] | None = None,
     judge: Judge | None = None,
     start: Factorization | None = None,
+    solve_cache: dict | None = None,
     progress: Progress | None = None,
 ) -> Factorization:
     """Fit ``layout`` (a product, or a ``d+`` sum of lobes) to ``brdf`` as the module docstring describes.
@@ -299,6 +300,9 @@ def fit_material(
         start: an unrefined result of this function for the same layout,
             ``data`` and ``judge``: the initialisation (steps 2–4), its
             held-out errors and its score are taken from it.
+        solve_cache: a dict shared by calls on the same ``data``: the diffuse body and the log-space
+            solve of one product are computed once for every layout that adds only further additive
+            terms to them (``d+pgp`` and ``d+pgp+g``).
         progress: optional ``progress(stage, fraction)``.
     Returns:
         The :class:`Factorization`; ``diagnostics`` holds ``errors`` (on the
@@ -329,23 +333,30 @@ def fit_material(
         # 2. diffuse estimate; 3. log-space solve of the positive residual
         report("diffuse estimate", 0.0)
         c = brdf.num_channels
-        level = diffuse_estimate(fit) if diffuse_names else np.zeros(c)
-        floor = np.maximum(RESIDUAL_FLOOR * level, 0.0)
-        body = None
-        if diffuse_names:
-            n_d = next(t.resolution for t in lay.additive_textures if t.name == diffuse_names[0])
-            body = diffuse_map(fit, n_d, level)
-            from .projections import get_projection
-
-            at = _g.bilinear_lookup(body, np.asarray(get_projection("theta_io")(fit.wi, fit.wo)))
-            residual = fit.values - at
-            residual = np.where(residual > floor, residual, floor)
+        n_d = next((t.resolution for t in lay.additive_textures if t.name in diffuse_names), None)
+        # layouts that differ only in additive terms that start at zero share one body and one solve
+        key = (lay.product.textures, lay.product.terms, n_d, float(smoothness), backend, seed)
+        if solve_cache is not None and key in solve_cache:
+            level, floor, body, product = solve_cache[key]
         else:
-            residual = fit.values
-        solve_input = replace(fit, values=residual, weights=render_weights(fit.wi, fit.wo, fit.weights))
-        report("log-space solve", 0.05)
-        rotate = None if method.startswith("raw") else False
-        product = _staged_solve(solve_input, lay.product, smoothness, backend, rotate, seed)
+            level = diffuse_estimate(fit) if diffuse_names else np.zeros(c)
+            floor = np.maximum(RESIDUAL_FLOOR * level, 0.0)
+            body = None
+            if diffuse_names:
+                body = diffuse_map(fit, n_d, level)
+                from .projections import get_projection
+
+                at = _g.bilinear_lookup(body, np.asarray(get_projection("theta_io")(fit.wi, fit.wo)))
+                residual = fit.values - at
+                residual = np.where(residual > floor, residual, floor)
+            else:
+                residual = fit.values
+            solve_input = replace(fit, values=residual, weights=render_weights(fit.wi, fit.wo, fit.weights))
+            report("log-space solve", 0.05)
+            rotate = None if method.startswith("raw") else False
+            product = _staged_solve(solve_input, lay.product, smoothness, backend, rotate, seed)
+            if solve_cache is not None:
+                solve_cache[key] = (level, floor, body, product)
         textures = dict(product.textures)
         add_scale = {}
         for spec in lay.additive_textures:
@@ -362,8 +373,15 @@ def fit_material(
                              settings=dict(product.settings), diagnostics={}, source_sha256=brdf.source.sha256)
         product_settings = dict(product.settings)
         solve_diag = {k: product.diagnostics.get(k) for k in ("iterations", "converged")}
+    # the same product and body with further additive terms at zero predict the same values: measured once
+    scored_key = ("scored", key) if solve_cache is not None and start is None else None
+    init_errors = None
     if start is not None:  # already bounded and measured
         init_held, init_score = start.diagnostics["holdout_errors"], start.diagnostics.get("judge")
+        init_errors = start.diagnostics.get("errors")
+    elif scored_key in (solve_cache or {}):
+        init = bound_range(init)
+        init_held, init_score, init_errors = solve_cache[scored_key]
     else:
         init = bound_range(init)
         init_held, init_score = _errors(as_stored(init), held, eps), None
@@ -404,7 +422,9 @@ def fit_material(
             result, held_errors = refined, ref_held
             result_score = refined_score if judge is not None else None
     report("errors", 0.95)
-    errors = _errors(as_stored(result), fit, eps)
+    errors = init_errors if result is init and init_errors is not None else _errors(as_stored(result), fit, eps)
+    if scored_key is not None:
+        solve_cache[scored_key] = (init_held, init_score, errors if result is init else None)
     result.settings = {
         **product_settings,
         "layout": lay.name,
@@ -441,7 +461,10 @@ DEFAULT_BUDGET = 100_000
 AUTO_REFINED = 2
 #: Refinement size per refined candidate of :func:`auto_material`.
 AUTO_REFINE_SAMPLES = 16_000
-AUTO_REFINE_MAXITER = 200
+#: 100 iterations against 200, probe FLIP of the chosen fit (``auto_material`` with the probe judge):
+#: chrome 0.0123 / 0.0126, vch_golden_yellow 0.203 / 0.208, cc_ibiza_sunset 0.389 / 0.388, acrylic_felt_green
+#: 0.102 / 0.098, paper_white 0.043 / 0.042: level, at 2.6–7.8 s less a convert.
+AUTO_REFINE_MAXITER = 100
 
 
 def default_material_candidates(brdf: MeasuredBrdf | None, isotropic: bool = True) -> list[tuple[str, int]]:
@@ -491,7 +514,7 @@ def auto_material(
     report = progress or (lambda stage, fraction: None)
     report("samples", 0.0)
     data = held_out_samples(brdf, samples, seed)
-    rows, fits = [], []
+    rows, fits, solve_cache = [], [], {}
     for k, (layout, resolution) in enumerate(cands):
         nbytes = candidate_texture_bytes(layout, int(resolution), brdf.num_channels)
         row = {"layout": str(layout), "resolution": int(resolution), "texture_bytes": int(nbytes),
@@ -502,7 +525,7 @@ def auto_material(
         report(f"{layout} {resolution}²", 0.5 * k / len(cands))
         t = time.perf_counter()
         fact = fit_material(brdf, layout, resolution, smoothness, False, samples=samples, seed=seed,
-                            backend=backend, data=data, judge=judge)
+                            backend=backend, data=data, judge=judge, solve_cache=solve_cache)
         row.update({"fitted": True, "seconds": time.perf_counter() - t})
         fits.append((row, fact))
 
@@ -512,9 +535,9 @@ def auto_material(
 
     # 2. the most promising initialisations are refined (the refinement costs most, a compilation each)
     if refine:
-        ranked = sorted(fits, key=lambda rf: (score(rf[1]), rf[0]["texture_bytes"]))
-        for k, (row, fact) in enumerate(ranked[:AUTO_REFINED]):
-            report(f"refine {row['layout']} {row['resolution']}²", 0.5 + 0.5 * k / AUTO_REFINED)
+        ranked = sorted(fits, key=lambda rf: (score(rf[1]), rf[0]["texture_bytes"]))[:AUTO_REFINED]
+        for k, (row, fact) in enumerate(ranked):
+            report(f"refine {row['layout']} {row['resolution']}²", 0.5 + 0.5 * k / len(ranked))
             t = time.perf_counter()
             refined = fit_material(brdf, row["layout"], row["resolution"], smoothness, True, samples=samples,
                                    refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER,

@@ -12,7 +12,7 @@ in the texel spacing, so a lobe a few texels wide, or data whose product
 structure is only approximate, leaves the log fit biased for the quantity
 that is displayed. :func:`refine` starts from the solve's textures and
 minimises the chosen error of f̂ itself with L-BFGS through jaxopt (JAX,
-float64, value and gradient jit-compiled once per layout and loss; the
+float64 parameters evaluated in float32 (:data:`SOLVER_DTYPE`), value and gradient jit-compiled once per layout and loss; the
 sample arrays are arguments, not constants).
 
 Parameterization (positivity by construction):
@@ -105,7 +105,9 @@ from ..metrics import REL_FLOOR, brdf_errors, render_eps, render_weights
 from ..samples import MeasuredBrdf
 from .fit import rotate_pairs
 from .layouts import Layout, get_layout, layouts, register_layout
-from .model import Factorization, evaluate_layout
+from ..geometry import bilinear_taps, gather_taps
+from .model import Factorization, combine_terms
+from .projections import get_projection
 
 __all__ = ["refine", "LOSSES", "ADDITIVE_START", "PQP_S", "DEFAULT_MAXITER"]
 
@@ -114,6 +116,10 @@ LOSSES = {"log": "log_rmse", "cos": "cos_nrmse", "rel": "rel_rmse", "render": "r
 #: Start of a zero additive texture, relative to the 5th percentile of the channel's positive data.
 ADDITIVE_START = 1e-3
 DEFAULT_MAXITER = 200
+#: Precision of the compiled objective the solver evaluates (the losses reported before and after, and the
+#: acceptance test, are float64 numpy). Measured on ``d+pgep`` 32² with 16,000 samples: one value and gradient
+#: takes 4.8 ms in float32 against 9.4 ms in float64 on 2 cores.
+SOLVER_DTYPE = np.float32
 #: Smallest texel value whose logarithm is taken (factor texels may be 0 for a dead channel).
 _TINY = 1e-300
 
@@ -172,13 +178,17 @@ def _functions(layout: Layout, loss: str, smooth: bool, xp):
         tex.update({name: params["add"][name] for name in additive_names})
         return tex
 
-    def data_loss(params, wi, wo, f, w, rel_mask, eps, scale, add_scale):
-        fh = evaluate_layout(layout, textures_of(params), scale, wi, wo, add_scale)
-        cos = xp.clip(wi[:, 2:3], 0.0, 1.0)
+    def data_loss(params, taps, add_taps, cos, f, w, rel_mask, eps, scale, add_scale):
+        # the lookups from taps computed once (the projections of fixed pairs do not change while texels do):
+        # what evaluate_layout computes, without its trigonometry in every iteration
+        tex = textures_of(params)
+        fh = combine_terms(layout, scale, [gather_taps(tex[t.texture], *taps[k]) for k, t in enumerate(layout.terms)])
+        for k, term in enumerate(layout.additive):
+            fh = fh + add_scale[term.texture] * gather_taps(tex[term.texture], *add_taps[k])
         return _loss_terms(loss, xp, fh, f, cos, w[:, None], rel_mask, eps)
 
-    def objective(params, wi, wo, f, w, rel_mask, eps, scale, add_scale, lap, lam):
-        value = data_loss(params, wi, wo, f, w, rel_mask, eps, scale, add_scale)
+    def objective(params, taps, add_taps, cos, f, w, rel_mask, eps, scale, add_scale, lap, lam):
+        value = data_loss(params, taps, add_taps, cos, f, w, rel_mask, eps, scale, add_scale)
         if smooth:
             for name in factor_names:
                 theta = params["log"][name]
@@ -197,7 +207,14 @@ def _solver(layout: Layout, loss: str, maxiter: int, tol: float, smooth: bool):
 
     from ._jax import jnp
 
-    objective, _, _ = _functions(layout, loss, smooth, jnp)
+    import jax
+
+    objective64, _, _ = _functions(layout, loss, smooth, jnp)
+
+    def objective(params, *args):
+        # the solver's float64 parameters, evaluated in float32 (SOLVER_DTYPE): XLA's CPU gathers, the cost
+        # of every evaluation, take half the time; the gradient returns in float64 through the cast
+        return objective64(jax.tree_util.tree_map(lambda a: a.astype(SOLVER_DTYPE), params), *args)
 
     def additive_objective(add, log, *args):
         return objective({"log": log, "add": add}, *args)
@@ -284,31 +301,40 @@ def refine(
     if smooth:
         from jax.experimental import sparse as jsparse
 
-        lap = {name: jsparse.BCOO.from_scipy_sparse(m) for name, m in lap_np.items()}
+        lap = {name: jsparse.BCOO.from_scipy_sparse(m.astype(np.float32)) for name, m in lap_np.items()}
     solver, additive_solver = _solver(layout, loss, int(maxiter), float(tol), smooth)
     objective, data_loss, textures_of = _functions(layout, loss, smooth, np)
     w_render = render_weights(wi, wo, w)
     if eps is None:
         eps = render_eps(f, wi, w_render)
     w_loss = w_render if loss == "render" else w
+    res = {t.name: t.resolution for t in layout.textures}
+
+    def taps_of(terms):
+        return tuple(bilinear_taps(np.asarray(get_projection(t.projection)(wi, wo)), res[t.texture]) for t in terms)
+
+    taps_np, add_taps_np = taps_of(layout.terms), taps_of(layout.additive)
+    cos_np = np.clip(wi[:, 2:3], 0.0, 1.0)
+    low = lambda a: jnp.asarray(a, dtype=SOLVER_DTYPE)  # noqa: E731
+    as_jnp = lambda taps: tuple((jnp.asarray(i), low(v)) for i, v in taps)  # noqa: E731
     args = (
-        jnp.asarray(wi), jnp.asarray(wo), jnp.asarray(f), jnp.asarray(w_loss), jnp.asarray(rel_mask),
-        jnp.asarray(float(eps)), jnp.asarray(factorization.scale), {k: jnp.asarray(v) for k, v in add_scale.items()},
-        lap, jnp.asarray(float(smoothness)),
+        as_jnp(taps_np), as_jnp(add_taps_np), low(cos_np), low(f), low(w_loss), jnp.asarray(rel_mask),
+        low(float(eps)), low(factorization.scale), {k: low(v) for k, v in add_scale.items()}, lap,
+        low(float(smoothness)),
     )
     lower = {"log": {k: jnp.full(v.shape, -jnp.inf) for k, v in params["log"].items()},
              "add": {k: jnp.zeros(v.shape) for k, v in params["add"].items()}}
     upper = {"log": {k: jnp.full(v.shape, jnp.inf) for k, v in params["log"].items()},
              "add": {k: jnp.full(v.shape, jnp.inf) for k, v in params["add"].items()}}
-    args_np = (wi, wo, f, np.asarray(w_loss), rel_mask, float(eps), np.asarray(factorization.scale), add_scale,
-               lap_np, float(smoothness))
+    args_np = (taps_np, add_taps_np, cos_np, f, np.asarray(w_loss), rel_mask, float(eps),
+               np.asarray(factorization.scale), add_scale, lap_np, float(smoothness))
 
     def as_np(p):
         return {"log": {k: np.asarray(v, dtype=np.float64) for k, v in p["log"].items()},
                 "add": {k: np.asarray(v, dtype=np.float64) for k, v in p["add"].items()}}
 
     start_np = as_np(params)
-    before = float(data_loss(start_np, *args_np[:8]))
+    before = float(data_loss(start_np, *args_np[:9]))
     objective_before = float(objective(start_np, *args_np))
     additive_iterations = 0
     if params["add"] and additive_stage:
@@ -318,7 +344,7 @@ def refine(
         additive_iterations = int(stage.state.iter_num)
     result = solver.run(params, (lower, upper), *args)
     result_np = as_np(result.params)
-    after = float(data_loss(result_np, *args_np[:8]))
+    after = float(data_loss(result_np, *args_np[:9]))
     objective_after = float(objective(result_np, *args_np))
     iterations = int(result.state.iter_num)
     evaluations = int(getattr(result.state, "num_fun_eval", -1))
