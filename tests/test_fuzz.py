@@ -131,7 +131,8 @@ _FIELD = st.one_of(
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     header=st.sampled_from(["wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,r,g,b", "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,value",
-                            "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,s400,s500,s600,s700", "wi_x,wi_y,wo_x", ""]),
+                            "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,s400,s500,s600,s700",
+                            "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,s400,s450,s500,s550,s600,s650", "wi_x,wi_y,wo_x", ""]),
     rows=st.lists(st.lists(_FIELD, min_size=0, max_size=11), min_size=0, max_size=12),
 )
 def test_any_csv_text_is_read_or_refused_with_a_clear_error(tmp_path, header, rows):
@@ -234,6 +235,17 @@ def test_a_kill_at_any_moment_leaves_dir_old_or_new(tmp_path, command):
     if command == "convert":
         assert sorted(p.name for p in work.iterdir()) == sorted(["mine.txt", "out", "paper.bsdf"])
     assert digest(out) == new
+
+
+@pytest.mark.parametrize("bands, ok", [((500, 600), False), ((300, 900), False),
+                                       ((100, 110, 120, 130, 140, 150), False),
+                                       ((400, 450, 500, 550, 600, 650, 700), True)])
+def test_spectral_csv_needs_six_bands_in_the_visible_range(tmp_path, bands, ok):
+    path = tmp_path / "spec.csv"
+    header = "wi_x,wi_y,wi_z,wo_x,wo_y,wo_z," + ",".join(f"s{b}" for b in bands)
+    rows = [f"0,0,1,{x:.3f},0,{(1 - x * x) ** 0.5:.6f}," + ",".join("0.2" for _ in bands) for x in (0.0, 0.1, 0.2)]
+    path.write_text(header + "\n" + "\n".join(rows) + "\n", encoding="utf-8")
+    assert _classify(path) == ("accepted" if ok else "clear")
 
 
 def test_print_counts():

@@ -101,12 +101,23 @@ def _illuminant_sd(illuminant):
     raise InputError(f"illuminant must be a name or a colour.SpectralDistribution, got {type(illuminant).__name__}")
 
 
+#: Fewest wavelengths a spectrum may have: colour-science's spectral interpolation needs six.
+MIN_WAVELENGTHS = 6
+#: The range of the CIE 1931 observer (nm): a spectrum must have wavelengths inside it to have a colour.
+VISIBLE_NM = (360.0, 830.0)
+
+
 def _check_wavelengths(wavelengths) -> np.ndarray:
     wl = np.asarray(wavelengths, dtype=np.float64)
-    if wl.ndim != 1 or wl.size < 2:
-        raise InputError(f"wavelengths must be a 1-D array of at least 2 values (nm), got shape {wl.shape}")
+    if wl.ndim != 1 or wl.size < MIN_WAVELENGTHS:
+        raise InputError(f"wavelengths must be a 1-D array of at least {MIN_WAVELENGTHS} values (nm), got "
+                         f"shape {wl.shape}")
     if not np.all(np.isfinite(wl)) or np.any(np.diff(wl) <= 0):
         raise InputError("wavelengths must be finite and strictly increasing (nm)")
+    inside = np.count_nonzero((wl >= VISIBLE_NM[0]) & (wl <= VISIBLE_NM[1]))
+    if inside < 2:
+        raise InputError(f"wavelengths {wl[0]:g}–{wl[-1]:g} nm: at least two must lie in the visible range "
+                         f"{VISIBLE_NM[0]:g}–{VISIBLE_NM[1]:g} nm to give a colour")
     return wl
 
 
