@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from usdbrdf.atomic import OUTPUT_MARKER, atomic_dir, check_output_dir
-from usdbrdf.errors import InputError
+from usdbrdf.errors import InputError, UsdBrdfError
 
 PAPER_FILE = Path(__file__).resolve().parents[1] / "examples" / "data" / "paper_white_rgb.bsdf"
 
@@ -267,3 +267,63 @@ def test_an_overlong_name_is_refused_before_the_fit(tmp_path, run_cli):
     from usdbrdf.convert import asset_name_for
 
     assert len(asset_name_for(tmp_path / ("b" * 200 + ".bsdf"))) <= 96
+
+
+def _npz_with_channels(path: Path, n: int) -> Path:
+    import numpy as np
+
+    wi = np.tile([0.0, 0.0, 1.0], (10, 1))
+    np.savez(path, wi=wi, wo=wi, f=np.ones((10, n)))
+    return path
+
+
+@pytest.mark.parametrize("case", ["empty -o", "fit -o a folder", "sample --at missing", "npz with 7 channels",
+                                  "npy renamed npz", "scene -o a file", "verify --size 8192", "convert --lods 8,99999",
+                                  "bare command", "unknown flag", "exr with bad metadata"])
+def test_each_reproducer_is_one_line_and_exit_2(tmp_path, run_cli, case):
+    """The hostile-user reproducers not covered elsewhere: one line on stderr, exit 2, no traceback."""
+    import numpy as np
+
+    keep = tmp_path / "keep.txt"
+    keep.write_text("keep")
+    if case == "empty -o":
+        args = ("convert", PAPER_FILE, "-o", "")
+    elif case == "fit -o a folder":
+        (tmp_path / "d").mkdir()
+        args = ("fit", PAPER_FILE, "-o", tmp_path / "d")
+    elif case == "sample --at missing":
+        args = ("sample", PAPER_FILE, "--at", tmp_path / "nope.csv", "-o", tmp_path / "s.csv")
+    elif case == "npz with 7 channels":
+        args = ("info", _npz_with_channels(tmp_path / "c7.npz", 7))
+    elif case == "npy renamed npz":
+        np.save(tmp_path / "a.npy", np.zeros(3))
+        os.replace(tmp_path / "a.npy", tmp_path / "a.npz")
+        args = ("info", tmp_path / "a.npz")
+    elif case == "scene -o a file":
+        from test_scene import _three_material_scene
+
+        args = ("scene", _three_material_scene(tmp_path / "sc" / "s.usda", str(PAPER_FILE)), "-o", keep)
+    elif case == "verify --size 8192":
+        args = ("verify", tmp_path / "a.usda", "--size", "8192")
+    elif case == "convert --lods 8,99999":
+        args = ("convert", PAPER_FILE, "-o", tmp_path / "o", "--lods", "8,99999")
+    elif case == "bare command":
+        args = ("convert",)
+    elif case == "unknown flag":
+        args = ("info", PAPER_FILE, "--bogus")
+    else:
+        import OpenImageIO as oiio
+
+        from usdbrdf.textures import read_factor_texture
+
+        spec = oiio.ImageSpec(4, 4, 3, oiio.FLOAT)
+        spec.attribute("usdbrdf:metadata", "{not json")
+        buf = oiio.ImageBuf(spec)
+        buf.set_pixels(oiio.ROI(), np.ones((4, 4, 3), np.float32))
+        assert buf.write(str(tmp_path / "t.exr"))
+        with pytest.raises(UsdBrdfError, match="not JSON"):
+            read_factor_texture(tmp_path / "t.exr")
+        return
+    code, _, err = run_cli(*args)
+    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert keep.read_text() == "keep"
