@@ -2,8 +2,17 @@
 # Set up everything usdbrdf needs on a fresh Debian/Ubuntu machine with Python 3.11+:
 # the system libraries for headless OpenGL (EGL on Mesa) and a virtual environment
 # in .venv with the package and its test dependencies. Safe to run again.
+#   bash scripts/setup.sh --storm   also creates .venv-storm: Hydra Storm from PyPI (bpy 5.0.1, which
+#                                   carries OpenUSD 25.08 with Storm; about 1 GB) for scripts/storm_render.py
 set -euo pipefail
 cd "$(dirname "$0")/.."
+STORM=0
+for arg in "$@"; do
+    case "$arg" in
+        --storm) STORM=1 ;;
+        *) echo "setup.sh: unknown option $arg (known: --storm)" >&2; exit 2 ;;
+    esac
+done
 
 need_debs=()
 for deb in libegl1 libegl-mesa0 libgl1-mesa-dri; do
@@ -21,3 +30,12 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip
 .venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]'
+
+if [ "$STORM" = 1 ]; then
+    # bpy's pxr clashes with usd-core's: Storm gets its own environment (Python 3.11, as bpy 5.0.1 needs)
+    PY311=${PYTHON311:-python3.11}
+    if [ ! -x .venv-storm/bin/python ]; then
+        "$PY311" -m venv .venv-storm
+    fi
+    .venv-storm/bin/python -m pip install -q --disable-pip-version-check "bpy==5.0.1" "PyOpenGL>=3.1"
+fi

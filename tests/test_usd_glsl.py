@@ -17,20 +17,24 @@ out vec2 uv;
 void main() { uv = 0.5 * pos + 0.5; gl_Position = vec4(pos, 0.0, 1.0); }
 """
 
-# Stand-ins for what Storm's code generator provides to a surface shader, so
-# that the glslfx's GLSL can at least be compiled here (usd-core has no Storm).
+# Stand-ins for what Storm's code generator provides to a surface shader (as
+# OpenUSD 25.08's Storm emits them: HD_HAS_COORD_<tex> and HdGetSampler_<tex>() for a
+# connected texture, NUM_LIGHTS and GetLightSource()), so that the glslfx's GLSL
+# compiles here; tex3 is left unconnected, as a two- or three-texture layout leaves it.
 _STORM_STUBS = """#version 330 core
 #define NUM_LIGHTS 2
+#define HD_HAS_COORD_tex0 1
+#define HD_HAS_COORD_tex1 1
+#define HD_HAS_COORD_tex2 1
 struct LightSource { vec4 position; vec4 diffuse; bool isIndirectLight; };
 uniform sampler2D stubTex;
-int GetLightCount() { return NUM_LIGHTS; }
 LightSource GetLightSource(int i) { LightSource l; l.position = vec4(0.0, 1.0, 1.0, 0.0); l.diffuse = vec4(1.0); l.isIndirectLight = false; return l; }
 float lightDistanceAttenuation(vec4 Peye, int i) { return 1.0; }
 float lightSpotAttenuation(vec3 l, int i) { return 1.0; }
-vec4 HdGet_tex0(vec2 st) { return texture(stubTex, st); }
-vec4 HdGet_tex1(vec2 st) { return texture(stubTex, st); }
-vec4 HdGet_tex2(vec2 st) { return texture(stubTex, st); }
-vec4 HdGet_tex3(vec2 st) { return texture(stubTex, st); }
+#define HdGetSampler_tex0() stubTex
+#define HdGetSampler_tex1() stubTex
+#define HdGetSampler_tex2() stubTex
+vec3 HdGet_tex3() { return vec3(1.0); }
 vec3 HdGet_scale() { return vec3(1.0); }
 vec3 HdGet_add0Scale() { return vec3(0.0); }
 vec3 HdGet_add1Scale() { return vec3(0.0); }
@@ -104,8 +108,10 @@ def test_glsl_compiles(gl):
 def test_glslfx_wraps_the_glsl_verbatim_and_compiles_against_storm_stubs(gl):
     config, sections = _glslfx_sections(shader.GLSLFX_PATH.read_text(encoding="utf-8"))
     assert shader.GLSLFX_PATH.read_text(encoding="utf-8").startswith("-- glslfx version 0.1\n")
-    assert "NOT YET RUN IN STORM" in shader.GLSLFX_PATH.read_text(encoding="utf-8")
     assert set(config["textures"]) == {f"tex{t}" for t in range(shader.MAX_TEXTURES)}
+    # every int and colour input of the node is a declared parameter (a standalone glslfx node needs them)
+    assert set(config["parameters"]) | set(config["textures"]) == set(shader.node_input_names())
+    assert "GetLightCount" not in sections["UsdBrdf.Surface"] and "NUM_LIGHTS; ++i" in sections["UsdBrdf.Surface"]
     source = config["techniques"]["default"]["surfaceShader"]["source"]
     assert all(name in sections for name in source)
     assert sections["UsdBrdf.FactoredBrdf"].strip() == shader.glsl_source().strip()
@@ -243,3 +249,26 @@ def test_glsl_on_an_asset_read_back_matches_the_original_factorization(gl, tmp_p
     gpu = _render_factored(gl, back, wi, wo, width=32)
     ref = fac.evaluate(wi, wo)
     assert (np.abs(gpu - ref) / ref).max() <= 2e-3
+
+
+def test_every_layouts_storm_shader_is_straight_line_and_compiles_against_storm_stubs(gl):
+    """The glslfx an asset carries (usdbrdf.usd.shader.storm_glslfx): the generic loop is compiled out and
+    the layout's own lookups are in, with constant slots and codes; it compiles for every registered layout."""
+    from usdbrdf.factor.layouts import get_layout, layouts
+
+    for name in sorted(layouts()):
+        layout = get_layout(name)
+        config, sections = _glslfx_sections(shader.storm_glslfx(layout))
+        source = config["techniques"]["default"]["surfaceShader"]["source"]
+        assert source.index("UsdBrdf.Specialised") < source.index("UsdBrdf.Surface")
+        special = sections["UsdBrdf.Specialised"]
+        assert "for (" not in special and special.count("usdbrdf_texel(") == len(layout.terms) + len(layout.additive)
+        assert "#define USDBRDF_SPECIALISED" in sections["UsdBrdf.StormDefines"]
+        stubs = _STORM_STUBS + "#define HD_HAS_COORD_tex3 1\n#define HdGetSampler_tex3() stubTex\n" + "".join(
+            f"int HdGet_{n}() {{ return 0; }}\n" for n in shader.node_input_names()
+            if n.endswith(("Count", "Texture", "Projection")))
+        fragment = (stubs.replace("vec3 HdGet_tex3() { return vec3(1.0); }\n", "")
+                    + "".join(sections[s] for s in source)
+                    + "\nin vec2 uv;\nout vec4 color;\nvoid main() { color = surfaceShader(vec4(uv, -1.0, 1.0), "
+                      "vec3(0.0, 0.0, 1.0), vec4(1.0), vec4(0.0)); }\n")
+        gl.program(vertex_shader=_VERTEX, fragment_shader=fragment)

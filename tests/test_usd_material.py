@@ -167,7 +167,15 @@ def test_surface_source_per_render_context(asset):
     ours = UsdShade.Shader(material.ComputeSurfaceSource(uu.RENDER_CONTEXT)[0].GetPrim())
     storm = UsdShade.Shader(material.ComputeSurfaceSource("glslfx")[0].GetPrim())
     universal = UsdShade.Shader(material.ComputeSurfaceSource()[0].GetPrim())
-    assert ours.GetShaderId() == storm.GetShaderId() == uu.NODE_ID
+    assert ours.GetShaderId() == uu.NODE_ID
+    # Storm's node carries the glslfx itself (no plugin needed), with exactly our node's inputs and values
+    assert storm.GetImplementationSource() == "sourceCode"
+    from usdbrdf.usd.shader import storm_glslfx
+
+    assert storm.GetSourceCode("glslfx") == storm_glslfx(get_layout("pqp", R))
+    values = lambda sh: {i.GetBaseName(): (i.Get(), [str(s.source.GetPath()) for s in i.GetConnectedSources()[0]])  # noqa: E731
+                         for i in sh.GetInputs()}
+    assert values(storm) == values(ours) and len(values(ours)) >= 8
     assert universal.GetShaderId() == "UsdPreviewSurface"
     assert universal.GetInput("roughness").Get() == pytest.approx(0.35)
     assert universal.GetInput("useSpecularWorkflow").Get() == 1

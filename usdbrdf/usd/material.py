@@ -15,10 +15,12 @@ and the layer holds (DESIGN.md §6)::
           inputs:file_<tex>    asset, relative path of the texture (variants override it)
           inputs:scale, inputs:add<a>Scale   colour scales of the node (variants override them)
           outputs:surface          → PreviewSurface (UsdPreviewSurface, universal fallback)
-          outputs:glslfx:surface   → FactoredSurface (UsdBrdfFactoredSurface, Storm)
-          outputs:usdbrdf:surface  → FactoredSurface (our render context)
+          outputs:glslfx:surface   → FactoredSurfaceStorm (Storm, the glslfx inline)
+          outputs:usdbrdf:surface  → FactoredSurface (UsdBrdfFactoredSurface, our render context)
           Tex_<tex>            UsdUVTexture: file ← inputs:file_<tex>, raw, clamp, fallback 1
           FactoredSurface      tex<k> ← Tex_<…>.outputs:rgb, terms, projections, scale
+          FactoredSurfaceStorm the same inputs; info:glslfx:sourceCode = factored_brdf.glslfx, so
+                               any Storm renders it with no plugin (a package too: no extra file)
           PreviewSurface       the fitted preview parameters
 
 Half-float range: each texture T is written as T / s with s its per-channel
@@ -53,6 +55,7 @@ from .shader import (
     PROJECTION_CODES,
     RENDER_CONTEXT,
     projection_code,
+    storm_glslfx,
     texture_slots,
 )
 
@@ -286,8 +289,13 @@ def _author_layer(path: Path, name: str, fac, lods: list[_Lod], preview, source,
     scale_input = material.CreateInput("scale", Sdf.ValueTypeNames.Color3f)
     add_inputs = [material.CreateInput(f"add{a}Scale", Sdf.ValueTypeNames.Color3f) for a in range(len(layout.additive))]
 
+    # Two nodes with the same inputs: FactoredSurface by its Sdr id (our render context, the validator),
+    # FactoredSurfaceStorm by the glslfx source the layer carries (any Storm, no plugin or registration needed).
     node = UsdShade.Shader.Define(stage, f"{mat_path}/FactoredSurface")
     node.SetShaderId(_plugin.NODE_ID)
+    storm = UsdShade.Shader.Define(stage, f"{mat_path}/FactoredSurfaceStorm")
+    storm.SetSourceCode(storm_glslfx(layout), "glslfx")
+    rgbs = []
     for slot, tex in enumerate(texture_names):
         uv = UsdShade.Shader.Define(stage, f"{mat_path}/Tex_{tex}")
         uv.SetShaderId("UsdUVTexture")
@@ -296,21 +304,22 @@ def _author_layer(path: Path, name: str, fac, lods: list[_Lod], preview, source,
         uv.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
         uv.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
         uv.CreateInput("fallback", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(1.0, 1.0, 1.0, 1.0))
-        rgb = uv.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-        node.CreateInput(f"tex{slot}", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
-    node.CreateInput("scale", Sdf.ValueTypeNames.Color3f).ConnectToSource(scale_input)
-    node.CreateInput("termCount", Sdf.ValueTypeNames.Int).Set(len(layout.terms))
-    for k, term in enumerate(layout.terms):
-        node.CreateInput(f"term{k}Texture", Sdf.ValueTypeNames.Int).Set(texture_names.index(term.texture))
-        node.CreateInput(f"term{k}Projection", Sdf.ValueTypeNames.Int).Set(projection_code(term.projection))
-    node.CreateInput("addCount", Sdf.ValueTypeNames.Int).Set(len(layout.additive))
-    for a, term in enumerate(layout.additive):
-        node.CreateInput(f"add{a}Texture", Sdf.ValueTypeNames.Int).Set(texture_names.index(term.texture))
-        node.CreateInput(f"add{a}Projection", Sdf.ValueTypeNames.Int).Set(projection_code(term.projection))
-        node.CreateInput(f"add{a}Scale", Sdf.ValueTypeNames.Color3f).ConnectToSource(add_inputs[a])
-    node_out = node.CreateOutput("surface", Sdf.ValueTypeNames.Token)
-    material.CreateSurfaceOutput(RENDER_CONTEXT).ConnectToSource(node_out)
-    material.CreateSurfaceOutput("glslfx").ConnectToSource(node_out)
+        rgbs.append(uv.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    for shader in (node, storm):
+        for slot, rgb in enumerate(rgbs):
+            shader.CreateInput(f"tex{slot}", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+        shader.CreateInput("scale", Sdf.ValueTypeNames.Color3f).ConnectToSource(scale_input)
+        shader.CreateInput("termCount", Sdf.ValueTypeNames.Int).Set(len(layout.terms))
+        for k, term in enumerate(layout.terms):
+            shader.CreateInput(f"term{k}Texture", Sdf.ValueTypeNames.Int).Set(texture_names.index(term.texture))
+            shader.CreateInput(f"term{k}Projection", Sdf.ValueTypeNames.Int).Set(projection_code(term.projection))
+        shader.CreateInput("addCount", Sdf.ValueTypeNames.Int).Set(len(layout.additive))
+        for a, term in enumerate(layout.additive):
+            shader.CreateInput(f"add{a}Texture", Sdf.ValueTypeNames.Int).Set(texture_names.index(term.texture))
+            shader.CreateInput(f"add{a}Projection", Sdf.ValueTypeNames.Int).Set(projection_code(term.projection))
+            shader.CreateInput(f"add{a}Scale", Sdf.ValueTypeNames.Color3f).ConnectToSource(add_inputs[a])
+    material.CreateSurfaceOutput(RENDER_CONTEXT).ConnectToSource(node.CreateOutput("surface", Sdf.ValueTypeNames.Token))
+    material.CreateSurfaceOutput("glslfx").ConnectToSource(storm.CreateOutput("surface", Sdf.ValueTypeNames.Token))
 
     preview_shader = UsdShade.Shader.Define(stage, f"{mat_path}/PreviewSurface")
     preview_shader.SetShaderId("UsdPreviewSurface")

@@ -29,6 +29,8 @@ __all__ = [
     "texture_slots",
     "glsl_uniforms",
     "glsl_source",
+    "specialised_source",
+    "storm_glslfx",
     "GLSL_PATH",
     "GLSLFX_PATH",
 ]
@@ -116,3 +118,47 @@ def glsl_uniforms(factorization) -> dict:
 def glsl_source() -> str:
     """Text of the single GLSL definition (no ``#version`` line; the includer prepends one)."""
     return GLSL_PATH.read_text(encoding="utf-8")
+
+
+def specialised_source(layout, name: str = "usdbrdf_factored", scale: str = "usdbrdf_scale",
+                       add_scale: str = "usdbrdf_add_scale[{a}]") -> str:
+    """GLSL of ``vec3 name(vec3 wi, vec3 wo)``: the node's evaluation for one layout, straight-line.
+
+    The same product and sum as ``usdbrdf_factored_params`` in the same order,
+    with the texture slots and projection codes as constants: no loops, no
+    dynamic indexing, no projection switch left after constant folding. (In
+    Storm on llvmpipe the generic loop read a wrong texture in about one pixel
+    in seven along triangle edges; the straight-line form reads the right one.)
+    ``scale`` and ``add_scale`` are the GLSL expressions of the node's scales
+    (``{a}`` is the additive term's index).
+    """
+    names = texture_slots(layout)
+
+    def lookup(term):
+        return f"usdbrdf_texel({names.index(term.texture)}, usdbrdf_project({PROJECTION_CODES[term.projection]}, wi, wo))"
+
+    lines = [f"vec3 {name}(vec3 wi, vec3 wo)", "{", f"    vec3 product = {scale};"]
+    lines += [f"    product *= {lookup(t)};" for t in layout.terms]
+    lines.append("    vec3 sum = product;")
+    lines += [f"    sum += {add_scale.format(a=a)} * {lookup(t)};" for a, t in enumerate(layout.additive)]
+    lines += ["    return sum;", "}", ""]
+    return "\n".join(lines)
+
+
+def storm_glslfx(layout) -> str:
+    """The glslfx an asset of ``layout`` carries for Storm: :data:`GLSLFX_PATH` with ``USDBRDF_SPECIALISED``
+    defined and a section ``UsdBrdf.Specialised`` holding :func:`specialised_source` on Storm's accessors."""
+    import json
+
+    text = GLSLFX_PATH.read_text(encoding="utf-8")
+    head, rest = text.split("-- configuration\n", 1)
+    config_text, glsl = rest.split("\n\n-- glsl ", 1)
+    config = json.loads(config_text)
+    source = config["techniques"]["default"]["surfaceShader"]["source"]
+    source.insert(source.index("UsdBrdf.Surface"), "UsdBrdf.Specialised")
+    glsl = "-- glsl " + glsl
+    glsl = glsl.replace("#define USDBRDF_EXTERNAL_BINDINGS\n", "#define USDBRDF_EXTERNAL_BINDINGS\n#define USDBRDF_SPECIALISED\n", 1)
+    section = ("-- glsl UsdBrdf.Specialised\n\n// layout " + layout.name + "\n"
+               + specialised_source(layout, scale="HdGet_scale().xyz", add_scale="HdGet_add{a}Scale().xyz") + "\n")
+    glsl = glsl.replace("-- glsl UsdBrdf.Surface\n", section + "-- glsl UsdBrdf.Surface\n", 1)
+    return head + "-- configuration\n" + json.dumps(config, indent=4) + "\n\n" + glsl

@@ -122,8 +122,10 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         add("error", "MissingFactoredSurface", f"outputs:{RENDER_CONTEXT}:surface does not lead to a {_plugin.NODE_ID} shader")
         return out
     glslfx = material.ComputeSurfaceSource("glslfx")[0]
-    if not glslfx or glslfx.GetPath() != source.GetPath():
-        add("warning", "MissingGlslfxSurface", f"outputs:glslfx:surface does not lead to the {_plugin.NODE_ID} shader")
+    code = glslfx.GetSourceCode("glslfx") if glslfx else None
+    if not glslfx or glslfx.GetImplementationSource() != "sourceCode" or "-- glslfx" not in (code or ""):
+        add("warning", "MissingGlslfxSurface", "outputs:glslfx:surface does not lead to a shader with its "
+            "info:glslfx:sourceCode (Storm renders the UsdPreviewSurface fallback, or grey)")
 
     def value(name):
         inp = node.GetInput(name)
@@ -244,6 +246,13 @@ def _register_validator() -> None:
 # --- running ---------------------------------------------------------------------------------
 
 
+def _glslfx_unknown_here(err, sites) -> bool:
+    """usd-core's "sourceType 'glslfx' not found in sdrRegistry" on our Storm node: true of a process without
+    Hydra (usd-core ships no glslfx parser), not of the asset; Storm parses it (scripts/storm_render.py)."""
+    return (str(err.GetName()) == "MissingSourceTypeInRegistry" and "'glslfx'" in err.GetMessage()
+            and bool(sites) and all(s.split(".")[0].endswith("/FactoredSurfaceStorm") for s in sites))
+
+
 def _severity(kind) -> str:
     from pxr import UsdValidation
 
@@ -292,9 +301,12 @@ def validate_asset(path: str | Path) -> ValidationReport:
             for site in err.GetSites()
             if site.IsValid() and (site.IsPrim() or site.IsProperty())
         )
+        severity = _severity(err.GetType())
+        if _glslfx_unknown_here(err, sites):
+            severity = "info"  # this process has no Hydra, so no glslfx parser; Storm has one
         report.issues.append(
             Issue(
-                severity=_severity(err.GetType()),
+                severity=severity,
                 validator=validator.GetMetadata().name if validator else "",
                 name=str(err.GetName()),
                 message=err.GetMessage(),

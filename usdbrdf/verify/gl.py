@@ -202,20 +202,10 @@ PROGRAMS = ("gbuffer", "factored", "preview", "tabulated")
 
 
 def _unrolled_source(fac) -> str:
-    """verify_brdf for one layout: the node's product and sum with constant slots and codes (same order as the GLSL loop)."""
-    from ..usd import PROJECTION_CODES, texture_slots
+    """verify_brdf for one layout: :func:`usdbrdf.usd.shader.specialised_source` on our uniforms."""
+    from ..usd.shader import specialised_source
 
-    names = texture_slots(fac.layout)
-
-    def lookup(term):
-        return f"usdbrdf_texel({names.index(term.texture)}, usdbrdf_project({PROJECTION_CODES[term.projection]}, wi, wo))"
-
-    lines = ["vec3 verify_brdf(vec3 wi, vec3 wo)", "{", "    vec3 product = usdbrdf_scale;"]
-    lines += [f"    product *= {lookup(t)};" for t in fac.layout.terms]
-    lines.append("    vec3 sum = product;")
-    lines += [f"    sum += usdbrdf_add_scale[{a}] * {lookup(t)};" for a, t in enumerate(fac.layout.additive)]
-    lines += ["    return sum;", "}", ""]
-    return "\n".join(lines)
+    return specialised_source(fac.layout, name="verify_brdf")
 
 
 def unrolled_program(ctx, fac):

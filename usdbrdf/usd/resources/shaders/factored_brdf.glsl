@@ -192,10 +192,17 @@ vec3 usdbrdf_factored_params(UsdBrdfParams p, vec3 wi, vec3 wo)
     return sum;
 }
 
+// A shader specialised to one layout defines USDBRDF_SPECIALISED and its own
+// usdbrdf_factored (usdbrdf.usd.shader.specialised_source: straight-line lookups
+// with constant slots and projection codes, no loops or dynamic indexing).
+vec3 usdbrdf_factored(vec3 wi, vec3 wo);
+
+#ifndef USDBRDF_SPECIALISED
 vec3 usdbrdf_factored(vec3 wi, vec3 wo)
 {
     return usdbrdf_factored_params(usdbrdf_params(), wi, wo);
 }
+#endif
 
 // Reflected radiance of one light of radiance-scale `light` from direction wi.
 vec3 usdbrdf_shade(vec3 wi, vec3 wo, vec3 light)
