@@ -54,7 +54,7 @@ validated asset, and the scene layer stays small and readable. A reference is
 weaker than the scene's own opinions on the Material, so the override also
 authors, as the strongest opinions, every surface output of the asset
 (``outputs:surface`` → the fitted UsdPreviewSurface, ``outputs:glslfx:surface``
-and ``outputs:usdbrdf:surface`` → the factored node), blocks other
+→ the Storm node, ``outputs:usdbrdf:surface`` → the factored node), blocks other
 ``outputs:*surface`` of the original (explicit empty connection list), and,
 after composing the result, re-authors any property of the factored network
 that a scene opinion (a placeholder shader with the same name, say) would
