@@ -119,7 +119,8 @@ def test_three_measured_materials_convert_exactly_the_rendered_one(tmp_path, pap
     assert mat.GetPrim().HasAPI(uu.SCHEMA_NAME) and mat.GetPrim().HasAPI(sc.MEASURED_SCHEMA)
     node = mat.ComputeSurfaceSource(uu.RENDER_CONTEXT)[0]
     assert UsdShade.Shader(node.GetPrim()).GetShaderId() == uu.NODE_ID
-    assert UsdShade.Shader(mat.ComputeSurfaceSource("glslfx")[0].GetPrim()).GetShaderId() == uu.NODE_ID
+    storm = UsdShade.Shader(mat.ComputeSurfaceSource("glslfx")[0].GetPrim())  # Storm's twin, the glslfx inline
+    assert storm.GetPrim().GetName() == "FactoredSurfaceStorm" and "-- glslfx" in storm.GetSourceCode("glslfx")
     # The placeholder's opinions on our PreviewSurface are overridden or blocked; its mdl output is cut.
     preview = UsdShade.Shader(mat.ComputeSurfaceSource()[0].GetPrim())
     fitted = rows["/World/Looks/Used"]
