@@ -75,7 +75,6 @@ def _read(path: Path) -> np.ndarray:
 def main(argv: list[str]) -> int:
     from scipy import ndimage
 
-    from usdbrdf.usd import validate as _  # noqa: F401  (registers the schemas)
     from usdbrdf.verify import verify
     from usdbrdf.verify.compare import flip
 
