@@ -327,3 +327,19 @@ def test_each_reproducer_is_one_line_and_exit_2(tmp_path, run_cli, case):
     code, _, err = run_cli(*args)
     assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert keep.read_text() == "keep"
+
+
+def test_a_run_that_cannot_fit_in_memory_is_refused_before_it_starts(tmp_path, run_cli, monkeypatch):
+    import usdbrdf.memory as mem
+    from usdbrdf.convert import largest_map_texels
+
+    # the estimate grows with the texels of the largest candidate: 1024² auto needs far more than 32² auto
+    assert largest_map_texels("auto", 1024) == 1024 ** 2 * 3  # d+pgep: p, g and e maps
+    assert mem.estimate_peak_bytes(largest_map_texels("auto", 1024)) > 16 * mem.estimate_peak_bytes(
+        largest_map_texels("auto", None))
+    monkeypatch.setattr(mem, "available_bytes", lambda: 1 << 30)  # a machine with 1 GiB free
+    out = tmp_path / "o"
+    code, _, err = run_cli("convert", PAPER_FILE, "-o", out, "--resolution", "512")
+    assert code == 2 and "GiB of memory" in err and len(err.strip().splitlines()) == 1 and not out.exists()
+    code, _, err = run_cli("fit", PAPER_FILE, "-o", tmp_path / "f.npz", "--resolution", "512")
+    assert code == 2 and "GiB of memory" in err and not (tmp_path / "f.npz").exists()

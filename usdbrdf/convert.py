@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .errors import InputError
+from .memory import check_memory
 from .samples import MeasuredBrdf, seeded_subset
 
 __all__ = [
@@ -60,6 +61,21 @@ def recommended_resolution(brdf: MeasuredBrdf) -> int:
     not chase their noise (FLIP 0.076 against 0.094 on RGL white paper).
     """
     return 64 if brdf.valid_count >= DENSE_SAMPLES else 32
+
+
+def largest_map_texels(layout: str, resolution: int | None) -> int:
+    """Factor-map texels (over the factor textures) of the largest layout a conversion may fit: what its memory
+    grows with (:mod:`usdbrdf.memory`). ``auto`` tries every default candidate; ``recommended`` and a named
+    layout without a resolution may take 64²."""
+    from .factor.lobes import default_material_candidates
+    from .factor.layouts import get_layout
+
+    if layout == "auto":
+        sizes = [(name, resolution or r) for iso in (True, False) for name, r in default_material_candidates(None, iso)]
+    else:
+        names = {"pgp", "pqp"} if layout == "recommended" else {layout}
+        sizes = [(name, resolution or 64) for name in names]
+    return max(sum(t.resolution ** 2 for t in get_layout(name, r).factor_textures) for name, r in sizes)
 
 
 def asset_name_for(path: str | Path) -> str:
@@ -213,6 +229,7 @@ def convert_measurement(
     check_identifier("asset name", name)  # before the fit, not after it
     out_dir = Path(out_dir)
     _check_outputs(Path(source), out_dir, usdz)
+    check_memory(largest_map_texels(layout, resolution), source, f"converting {source}")
     brdf = in_working_space(read(source, format=format), color_space)
     smoothness = DEFAULT_SMOOTHNESS if smoothness is None else smoothness
 

@@ -64,6 +64,10 @@ def fit(
         raise InputError(f"{output}: the factorization is written as .npz")
     if layout == "auto" and budget is None:
         raise InputError("--layout auto needs --budget BYTES")
+    from ..convert import largest_map_texels
+    from ..memory import check_memory
+
+    check_memory(largest_map_texels(layout, resolution), file, f"fitting {file}")
     t0 = time.perf_counter()
     with about_file(file), stage_progress(enabled=not as_json) as progress:
         brdf = read(file, format=format)
