@@ -16,7 +16,6 @@ Needs ``bash scripts/setup.sh --storm``.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -27,43 +26,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def probe_stage(asset: Path, out: Path) -> Path:
-    """``out``: the sphere mesh bound to ``asset``'s material, a camera and one distant light (see the docstring)."""
-    from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+    """The stage of ``scripts/storm_render.py --asset`` with the sphere as a mesh (the same surface for both)."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    from storm_render import probe_stage as storm_probe_stage
 
-    stage = Usd.Stage.CreateNew(str(out))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
-    nu, nv = 96, 48
-    th, ph = np.meshgrid(np.pi * np.arange(nv + 1) / nv, 2 * np.pi * np.arange(nu + 1) / nu, indexing="ij")
-    pts = np.stack([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)], -1).reshape(-1, 3)
-    a = (np.arange(nv)[:, None] * (nu + 1) + np.arange(nu)[None, :]).reshape(-1)
-    quads = np.stack([a, a + 1, a + nu + 2, a + nu + 1], -1).reshape(-1)
-    mesh = UsdGeom.Mesh.Define(stage, "/World/Ball")
-    vec = Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in pts])
-    mesh.CreatePointsAttr(vec)
-    mesh.CreateNormalsAttr(vec)
-    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    mesh.CreateFaceVertexCountsAttr([4] * (nu * nv))
-    mesh.CreateFaceVertexIndicesAttr([int(i) for i in quads])
-    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    mesh.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
-    src = Usd.Stage.Open(str(asset))
-    material = next(p for p in Usd.PrimRange(src.GetDefaultPrim()) if p.IsA(UsdShade.Material))
-    look = stage.DefinePrim("/World/Look")
-    look.GetReferences().AddReference(Path(os.path.relpath(asset.resolve(), out.resolve().parent)).as_posix(),
-                                      material.GetPath())
-    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(UsdShade.Material(look))
-    camera = UsdGeom.Camera.Define(stage, "/World/Camera")
-    camera.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 4.0))
-    camera.CreateFocalLengthAttr(35.0)
-    camera.CreateHorizontalApertureAttr(20.955)
-    camera.CreateVerticalApertureAttr(20.955)
-    light = UsdLux.DistantLight.Define(stage, "/World/Key")
-    light.CreateIntensityAttr(3.0)
-    light.CreateNormalizeAttr(True)
-    light.AddRotateXYZOp().Set(Gf.Vec3f(-30.0, 30.0, 0.0))
-    stage.GetRootLayer().Save()
-    return out
+    return storm_probe_stage(asset, out, mesh=True)
 
 
 def _read(path: Path) -> np.ndarray:
@@ -75,6 +42,7 @@ def _read(path: Path) -> np.ndarray:
 def main(argv: list[str]) -> int:
     from scipy import ndimage
 
+    import usdbrdf.usd  # noqa: F401  (registers the schemas before any other USD use)
     from usdbrdf.verify import verify
     from usdbrdf.verify.compare import flip
 

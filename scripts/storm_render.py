@@ -81,9 +81,13 @@ def gl_context(size: int):
     return display, context
 
 
-def probe_stage(asset: Path, out: Path) -> Path:
-    """``out``: a unit sphere bound to ``asset``'s default prim's material, a camera on +z, one distant light."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+def probe_stage(asset: Path, out: Path, mesh: bool = False) -> Path:
+    """``out``: a unit sphere bound to ``asset``'s default prim's material, a camera on +z, one distant light.
+
+    ``mesh``: the sphere as a 96×48 UV-sphere mesh with vertex normals (the same surface for every
+    renderer), instead of a ``UsdGeom.Sphere`` that each renderer tessellates its own way.
+    """
+    from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
     src = Usd.Stage.Open(str(asset))
     material = next((p for p in Usd.PrimRange(src.GetDefaultPrim()) if p.IsA(UsdShade.Material)), None)
@@ -92,13 +96,30 @@ def probe_stage(asset: Path, out: Path) -> Path:
     stage = Usd.Stage.CreateNew(str(out))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
-    ball = UsdGeom.Sphere.Define(stage, "/World/Ball")
+    if mesh:
+        import numpy as np
+
+        nu, nv = 96, 48
+        th, ph = np.meshgrid(np.pi * np.arange(nv + 1) / nv, 2 * np.pi * np.arange(nu + 1) / nu, indexing="ij")
+        pts = np.stack([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)], -1).reshape(-1, 3)
+        a = (np.arange(nv)[:, None] * (nu + 1) + np.arange(nu)[None, :]).reshape(-1)
+        ball = UsdGeom.Mesh.Define(stage, "/World/Ball")
+        vec = Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in pts])
+        ball.CreatePointsAttr(vec)
+        ball.CreateNormalsAttr(vec)
+        ball.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        ball.CreateFaceVertexCountsAttr([4] * (nu * nv))
+        ball.CreateFaceVertexIndicesAttr([int(i) for i in np.stack([a, a + 1, a + nu + 2, a + nu + 1], -1).reshape(-1)])
+        ball.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        ball.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
+    else:
+        ball = UsdGeom.Sphere.Define(stage, "/World/Ball")
     look = stage.DefinePrim("/World/Look")
     rel = os.path.relpath(asset.resolve(), out.resolve().parent)
     look.GetReferences().AddReference(Path(rel).as_posix(), material.GetPath())
     UsdShade.MaterialBindingAPI.Apply(ball.GetPrim()).Bind(UsdShade.Material(look))
     camera = UsdGeom.Camera.Define(stage, "/World/Camera")
-    camera.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 4.5))
+    camera.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 4.0 if mesh else 4.5))
     camera.CreateFocalLengthAttr(35.0)
     camera.CreateHorizontalApertureAttr(20.955)
     camera.CreateVerticalApertureAttr(20.955)  # square: FrameRecorder keeps the camera's aspect
