@@ -34,7 +34,8 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "publish_modes", "OUTPUT_MARKER", "TEMP_OWNER"]
+__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "mark_output", "publish_modes", "OUTPUT_MARKER",
+           "TEMP_OWNER"]
 
 #: File in every folder :func:`atomic_dir` writes: the mark of a folder the tool may replace.
 OUTPUT_MARKER = ".usdbrdf-output"
@@ -62,6 +63,11 @@ def check_output_dir(path: str | Path) -> None:
     if any(path.iterdir()):
         raise InputError(f"{path}: an existing folder that usdbrdf did not write (no {OUTPUT_MARKER}); it is not "
                          "replaced: choose a new or empty folder")
+
+
+def mark_output(folder: str | Path, note: str = "replaced whole by the next run into this folder") -> None:
+    """Write :data:`OUTPUT_MARKER` into ``folder``: the tool wrote it and may replace it (``note`` says how)."""
+    (Path(folder) / OUTPUT_MARKER).write_text(f"written by usdbrdf; {note}\n", encoding="utf-8")
 
 
 def publish_modes(path: str | Path) -> None:
@@ -97,9 +103,14 @@ def _writer_gone(folder: Path) -> bool:
     return False
 
 
+def _old_path(path: Path) -> Path:
+    """Where the two-rename swap keeps the previous output of ``path`` for a moment."""
+    return path.with_name(f".{path.name}.old")
+
+
 def _recover(path: Path) -> None:
     """Undo what a killed run left beside ``path``: put a lone previous output back, remove dead temporaries."""
-    old = path.with_name(f".{path.name}.old")
+    old = _old_path(path)
     if not path.exists() and not path.is_symlink() and old.is_dir() and not old.is_symlink() \
             and (old / OUTPUT_MARKER).is_file():
         os.rename(old, path)
@@ -162,15 +173,14 @@ def atomic_dir(path: str | Path):
         (tmp / TEMP_OWNER).write_text(_owner_line(), encoding="utf-8")
         yield tmp
         (tmp / TEMP_OWNER).unlink()
-        (tmp / OUTPUT_MARKER).write_text("written by usdbrdf; replaced whole by the next run into this folder\n",
-                                         encoding="utf-8")
+        mark_output(tmp)
         publish_modes(tmp)
         check_output_dir(path)  # again: the target may have changed while the output was made
         if path.exists():
             # the previous output, once swapped out to the temporary name, is this writer's to remove
             (path / TEMP_OWNER).write_text(_owner_line(), encoding="utf-8")
             if not _exchange(tmp, path):
-                old = path.with_name(f".{path.name}.old")
+                old = _old_path(path)
                 if old.exists():
                     shutil.rmtree(old)
                 os.replace(path, old)

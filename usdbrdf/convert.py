@@ -218,14 +218,13 @@ def convert_measurement(
     from .factor import DEFAULT_SMOOTHNESS
     from .factor.lobes import auto_material, default_material_candidates, fit_material
     from .usd import write_material_asset, write_usdz
+    from .usd.material import check_identifier
 
     if judge not in JUDGES:
         raise InputError(f"judge must be one of {', '.join(JUDGES)}, got {judge!r}")
     progress = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     name = name or asset_name_for(source)
-    from .usd.material import check_identifier
-
     check_identifier("asset name", name)  # before the fit, not after it
     out_dir = Path(out_dir)
     _check_outputs(Path(source), out_dir, usdz)

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import typer
 
-from ..convert import fit_report
+from ..convert import fit_report, largest_map_texels
 from ..errors import InputError, about_file
 from ..factor.layouts import MAX_RESOLUTION
+from ..memory import check_memory
 from .app import app, console, emit_json
 from .progress import stage_progress
 
@@ -64,9 +65,6 @@ def fit(
         raise InputError(f"{output}: the factorization is written as .npz")
     if layout == "auto" and budget is None:
         raise InputError("--layout auto needs --budget BYTES")
-    from ..convert import largest_map_texels
-    from ..memory import check_memory
-
     check_memory(largest_map_texels(layout, resolution), file, f"fitting {file}")
     t0 = time.perf_counter()
     with about_file(file), stage_progress(enabled=not as_json) as progress:

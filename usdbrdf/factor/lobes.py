@@ -379,12 +379,12 @@ def fit_material(
     if start is not None:  # already bounded and measured
         init_held, init_score = start.diagnostics["holdout_errors"], start.diagnostics.get("judge")
         init_errors = start.diagnostics.get("errors")
-    elif scored_key in (solve_cache or {}):
-        init = bound_range(init)
-        init_held, init_score, init_errors = solve_cache[scored_key]
     else:
         init = bound_range(init)
-        init_held, init_score = _errors(as_stored(init), held, eps), None
+        if scored_key is not None and scored_key in solve_cache:
+            init_held, init_score, init_errors = solve_cache[scored_key]
+        else:
+            init_held, init_score = _errors(as_stored(init), held, eps), None
     if judge is not None and init_score is None:
         init_score = float(judge(as_stored(init)))
 

@@ -323,11 +323,10 @@ def _check_npz_members(path: Path) -> None:
 def _npz_arrays(path: Path) -> dict:
     try:
         _check_npz_members(path)
-    except (OSError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
-        raise BrdfFormatError(path, f"not a readable NPZ archive ({exc})") from None
-    try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
+    except BrdfFormatError:  # the member check's own refusal (a ValueError too): as it is
+        raise
     except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise BrdfFormatError(path, f"not a readable NPZ archive ({exc})") from None
     unknown = [k for k in arrays if k not in _NPZ_KEYS]

@@ -81,7 +81,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from ..atomic import OUTPUT_MARKER, atomic_path, check_output_dir
+from ..atomic import OUTPUT_MARKER, atomic_path, check_output_dir, mark_output
 from ..errors import InputError, UsdBrdfError
 from ..factor.layouts import MAX_RESOLUTION
 
@@ -513,10 +513,8 @@ def _claim_output_dir(out_dir: Path) -> None:
         raise InputError(f"{materials}: not a real folder (a link or a file); the scene's materials are written "
                          "only inside the output folder: remove it or choose another -o")
     out_dir.mkdir(parents=True, exist_ok=True)
-    marker = out_dir / OUTPUT_MARKER
-    if not marker.is_file():
-        marker.write_text("written by usdbrdf scene; materials/ folders it wrote are replaced or removed by the "
-                          "next run\n", encoding="utf-8")
+    if not (out_dir / OUTPUT_MARKER).is_file():
+        mark_output(out_dir, "scene: the materials/ folders it wrote are replaced or removed by the next run")
 
 
 def _write_report(out_dir: Path, report: dict, t0: float) -> None:

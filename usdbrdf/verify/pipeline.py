@@ -17,7 +17,6 @@ material drawn with its UsdPreviewSurface in every image):
 from __future__ import annotations
 
 import math
-
 import time
 from pathlib import Path
 
