@@ -155,3 +155,29 @@ def test_solve_rejects_bad_options(ggx_system):
         solve(ggx_system, "scipy", preconditioner="ilu")
     with pytest.raises(InputError):
         solve(ggx_system, "scipy", rtol=0.0)
+
+
+def test_auto_backend_is_jaxs_own_answer_and_needs_no_jax_import_without_an_accelerator():
+    """"auto" is "jax" exactly where JAX reports a non-CPU backend; where no accelerator plugin is installed it
+    is decided without importing JAX (a 3 s import on the fit's critical path)."""
+    import os
+    import subprocess
+    import sys
+
+    import jax
+
+    from usdbrdf.factor.solve import _accelerator_installed, resolve_backend
+
+    assert resolve_backend("auto") == ("jax" if jax.default_backend() != "cpu" else "scipy")
+    if _accelerator_installed():
+        pytest.skip("an accelerator plugin is installed: auto asks JAX")
+    code = ("import sys; from usdbrdf.factor.solve import resolve_backend; "
+            "print(resolve_backend('auto'), 'jax' in sys.modules)")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_PLATFORMS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.split() == ["scipy", "False"]
+    env["JAX_PLATFORMS"] = "cuda"  # naming an accelerator sends "auto" to JAX, which is then asked
+    assert _accelerator_installed() is False
+    out = subprocess.run([sys.executable, "-c", "from usdbrdf.factor.solve import _accelerator_installed as a; "
+                          "print(a())"], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.strip() == "True"

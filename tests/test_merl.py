@@ -17,6 +17,7 @@ from usdbrdf.errors import BrdfFormatError, InputError
 from usdbrdf.formats import read_measurement
 from usdbrdf.formats.merl import (
     MERL_CELLS,
+    merl_cell_angles,
     merl_cell_directions,
     merl_cell_weights,
     merl_index,
@@ -117,6 +118,10 @@ def test_cell_centres_and_their_cells():
     np.testing.assert_allclose(np.linalg.norm(wi, axis=1), 1.0, atol=1e-14)
     np.testing.assert_allclose(np.linalg.norm(wo, axis=1), 1.0, atol=1e-14)
     assert np.array_equal(merl_index(wi, wo), np.arange(N))
+    # the separated construction is from_rusinkiewicz of the cell-centre angles with phi_h = 0, bit for bit
+    th, td, pd = np.meshgrid(*merl_cell_angles(), indexing="ij")
+    a, b = from_rusinkiewicz(th.ravel(), np.zeros(N), td.ravel(), pd.ravel())
+    assert np.array_equal(a, wi) and np.array_equal(b, wo)
     for k, j, m in [(0, 0, 0), (30, 40, 100), (89, 89, 179), (7, 63, 12)]:
         th, ph, td, pd = rusinkiewicz(wi[flat(k, j, m)], wo[flat(k, j, m)])
         np.testing.assert_allclose(

@@ -9,7 +9,7 @@ import pytest
 from usdbrdf import geometry as g
 from usdbrdf.analytic import Lambert, as_measurement
 from usdbrdf.factor.layouts import get_layout
-from usdbrdf.factor.lobes import (DIFFUSE_QUANTILE, _staged_solve, auto_material, diffuse_map, fit_material,
+from usdbrdf.factor.lobes import (AUTO_REFINE_MAXITER, AUTO_REFINE_SAMPLES, DIFFUSE_QUANTILE, _staged_solve, auto_material, diffuse_map, fit_material,
                                   held_out_samples)
 from usdbrdf.factor.model import Factorization
 from usdbrdf.factor.projections import get_projection
@@ -54,6 +54,28 @@ def test_probe_shades_lambert_in_closed_form():
     # the probe's FLIP: 0 against itself, clearly positive for a 30 % darker material
     assert probe.flip(lambda wi, wo: np.broadcast_to(rho / math.pi, (len(wi), 3))) == 0.0
     assert probe.flip(lambda wi, wo: np.broadcast_to(0.7 * rho / math.pi, (len(wi), 3))) > 0.1
+
+
+def test_flip_exposures_reproduce_flips_own_bracket_and_are_bounded():
+    """``exposures`` = FLIP's own count gives FLIP's own map; fewer exposures of the same range differ little."""
+    import flip_evaluator
+
+    from usdbrdf.verify.compare import flip
+
+    rng = np.random.default_rng(3)
+    ref = np.exp(rng.normal(-3.0, 2.5, size=(48, 48, 3)))  # an HDR image spanning many stops
+    test = ref * np.exp(rng.normal(0.0, 0.2, size=ref.shape))
+    err, mean = flip(ref, test)
+    _, _, used = flip_evaluator.evaluate(ref.astype(np.float32), test.astype(np.float32), "HDR", applyMagma=False,
+                                         computeMeanError=False)
+    own = int(used["numExposures"])
+    assert own > 8
+    err_own, mean_own = flip(ref, test, exposures=own)
+    assert np.array_equal(err, err_own) and mean == mean_own
+    _, mean8 = flip(ref, test, exposures=8)
+    assert mean8 != mean and abs(mean8 - mean) < 0.1 * mean
+    with pytest.raises(ValueError, match="exposures"):
+        flip(ref, test, exposures=1)
 
 
 def test_probe_agrees_with_the_verifier_gbuffer(tmp_path):
@@ -112,10 +134,14 @@ def test_auto_follows_its_judge_and_refines_only_the_best_starts():
     assert auto["error"] == "test judge"
     rows = {r["layout"]: r for r in auto["candidates"]}
     assert rows["pgp"]["error"] == 0.0 and rows["d+pgp"]["error"] == 1.0
-    # AUTO_REFINED = 2: pgp (score 0) and the first of the ties by bytes (d+pgp) are refined, d+pgp+g is not
-    assert rows["pgp"]["refined"] and rows["d+pgp"]["refined"] and not rows["d+pgp+g"]["refined"]
+    # AUTO_REFINED = 1: the richest (d+pgp+g, most bytes) is refined, not the best start; the judge's pick,
+    # an unrefined start, is kept over it
+    assert rows["d+pgp+g"]["refined"] and not rows["pgp"]["refined"] and not rows["d+pgp"]["refined"]
+    assert rows["d+pgp+g"]["error"] == 1.0
     # the refinement was accepted or refused by the judge: a refusal keeps the start, never a worse score
-    info = fact.diagnostics["refine"]
+    richest = fit_material(brdf, "d+pgp+g", 8, refine=True, samples=6000, judge=judge,
+                           refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER)
+    info = richest.diagnostics["refine"]
     assert info["accepted_by"] == "judge" and info["accepted"] == (info["judge_after"] < info["judge_before"])
 
 
@@ -179,3 +205,13 @@ def test_staged_solve_fits_an_exact_product_at_least_as_well_as_the_plain_solve(
     err_staged = render_rmse(fact.evaluate(wi, wo), truth.values, wi, truth.weights)
     assert err_staged <= err_plain + 1e-6 and err_plain < 0.1
     assert fact.diagnostics["iterations"] < 120
+    # the first stage is the plain solve of pgp: with a shared cache the pgp solve after it is that stage's
+    # result, equal to a solve of its own
+    cache = {}
+    _staged_solve(truth, get_layout("d+pgep", 16).product, 1e-3, "scipy", False, 0, cache, ("k",))
+    again = _staged_solve(truth, get_layout("d+pgp", 16).product, 1e-3, "scipy", False, 0, cache, ("k",))
+    alone = _staged_solve(truth, get_layout("d+pgp", 16).product, 1e-3, "scipy", False, 0)
+    assert again.layout.name == "d+pgp:product" and set(again.textures) == {"p", "g"}
+    for name in ("p", "g"):
+        assert np.array_equal(again.textures[name], alone.textures[name])
+        assert np.array_equal(again.textures[name], cache[next(iter(cache))].textures[name])

@@ -227,8 +227,8 @@ _OWN_SETTINGS = ("layout", "resolution", "method", "samples", "refine", "residua
 SECOND_STAGE_PROJECTIONS = ("theta_h_phi_d",)
 
 
-def _staged_solve(data: MeasuredBrdf, product: Layout, smoothness: float, backend: str, rotate, seed: int
-                  ) -> Factorization:
+def _staged_solve(data: MeasuredBrdf, product: Layout, smoothness: float, backend: str, rotate, seed: int,
+                  cache: dict | None = None, cache_key: tuple = ()) -> Factorization:
     """:func:`usdbrdf.factor.factorize` of ``product``, in two stages when it has factors on
     :data:`SECOND_STAGE_PROJECTIONS`.
 
@@ -237,18 +237,30 @@ def _staged_solve(data: MeasuredBrdf, product: Layout, smoothness: float, backen
     iterations against 23 without e, 6× the time). Fitting the other factors
     first and e on the quotient f / (p g p) fixes that gauge — e holds only
     what (θ_h, θ_d) cannot — and costs two small solves.
+
+    ``cache`` (with ``cache_key``, what else the input ``data`` depends on) keeps each single solve by its
+    textures and terms: the first stage of ``d+pgep`` is the whole solve of ``d+pgp``, done once.
     """
+    def solve(lay: Layout, values: MeasuredBrdf) -> Factorization:
+        key = ("factorize", lay.textures, lay.terms, *cache_key)
+        if cache is not None and key in cache:
+            return replace(cache[key], layout=lay)
+        result = factorize(values, lay, None, smoothness, backend, rotate_isotropic=rotate, seed=seed)
+        if cache is not None:
+            cache[key] = result
+        return result
+
     second = [t for t in product.terms if t.projection in SECOND_STAGE_PROJECTIONS]
     first = [t for t in product.terms if t.projection not in SECOND_STAGE_PROJECTIONS]
     if not second or not first:
-        return factorize(data, product, None, smoothness, backend, rotate_isotropic=rotate, seed=seed)
+        return solve(product, data)
     names1 = {t.texture for t in first}
     names2 = {t.texture for t in second}
     lay1 = replace(product, name=f"{product.name}:stage1", terms=tuple(first),
                    textures=tuple(t for t in product.textures if t.name in names1))
     lay2 = replace(product, name=f"{product.name}:stage2", terms=tuple(second),
                    textures=tuple(t for t in product.textures if t.name in names2))
-    a = factorize(data, lay1, None, smoothness, backend, rotate_isotropic=rotate, seed=seed)
+    a = solve(lay1, data)
     with np.errstate(divide="ignore", invalid="ignore"):
         quotient = data.values / np.maximum(a.evaluate(data.wi, data.wo), 1e-300)
     b = factorize(replace(data, values=np.where(np.isfinite(quotient), quotient, 0.0)), lay2, None, smoothness,
@@ -278,6 +290,7 @@ def fit_material(
     judge: Judge | None = None,
     start: Factorization | None = None,
     solve_cache: dict | None = None,
+    measure_fit: bool = True,
     progress: Progress | None = None,
 ) -> Factorization:
     """Fit ``layout`` (a product, or a ``d+`` sum of lobes) to ``brdf`` as the module docstring describes.
@@ -302,7 +315,10 @@ def fit_material(
             held-out errors and its score are taken from it.
         solve_cache: a dict shared by calls on the same ``data``: the diffuse body and the log-space
             solve of one product are computed once for every layout that adds only further additive
-            terms to them (``d+pgp`` and ``d+pgp+g``).
+            terms to them (``d+pgp`` and ``d+pgp+g``), and each single log solve once (the first stage of
+            ``d+pgep`` is the solve of ``d+pgp``).
+        measure_fit: measure ``diagnostics["errors"]`` on the fit samples; off, it is None (auto measures
+            only the candidate it keeps: 0.3 s each on 80,000 samples).
         progress: optional ``progress(stage, fraction)``.
     Returns:
         The :class:`Factorization`; ``diagnostics`` holds ``errors`` (on the
@@ -354,7 +370,8 @@ def fit_material(
             solve_input = replace(fit, values=residual, weights=render_weights(fit.wi, fit.wo, fit.weights))
             report("log-space solve", 0.05)
             rotate = None if method.startswith("raw") else False
-            product = _staged_solve(solve_input, lay.product, smoothness, backend, rotate, seed)
+            product = _staged_solve(solve_input, lay.product, smoothness, backend, rotate, seed, solve_cache,
+                                    (n_d, float(smoothness), backend, seed))
             if solve_cache is not None:
                 solve_cache[key] = (level, floor, body, product)
         textures = dict(product.textures)
@@ -422,7 +439,10 @@ def fit_material(
             result, held_errors = refined, ref_held
             result_score = refined_score if judge is not None else None
     report("errors", 0.95)
-    errors = init_errors if result is init and init_errors is not None else _errors(as_stored(result), fit, eps)
+    if result is init and init_errors is not None:
+        errors = init_errors
+    else:
+        errors = _errors(as_stored(result), fit, eps) if measure_fit else None
     if scored_key is not None:
         solve_cache[scored_key] = (init_held, init_score, errors if result is init else None)
     result.settings = {
@@ -457,8 +477,14 @@ def fit_material(
 
 #: Texture budget of :func:`auto_material` when none is given: 100 KB of half-float texels.
 DEFAULT_BUDGET = 100_000
-#: How many candidates :func:`auto_material` refines: those whose initialisation scores best.
-AUTO_REFINED = 2
+#: How many candidates :func:`auto_material` refines: the richest (most texture bytes, the earlier listed on a
+#: tie). The starts do not rank what a refinement reaches: probe FLIP (128², :mod:`usdbrdf.verify.probe`) of
+#: every candidate refined, start → refined, on felt d+pgep 0.174 → 0.099 against pgp, the best start,
+#: 0.147 → 0.105; gold-metallic-paint d+pgep 0.151 → 0.041 against pgp 0.062 → 0.065 (refusal). Refining
+#: d+pgep alone and keeping the best of it and every start scores, against the two best starts refined, on
+#: the 11 bench materials (paper, felt, vch, cc, tape; ABC chrome, gold, blue, gray, white, red): +0.002,
+#: -0.003, 0, 0, 0, +0.002, 0, -0.009, +0.001, +0.001, -0.003, for one refinement (one compilation) less.
+AUTO_REFINED = 1
 #: Refinement size per refined candidate of :func:`auto_material`.
 AUTO_REFINE_SAMPLES = 16_000
 #: 100 iterations against 200, probe FLIP of the chosen fit (``auto_material`` with the probe judge):
@@ -495,9 +521,10 @@ def auto_material(
     """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest error.
 
     Each candidate is initialised by :func:`fit_material` and scored; the
-    :data:`AUTO_REFINED` best initialisations are refined (on
-    :data:`AUTO_REFINE_SAMPLES` samples; each refinement compiles its own
-    program, the largest cost of a convert). Scores are ``judge``'s when given
+    :data:`AUTO_REFINED` richest (most texture bytes; on a tie the earlier
+    listed) are refined (on :data:`AUTO_REFINE_SAMPLES` samples; each
+    refinement compiles its own program, the largest cost of a convert), and
+    the best of every start and refinement is kept. Scores are ``judge``'s when given
     (``convert`` passes the FLIP of a probe render,
     :class:`usdbrdf.verify.probe.Probe`), else by ``render_rmse`` of its
     stored textures on the held-out samples, which no candidate saw; ties
@@ -525,7 +552,7 @@ def auto_material(
         report(f"{layout} {resolution}²", 0.5 * k / len(cands))
         t = time.perf_counter()
         fact = fit_material(brdf, layout, resolution, smoothness, False, samples=samples, seed=seed,
-                            backend=backend, data=data, judge=judge, solve_cache=solve_cache)
+                            backend=backend, data=data, judge=judge, solve_cache=solve_cache, measure_fit=False)
         row.update({"fitted": True, "seconds": time.perf_counter() - t})
         fits.append((row, fact))
 
@@ -533,15 +560,16 @@ def auto_material(
         value = fact.diagnostics["judge"] if judge is not None else fact.diagnostics["holdout_errors"]["render_rmse"]
         return value if math.isfinite(value) else math.inf
 
-    # 2. the most promising initialisations are refined (the refinement costs most, a compilation each)
+    # 2. the richest candidates are refined (the refinement costs most, a compilation each; see AUTO_REFINED)
     if refine:
-        ranked = sorted(fits, key=lambda rf: (score(rf[1]), rf[0]["texture_bytes"]))[:AUTO_REFINED]
+        ranked = sorted(fits, key=lambda rf: -rf[0]["texture_bytes"])[:AUTO_REFINED]  # stable: list order on ties
         for k, (row, fact) in enumerate(ranked):
             report(f"refine {row['layout']} {row['resolution']}²", 0.5 + 0.5 * k / len(ranked))
             t = time.perf_counter()
             refined = fit_material(brdf, row["layout"], row["resolution"], smoothness, True, samples=samples,
                                    refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER,
-                                   seed=seed, backend=backend, data=data, judge=judge, start=fact)
+                                   seed=seed, backend=backend, data=data, judge=judge, start=fact,
+                                   measure_fit=False)
             row["seconds"] += time.perf_counter() - t
             row["refined"] = True
             row["refine_kept"] = (refined.diagnostics.get("refine") or {}).get("accepted")
@@ -549,7 +577,7 @@ def auto_material(
     best, best_key, best_row = None, None, None
     for row, fact in fits:
         held = fact.diagnostics["holdout_errors"]
-        row.update({"holdout_errors": held, "fit_errors": fact.diagnostics["errors"], "error": score(fact)})
+        row.update({"holdout_errors": held, "error": score(fact)})
         key = (score(fact), row["texture_bytes"])
         if best_key is None or key < best_key:
             best, best_key, best_row = fact, key, row
@@ -558,6 +586,8 @@ def auto_material(
         raise InputError(f"no candidate layout fits the texture budget of {budget} bytes (the smallest needs "
                          f"{smallest})")
     best_row["selected"] = True
+    if best.diagnostics.get("errors") is None:  # measured for the kept candidate only
+        best.diagnostics["errors"] = _errors(as_stored(best), data[0], best.diagnostics["render_eps"])
     criterion = getattr(judge, "name", "judge") if judge is not None else "render_rmse (held out)"
     best.diagnostics["auto"] = {"budget_bytes": int(budget), "error": criterion,
                                 "samples": data[2], "candidates": rows, "seconds": time.perf_counter() - t0}

@@ -75,12 +75,28 @@ class SolveResult:
     timings: dict = field(default_factory=dict)
 
 
+def _accelerator_installed() -> bool:
+    """Whether JAX could have a non-CPU backend here: an accelerator plugin is installed (the ``jax_plugins``
+    entry points or namespace package of the CUDA/ROCm plugins, ``libtpu``) or ``JAX_PLATFORMS`` names one."""
+    import os
+    from importlib import metadata, util
+
+    platforms = os.environ.get("JAX_PLATFORMS", "").strip().lower()
+    if platforms and platforms != "cpu":
+        return True
+    if util.find_spec("jax_plugins") is not None or util.find_spec("libtpu") is not None:
+        return True
+    return any(True for _ in metadata.entry_points(group="jax_plugins"))
+
+
 def resolve_backend(backend: str) -> str:
-    """"jax" or "scipy" for a requested backend name."""
+    """"jax" or "scipy" for a requested backend name: "auto" is "jax" where JAX has an accelerator."""
     if backend not in BACKENDS:
         raise InputError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend != "auto":
         return backend
+    if not _accelerator_installed():  # CPU-only JAX: scipy, without importing JAX (3 s cold) to ask it
+        return "scipy"
     try:
         import jax
 

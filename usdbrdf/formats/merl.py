@@ -54,7 +54,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import BrdfFormatError, InputError
-from ..geometry import from_rusinkiewicz, normalize, rusinkiewicz
+from ..geometry import from_spherical, normalize, reflect, rotate_about_y, rusinkiewicz
 from ..samples import MeasuredBrdf, SourceInfo, as_evaluator, file_sha256, rgb_columns
 from . import FormatSpec, register_format
 
@@ -155,10 +155,14 @@ def _readonly(*arrays):
 
 @lru_cache(maxsize=1)
 def _cell_directions() -> tuple[np.ndarray, np.ndarray]:
+    # from_rusinkiewicz with phi_h = 0, separated: d(theta_d, phi_d) on its 90 × 180 grid, rotated about y by
+    # each of the 90 theta_h (the same arithmetic, bit for bit, at a tenth of the time of 1.458 M trig calls)
     theta_h, theta_d, phi_d = merl_cell_angles()
-    th, td, pd = np.meshgrid(theta_h, theta_d, phi_d, indexing="ij")
-    wi, wo = from_rusinkiewicz(th.ravel(), np.zeros(MERL_CELLS), td.ravel(), pd.ravel())
-    return _readonly(np.ascontiguousarray(wi), np.ascontiguousarray(wo))
+    d = from_spherical(theta_d[:, None], phi_d[None, :]).reshape(1, -1, 3)
+    wi = rotate_about_y(d, theta_h[:, None])
+    h = from_spherical(theta_h, np.zeros_like(theta_h))[:, None, :]
+    wo = reflect(wi, h)
+    return _readonly(np.ascontiguousarray(wi.reshape(-1, 3)), np.ascontiguousarray(wo.reshape(-1, 3)))
 
 
 def merl_cell_directions() -> tuple[np.ndarray, np.ndarray]:

@@ -28,8 +28,15 @@ def tone_map(img: np.ndarray, exposure: float) -> np.ndarray:
 
 
 def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None, mode: str = "HDR",
-         exposure: float = 1.0) -> tuple[np.ndarray, float]:
-    """(error map (H, W) in [0, 1], mean over ``mask``) of FLIP; LDR mode tone-maps with ``exposure`` first."""
+         exposure: float = 1.0, exposures: int | None = None) -> tuple[np.ndarray, float]:
+    """(error map (H, W) in [0, 1], mean over ``mask``) of FLIP; LDR mode tone-maps with ``exposure`` first.
+
+    HDR mode takes the per-pixel maximum of LDR-FLIP over exposures bracketing
+    the range FLIP derives from the reference, one per stop (14–18 on the
+    bench's renders). ``exposures`` sets their number instead, spread over the
+    same range: the fit's probe judge uses 8, at 0.28 s against 0.66 s per
+    128² call; ``usdbrdf verify`` always uses FLIP's own count.
+    """
     import flip_evaluator
 
     mode = mode.upper()
@@ -37,9 +44,14 @@ def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
         ref, tst = tone_map(reference, exposure), tone_map(test, exposure)
     else:
         ref, tst = np.maximum(reference, 0.0), np.maximum(test, 0.0)
+    parameters = {}
+    if mode == "HDR" and exposures is not None:
+        if not (isinstance(exposures, (int, np.integer)) and exposures >= 2):
+            raise ValueError(f"exposures must be an integer >= 2, got {exposures!r}")
+        parameters["numExposures"] = int(exposures)
     err, _, _ = flip_evaluator.evaluate(
         np.ascontiguousarray(ref, dtype=np.float32), np.ascontiguousarray(tst, dtype=np.float32), mode,
-        applyMagma=False, computeMeanError=False,
+        applyMagma=False, computeMeanError=False, parameters=parameters,
     )
     err = np.asarray(err, dtype=np.float64)
     if err.ndim == 3:

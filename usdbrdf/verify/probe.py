@@ -28,10 +28,15 @@ from .reference import shade
 from .render import GBuffer
 from .scene import default_lights
 
-__all__ = ["Probe", "PROBE_SIZE", "probe_judge", "sphere_gbuffer"]
+__all__ = ["Probe", "PROBE_SIZE", "PROBE_EXPOSURES", "probe_judge", "sphere_gbuffer"]
 
 #: Pixels per side of the probe render.
 PROBE_SIZE = 128
+#: Exposures of the probe's HDR-FLIP (:func:`usdbrdf.verify.compare.flip`), against FLIP's own one per stop
+#: (18 on chrome, 14 on cc_ibiza_sunset). Measured on pgp / d+pgp / d+pgep starts: chrome 0.0184 / 0.0494 /
+#: 0.0487 with 18, 0.0176 / 0.0459 / 0.0453 with 8; cc_ibiza_sunset 0.562 / 0.569 / 0.406 with 14, 0.559 /
+#: 0.565 / 0.400 with 8: the same order, at 0.28 s against 0.66 s a call.
+PROBE_EXPOSURES = 8
 
 
 def _default_camera():
@@ -80,7 +85,7 @@ class Probe:
 
     def flip(self, evaluate: Callable) -> float:
         """Mean HDR-FLIP over the sphere of ``evaluate``'s render against the reference."""
-        return compare.flip(self.reference, self.render(evaluate), self.mask)[1]
+        return compare.flip(self.reference, self.render(evaluate), self.mask, exposures=PROBE_EXPOSURES)[1]
 
 
 def probe_judge(brdf, size: int = PROBE_SIZE) -> Callable:
