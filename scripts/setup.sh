@@ -30,6 +30,9 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip
 .venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]'
+# an editable install leaves the package's own bytecode to the first import; compile it now, as pip does for
+# the dependencies (where PYTHONDONTWRITEBYTECODE is set, every run would otherwise compile ~100 modules)
+.venv/bin/python -m compileall -q usdbrdf >/dev/null
 
 if [ "$STORM" = 1 ]; then
     # bpy's pxr clashes with usd-core's: Storm gets its own environment (Python 3.11, as bpy 5.0.1 needs)

@@ -55,3 +55,57 @@ def test_factored_lambert_in_storm_matches_storms_own_lambert(tmp_path):
     # colour: the channel ratios of the albedo survive
     mean = factored[lit].mean(axis=0)
     np.testing.assert_allclose(mean / mean[0], ALBEDO / ALBEDO[0], rtol=0.02)
+
+
+def _lambert_stage(path: Path, light: str, **attrs) -> Path:
+    """A UsdPreviewSurface Lambert (ALBEDO) unit sphere, a camera on +z and one light on the camera's axis."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    ball = UsdGeom.Sphere.Define(stage, "/World/Ball")
+    mat = UsdShade.Material.Define(stage, "/World/Lambert")
+    shader = UsdShade.Shader.Define(stage, "/World/Lambert/Surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, ALBEDO)))
+    shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(ball.GetPrim()).Bind(mat)
+    cam = UsdGeom.Camera.Define(stage, "/World/Camera")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 6.0))
+    cam.CreateHorizontalApertureAttr(20.955)
+    cam.CreateVerticalApertureAttr(20.955)
+    if light == "sphere":
+        lux = UsdLux.SphereLight.Define(stage, "/World/Light")
+        lux.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 5.0))  # 4 units from the sphere's front
+    else:
+        lux = UsdLux.DistantLight.Define(stage, "/World/Light")  # along −z: onto the sphere's front
+    for name, value in attrs.items():
+        lux.GetPrim().GetAttribute(f"inputs:{name}").Set(value)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("light, attrs", [
+    ("sphere", {"intensity": 40.0, "radius": 0.3}),               # I = 40 π 0.3²
+    ("sphere", {"intensity": 2.0, "exposure": 1.0, "normalize": True}),   # I = 4
+    ("distant", {"intensity": 5000.0, "angle": 4.0}),            # E = 5000 · 2π (1 − cos 2°)
+    ("distant", {"intensity": 1.5, "normalize": True}),           # E = 1.5
+])
+def test_storm_lights_a_lambert_sphere_as_the_verifier_reads_the_lights(tmp_path, light, attrs):
+    """The verifier's UsdLux interpretation (usdbrdf.verify.scene: normalize, radius, angle, exposure) is the
+    one Storm draws: the sphere's front pixel is ALBEDO/π × the irradiance the verifier reads there."""
+    from pxr import Usd, UsdGeom
+
+    from usdbrdf.verify.scene import _stage_lights
+
+    stage_path = _lambert_stage(tmp_path / "lambert.usda", light, **attrs)
+    proc = _storm(stage_path, tmp_path / "storm.exr", "--size", "64")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (read,) = _stage_lights(Usd.Stage.Open(str(stage_path)), UsdGeom.XformCache(), Usd.TimeCode.Default())
+    irradiance = np.asarray(read.intensity) / (16.0 if read.is_point else 1.0)
+    front = _read(tmp_path / "storm.exr")[31:33, 31:33].reshape(-1, 3).mean(axis=0)
+    np.testing.assert_allclose(front, ALBEDO / np.pi * irradiance, rtol=0.02)

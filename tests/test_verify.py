@@ -168,6 +168,7 @@ def test_scene_with_meshes_lights_camera_and_bindings(ggx_asset, tmp_path):
     key.CreateIntensityAttr(10.0)
     key.CreateExposureAttr(1.0)
     key.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
+    key.CreateNormalizeAttr(True)  # I = intensity · 2^exposure · color
     UsdGeom.XformCommonAPI(key).SetTranslate(Gf.Vec3d(2, 3, 3))
     sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
     sun.CreateIntensityAttr(0.5)
@@ -189,6 +190,8 @@ def test_scene_with_meshes_lights_camera_and_bindings(ggx_asset, tmp_path):
     np.testing.assert_allclose(point.position, [2, 3, 3])
     distant = next(l for l in scene.lights if not l.is_point)
     np.testing.assert_allclose(distant.direction, [0, -1, 0], atol=1e-9)
+    # not normalized: E = intensity × the solid angle of the sun's disc (UsdLux's default angle 0.53°)
+    np.testing.assert_allclose(distant.intensity, 0.5 * 2 * math.pi * (1 - math.cos(math.radians(0.53) / 2)), rtol=1e-6)
 
     report = verify(path, None, size=96, frames=0, table_shape=None)
     m, unbound = report["materials"]

@@ -18,7 +18,17 @@ both read the very same numbers:
   L_o = Σ_l f(w_o, w_l) max(0, n·w_l) E_l with E_l = I_l / r_l² for a point
   light and E_l = I_l for a distant one. ``UsdLux.SphereLight`` (and other
   positional lights) become point lights at their world position,
-  ``DistantLight`` a direction (its −Z axis); I = intensity · 2^exposure · color.
+  ``DistantLight`` a direction (its −Z axis). The light's radiance is
+  L = intensity · 2^exposure · color, and I = L × the light's emitting area
+  seen broadside (π r² for a sphere or disk, width · height for a rect, 2 r ·
+  length for a cylinder) or, for a distant light, E = L × the solid angle of
+  its disc, 2π (1 − cos(angle / 2)) — unless ``normalize`` is on, which
+  divides that area out (I = L, E = L). This is how Hydra Storm reads them
+  (OpenUSD 25.08, measured on a Lambert sphere: a DistantLight of intensity 10
+  gives E = 10 normalized and 6.7·10⁻⁴ (angle 0.53°) not; a SphereLight of
+  radius 0.1 at 4 units gives E = 10 / 16 normalized and π 0.1² times that
+  not), so one stage lights both renderers alike. Area lights become isotropic
+  point lights here (their cosine emission is not modelled).
 * :class:`Camera` — ``UsdGeom.Camera`` through ``Gf.Camera`` (view and
   projection matrices, square aspect), or a camera that frames the geometry.
 
@@ -405,6 +415,31 @@ def parse_lights(text: str, radius: float = 1.0, up_axis: str = "Y") -> list[Lig
     return out
 
 
+def _emitting_measure(prim, time) -> float:
+    """What a light's radiance is multiplied by without ``normalize`` (module docstring): its broadside area,
+    or for a distant light the solid angle of its disc (default radius 0.5, angle 0.53°, as UsdLux has them)."""
+    from pxr import UsdLux
+
+    def get(attr, default):
+        value = attr.Get(time)
+        return float(default if value is None else value)
+
+    if prim.IsA(UsdLux.DistantLight):
+        half = math.radians(get(UsdLux.DistantLight(prim).GetAngleAttr(), 0.53)) / 2.0
+        return 2.0 * math.pi * (1.0 - math.cos(half))
+    if prim.IsA(UsdLux.SphereLight):
+        return math.pi * get(UsdLux.SphereLight(prim).GetRadiusAttr(), 0.5) ** 2
+    if prim.IsA(UsdLux.DiskLight):
+        return math.pi * get(UsdLux.DiskLight(prim).GetRadiusAttr(), 0.5) ** 2
+    if prim.IsA(UsdLux.RectLight):
+        rect = UsdLux.RectLight(prim)
+        return get(rect.GetWidthAttr(), 1.0) * get(rect.GetHeightAttr(), 1.0)
+    if prim.IsA(UsdLux.CylinderLight):
+        cyl = UsdLux.CylinderLight(prim)
+        return 2.0 * get(cyl.GetRadiusAttr(), 0.5) * get(cyl.GetLengthAttr(), 1.0)
+    return 1.0
+
+
 def _stage_lights(stage, xcache, time) -> list[Light]:
     from pxr import UsdLux
 
@@ -417,7 +452,9 @@ def _stage_lights(stage, xcache, time) -> list[Light]:
         exposure = float(api.GetExposureAttr().Get(time) or 0.0)
         color = api.GetColorAttr().Get(time)
         color = np.array(color if color is not None else (1.0, 1.0, 1.0), dtype=np.float64)
-        rgb = tuple(float(x) for x in intensity * 2.0**exposure * color)
+        normalized = bool(api.GetNormalizeAttr().Get(time))
+        rgb = tuple(float(x) for x in intensity * 2.0**exposure * color
+                    * (1.0 if normalized else _emitting_measure(prim, time)))
         m = _gf_to_np(xcache.GetLocalToWorldTransform(prim))
         if prim.IsA(UsdLux.DistantLight):
             d = normalize(m[:3, :3] @ np.array([0.0, 0.0, -1.0]))
