@@ -26,11 +26,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def probe_stage(asset: Path, out: Path) -> Path:
-    """The stage of ``scripts/storm_render.py --asset`` with the sphere as a mesh (the same surface for both)."""
-    sys.path.insert(0, str(REPO / "scripts"))
-    from storm_render import probe_stage as storm_probe_stage
+    """The stage of ``storm_render.py --asset`` with the sphere as a mesh (the same surface for both)."""
+    import importlib.util
 
-    return storm_probe_stage(asset, out, mesh=True)
+    from usdbrdf.verify.storm import STORM_SCRIPT
+
+    spec = importlib.util.spec_from_file_location("storm_render", STORM_SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.probe_stage(asset, out, mesh=True)
 
 
 def _read(path: Path) -> np.ndarray:
@@ -45,6 +49,7 @@ def main(argv: list[str]) -> int:
     import usdbrdf.usd  # noqa: F401  (registers the schemas before any other USD use)
     from usdbrdf.verify import verify
     from usdbrdf.verify.compare import flip
+    from usdbrdf.verify.storm import STORM_SCRIPT
 
     out = Path(argv[0])
     out.mkdir(parents=True, exist_ok=True)
@@ -61,7 +66,7 @@ def main(argv: list[str]) -> int:
         name = asset.stem
         stage = probe_stage(asset, out / f"{name}.usda")
         verify(stage, out_dir=out / f"{name}_verify", size=256, frames=0, table_shape=None)  # the stage's light
-        proc = subprocess.run([str(storm_py), str(REPO / "scripts" / "storm_render.py"), str(stage),
+        proc = subprocess.run([str(storm_py), str(STORM_SCRIPT), str(stage),
                                str(out / f"{name}_storm.exr"), "--size", "256"], capture_output=True, text=True)
         if proc.returncode != 0:
             print(f"| {name} | Storm failed: {proc.stderr.strip().splitlines()[-1]} | | | |")

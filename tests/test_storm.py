@@ -1,4 +1,4 @@
-"""The asset in Hydra Storm (scripts/storm_render.py in .venv-storm): the factored node compiles and shades
+"""The asset in Hydra Storm (usdbrdf/verify/storm_render.py in .venv-storm): the factored node compiles and shades
 exactly like Storm's own Lambert, and a stock Storm needs no plugin for it.
 
 Skipped where the Storm environment is missing (``bash scripts/setup.sh --storm`` creates it).
@@ -17,7 +17,7 @@ from usdbrdf.factor import Factorization, get_layout
 
 REPO = Path(__file__).resolve().parents[1]
 STORM_PY = REPO / ".venv-storm" / "bin" / "python"
-SCRIPT = REPO / "scripts" / "storm_render.py"
+SCRIPT = REPO / "usdbrdf" / "verify" / "storm_render.py"
 ALBEDO = np.array([0.8, 0.5, 0.2])
 
 
@@ -109,3 +109,34 @@ def test_storm_lights_a_lambert_sphere_as_the_verifier_reads_the_lights(tmp_path
     irradiance = np.asarray(read.intensity) / (16.0 if read.is_point else 1.0)
     front = _read(tmp_path / "storm.exr")[31:33, 31:33].reshape(-1, 3).mean(axis=0)
     np.testing.assert_allclose(front, ALBEDO / np.pi * irradiance, rtol=0.02)
+
+
+def test_verify_storm_pass_reports_storm_beside_moderngl(tmp_path):
+    """``verify --storm``: the verifier's scene through Storm, measured against the reference and against the
+    moderngl images. A Lambert asset: Storm's factored node and Storm's own UsdPreviewSurface both draw what
+    moderngl draws (the FLIP left is the silhouette's pixels and half-float storage)."""
+    if not STORM_PY.is_file():
+        pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
+    from usdbrdf.verify import verify
+
+    r = 8
+    fac = Factorization(get_layout("pgp", r), {"p": np.ones((r, r, 3)), "g": np.ones((r, r, 3))}, ALBEDO / np.pi)
+    preview = {"diffuseColor": tuple(ALBEDO), "specularColor": (0.0, 0.0, 0.0), "useSpecularWorkflow": 1,
+               "roughness": 1.0, "metallic": 0.0}
+    uu.write_material_asset(fac, tmp_path / "lam", "lam", preview=preview)
+    src = tmp_path / "lam.npz"
+    from usdbrdf.geometry import uniform_hemisphere
+
+    wi, wo = uniform_hemisphere(4000, 1), uniform_hemisphere(4000, 2)
+    np.savez(src, wi=wi, wo=wo, f=fac.evaluate(wi, wo))
+    report = verify(tmp_path / "lam" / "lam.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
+                    source=src, storm=True)
+    st = report["storm"]
+    print("storm", {k: round(v, 4) for k, v in st.items() if k.startswith("flip")}, "moderngl",
+          round(report["flip_factored"], 4))
+    assert st["flip_factored_vs_moderngl"] < 0.03 and st["flip_fallback_vs_moderngl"] < 0.03  # 0.011, 0.018
+    assert abs(st["flip_factored"] - report["flip_factored"]) < 0.05
+    assert report["flip_storm_factored"] == st["flip_factored"]
+    for name in ("storm/scene.usda", "storm/storm_factored.exr", "storm/storm_fallback.exr", "contact_sheet.png"):
+        assert (tmp_path / "v" / name).is_file(), name
+    assert report["outputs"]["storm_factored"]["exr"] == "storm_factored.exr"

@@ -255,6 +255,41 @@ def test_exit_codes(ggx_asset, tmp_path, run_cli):
     assert code == 2
 
 
+def test_storm_stage_reads_back_as_the_verifiers_scene(ggx_asset, tmp_path):
+    """What --storm hands Storm: the verifier's own triangles, camera and lights, as a stage that the verifier
+    reads back to the same scene (lights by the UsdLux interpretation Storm shares, tests/test_storm.py)."""
+    from usdbrdf.verify.scene import Light, load_scene
+    from usdbrdf.verify.storm import write_storm_stage
+
+    lights = [Light(intensity=(20.0, 10.0, 5.0), position=(2.0, 3.0, 3.0)),
+              Light(intensity=(0.5, 0.5, 0.5), direction=(0.3, -0.9, -0.2))]
+    scene = load_scene(ggx_asset, lights=lights)
+    back = load_scene(write_storm_stage(scene, tmp_path / "storm" / "scene.usda"))
+    assert not back.default and len(back.meshes) == 1
+    np.testing.assert_allclose(back.meshes[0].positions, scene.meshes[0].positions, atol=1e-6)
+    np.testing.assert_allclose(back.meshes[0].normals, scene.meshes[0].normals, atol=1e-6)
+    assert back.stage.GetPrimAtPath(back.meshes[0].material).HasAPI(usdbrdf.usd.SCHEMA_NAME)
+    np.testing.assert_allclose(back.camera.view, scene.camera.view, atol=1e-9)
+    np.testing.assert_allclose(back.camera.projection, scene.camera.projection, rtol=1e-5, atol=1e-9)
+    point, distant = sorted(back.lights, key=lambda l: not l.is_point)
+    np.testing.assert_allclose(point.intensity, lights[0].intensity, rtol=1e-6)
+    np.testing.assert_allclose(point.position, lights[0].position, atol=1e-9)
+    np.testing.assert_allclose(distant.intensity, lights[1].intensity, rtol=1e-6)
+    d = np.asarray(lights[1].direction) / np.linalg.norm(lights[1].direction)
+    np.testing.assert_allclose(distant.direction, d, atol=1e-9)
+
+
+def test_storm_without_its_environment_is_one_line_and_writes_nothing(ggx_asset, tmp_path, run_cli, monkeypatch):
+    monkeypatch.setenv("USDBRDF_STORM_PYTHON", str(tmp_path / "no-such-python"))
+    out = tmp_path / "v"
+    code, _, err = run_cli("verify", ggx_asset, "--size", "32", "--frames", "0", "--storm", "-o", out)
+    assert code == 2 and "USDBRDF_STORM_PYTHON" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+    monkeypatch.delenv("USDBRDF_STORM_PYTHON")
+    code, _, err = run_cli("verify", ggx_asset, "--size", "32", "--frames", "0", "--storm")
+    assert code == 2 and "--out" in err and "Traceback" not in err
+
+
 def test_no_opengl_context_is_a_clear_input_error(monkeypatch):
     import moderngl
 

@@ -52,6 +52,8 @@ def verify(
     frames: int = typer.Option(10, "--frames", min=0, help="Repeated frames per shader for the timings (0: none)."),
     table: str = typer.Option("90,90,180", "--table", help="Tabulated-shader table n_theta_h,n_theta_d,n_phi_d, or none."),
     flip_mode: str = typer.Option("hdr", "--flip-mode", help="FLIP on linear radiance (hdr) or tone-mapped images (ldr)."),
+    storm: bool = typer.Option(False, "--storm", help="Also render through Hydra Storm (.venv-storm from "
+                               "`bash scripts/setup.sh --storm`; needs --out)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
     """Render every factored material on the GPU and measure it against its measurement (FLIP, PSNR, timings)."""
@@ -62,7 +64,7 @@ def verify(
     with stage_progress(enabled=not as_json) as progress:
         report = run_verify(
             scene, out_dir=out, size=size, lights=light_list, max_flip=max_flip, frames=frames,
-            table_shape=parse_table(table), flip_mode=flip_mode, source=source, progress=progress,
+            table_shape=parse_table(table), flip_mode=flip_mode, source=source, progress=progress, storm=storm,
         )
     if as_json:
         emit_json(report)
@@ -83,6 +85,13 @@ def verify(
                 f"ms/frame at {report['size']}²: factored {t['factored_ms']:.1f} "
                 f"(unrolled {t['factored_unrolled_ms']:.1f}), fallback {t['fallback_ms']:.1f}{tab}",
                 highlight=False,
+            )
+        if "storm" in report:
+            st = report["storm"]
+            console.print(
+                f"Hydra Storm: FLIP factored {st['flip_factored']:.4f}, fallback {st['flip_fallback']:.4f}; "
+                f"against moderngl {st['flip_factored_vs_moderngl']:.4f} / {st['flip_fallback_vs_moderngl']:.4f} "
+                f"({st['seconds']:.1f} s)", highlight=False, soft_wrap=True,
             )
         if out is not None:
             console.print(f"wrote {Path(out) / 'report.json'} and {Path(out) / 'contact_sheet.png'}", highlight=False)

@@ -48,6 +48,7 @@ def verify(
     source: str | Path | None = None,
     progress=None,
     write_images: bool = True,
+    storm: bool = False,
 ) -> dict:
     """Verify every factored material of a layer (a material asset or a scene); returns the report.
 
@@ -65,6 +66,9 @@ def verify(
         flip_mode: "HDR" (linear radiance) or "LDR" (tone-mapped sRGB).
         source: measurement file replacing the recorded source path (one factored material only).
         progress: ``progress(stage, fraction)`` callback.
+        storm: also render the scene through Hydra Storm (:mod:`usdbrdf.verify.storm`; needs ``out_dir``,
+            where its stage and images go): the report gains ``storm`` with FLIP of Storm's factored and
+            fallback renders against the reference and against the moderngl ones.
     """
     import usdbrdf.usd as uu
     from pxr import UsdShade
@@ -79,6 +83,13 @@ def verify(
         raise InputError(f"size must be an integer in [16, {MAX_VERIFY_SIZE}], got {size!r}")
     if out_dir is not None:
         check_output_dir(out_dir)  # refused before any work, not after it
+    storm_py = None
+    if storm:
+        from .storm import storm_python
+
+        if out_dir is None:
+            raise InputError("--storm needs an output folder (--out): its stage and images are written there")
+        storm_py = storm_python()  # no Storm environment: refused before any work
     t_start = time.perf_counter()
     scene = load_scene(path, lights=lights)
     stage = scene.stage
@@ -235,6 +246,14 @@ def verify(
 
         progress("write outputs", 0.0)
         with atomic_dir(out_dir) as tmp:  # the whole folder at once: never a report beside older images
+            if storm:
+                progress("Storm", 0.0)
+                storm_images = _storm_pass(tmp, scene, size, storm_py, reference, images, fmask, flip_mode,
+                                           exposure, report)
+                images = {**images, **storm_images}
+                maps.update({kind: compare.flip(reference, img, covered, flip_mode, exposure)[0]
+                             for kind, img in storm_images.items()})
+                progress("Storm", 1.0)
             if write_images:
                 report["outputs"] = _write_outputs(tmp, reference, images, maps, covered, exposure, report)
             report["seconds"] = time.perf_counter() - t_start
@@ -243,6 +262,32 @@ def verify(
     else:
         report["seconds"] = time.perf_counter() - t_start
     return report
+
+
+def _storm_pass(tmp: Path, scene, size: int, python, reference, images, fmask, flip_mode, exposure,
+                report) -> dict:
+    """Render ``scene`` through Storm into ``tmp/storm`` (factored node and fallback); fills ``report["storm"]``
+    and the ``flip_storm_*`` keys; returns the two images, keyed ``storm_factored`` and ``storm_fallback``."""
+    from .report import read_exr
+    from .storm import render_storm, write_storm_stage
+
+    t0 = time.perf_counter()
+    stage = write_storm_stage(scene, tmp / "storm" / "scene.usda")
+    out = {}
+    for kind, glslfx in (("storm_factored", True), ("storm_fallback", False)):
+        exr = render_storm(stage, tmp / "storm" / f"{kind}.exr", size, glslfx=glslfx, python=python)
+        img = read_exr(exr)
+        if img.shape[:2] != reference.shape[:2]:
+            raise InputError(f"Storm rendered {img.shape[1]}×{img.shape[0]} pixels, expected {size}×{size}")
+        out[kind] = img
+    entry = {"stage": "storm/scene.usda", "seconds": time.perf_counter() - t0}
+    for kind, img in out.items():
+        short = kind.removeprefix("storm_")
+        entry[f"flip_{short}"] = float(compare.flip(reference, img, fmask, flip_mode, exposure)[1])
+        entry[f"flip_{short}_vs_moderngl"] = float(compare.flip(images[short], img, fmask, flip_mode, exposure)[1])
+        report[f"flip_{kind}"] = entry[f"flip_{short}"]
+    report["storm"] = entry
+    return out
 
 
 def _exposure(reference, covered):
@@ -281,14 +326,23 @@ def _write_outputs(out: Path, reference, images, maps, covered, exposure, report
         tb = (report["tabulated_bytes"] or 0) / 2**20
         panels.append((f"tabulated 3D table  FLIP {report['flip_tabulated']:.4f}\nPSNR {report['psnr_tabulated']:.1f} dB, "
                        f"{ms('tabulated_ms')}, {tb:.1f} MiB", compare.tone_map(images["tabulated"], exposure)))
+    if "storm" in report:
+        st = report["storm"]
+        for kind, label in (("factored", "factored node"), ("fallback", "UsdPreviewSurface")):
+            panels.append((f"Hydra Storm, {label}  FLIP {st[f'flip_{kind}']:.4f}\n"
+                           f"{st[f'flip_{kind}_vs_moderngl']:.4f} against moderngl",
+                           compare.tone_map(images[f"storm_{kind}"], exposure)))
     panels.append(("FLIP factored", error_map_rgb(np.where(covered, maps["factored"], 0.0))))
     panels.append(("FLIP fallback", error_map_rgb(np.where(covered, maps["fallback"], 0.0))))
     if "tabulated" in maps:
         panels.append(("FLIP tabulated", error_map_rgb(np.where(covered, maps["tabulated"], 0.0))))
+    for kind in ("storm_factored", "storm_fallback"):
+        if kind in maps:
+            panels.append((f"FLIP Storm {kind.removeprefix('storm_')}", error_map_rgb(np.where(covered, maps[kind], 0.0))))
     names = ", ".join(_material_name(m["path"]) for m in report["materials"] if m["factored"])
     title = (f"{names} — {report['flip_mode']}-FLIP on object pixels; GPU vs CPU max rel. diff "
              f"{report['gpu_cpu_max_rel_diff']:.1e}; {report['size']}² px, {t.get('renderer', '')}")
-    columns = 4 if "tabulated" in images else 3
+    columns = (4 if "tabulated" in images else 3) + (2 if "storm" in report else 0)  # images above, FLIP below
     contact_sheet(out / "contact_sheet.png", panels, title, columns=columns)
     files["contact_sheet"] = "contact_sheet.png"
     files["report"] = "report.json"

@@ -19,7 +19,7 @@ from ..errors import InputError
 from ..jsonable import to_jsonable
 from .compare import tone_map
 
-__all__ = ["write_exr", "write_png", "exposure_for", "error_map_rgb", "contact_sheet", "write_report"]
+__all__ = ["read_exr", "write_exr", "write_png", "exposure_for", "error_map_rgb", "contact_sheet", "write_report"]
 
 
 def _readable(path: Path) -> Path:
@@ -28,6 +28,16 @@ def _readable(path: Path) -> Path:
     os.umask(umask)
     os.chmod(path, 0o666 & ~umask)
     return Path(path)
+
+
+def read_exr(path: Path) -> np.ndarray:
+    """(H, W, 3) float64 linear RGB of an image file (the first three channels) through OpenImageIO."""
+    import OpenImageIO as oiio
+
+    buf = oiio.ImageBuf(str(path))
+    if buf.has_error or buf.nchannels < 3:
+        raise InputError(f"{path}: cannot read an RGB image ({buf.geterror() or f'{buf.nchannels} channels'})")
+    return np.asarray(buf.get_pixels(oiio.FLOAT))[..., :3].astype(np.float64)
 
 
 def write_exr(path: Path, img: np.ndarray) -> Path:

@@ -1,0 +1,137 @@
+"""The Storm pass of ``usdbrdf verify --storm``: the verifier's scene, rendered through Hydra Storm.
+
+Storm comes from bpy on PyPI (OpenUSD 25.08 with imaging), whose ``pxr`` clashes
+with usd-core's, so it runs in its own environment and process:
+``bash scripts/setup.sh --storm`` creates ``.venv-storm``, and
+:func:`storm_python` finds its interpreter (``USDBRDF_STORM_PYTHON`` names
+another). :func:`write_storm_stage` writes what the verifier drew as a USD
+stage — its triangles as meshes with their normals, the camera, the lights as
+normalized ``SphereLight`` / ``DistantLight`` (read back by
+:mod:`usdbrdf.verify.scene` as the same lights), each mesh bound to a
+reference of its material in the verified layer — and :func:`render_storm`
+renders it with ``storm_render.py`` (beside this file) twice: the factored
+node (the asset's inline glslfx) and, with ``outputs:glslfx:surface``
+blocked, the UsdPreviewSurface fallback.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["storm_python", "write_storm_stage", "render_storm", "STORM_SCRIPT", "STORM_TIMEOUT_S"]
+
+#: The renderer script, run by path with the Storm environment's interpreter (usdbrdf is not installed there).
+STORM_SCRIPT = Path(__file__).with_name("storm_render.py")
+#: Longest one Storm render may take (llvmpipe: 1–4 s a frame, plus shader compilation and start-up).
+STORM_TIMEOUT_S = 600
+
+
+def storm_python() -> Path:
+    """The Storm environment's interpreter: ``USDBRDF_STORM_PYTHON``, else ``.venv-storm`` of the checkout
+    this package runs from, else of the current folder; one clear error when there is none."""
+    named = os.environ.get("USDBRDF_STORM_PYTHON")
+    if named:
+        path = Path(named)
+        if not path.is_file():
+            raise InputError(f"USDBRDF_STORM_PYTHON={named}: no such interpreter")
+        return path
+    for root in (Path(__file__).resolve().parents[2], Path.cwd()):
+        path = root / ".venv-storm" / "bin" / "python"
+        if path.is_file():
+            return path
+    raise InputError("no Storm environment for --storm: run `bash scripts/setup.sh --storm` (creates .venv-storm) "
+                     "or set USDBRDF_STORM_PYTHON to a Python with bpy 5.0.1 and PyOpenGL")
+
+
+def _camera_attrs(camera) -> dict:
+    """Focal length, square aperture and clipping range (mm, scene units) of a symmetric perspective matrix."""
+    p = np.asarray(camera.projection, dtype=np.float64)
+    focal = 50.0
+    aperture = 2.0 * focal / p[1, 1]  # p[1,1] = 1 / tan(fov_y / 2)
+    near = p[2, 3] / (p[2, 2] - 1.0)
+    far = p[2, 3] / (p[2, 2] + 1.0)
+    return {"focal": focal, "aperture": float(aperture), "near": float(near), "far": float(far)}
+
+
+def write_storm_stage(scene, path: Path) -> Path:
+    """``path``: the verifier's :class:`~usdbrdf.verify.scene.Scene` as a USD stage Storm renders alike."""
+    from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    looks = {}
+    layer = os.path.relpath(Path(scene.layer).resolve(), path.resolve().parent)
+    for k, mpath in enumerate(scene.materials):
+        look = stage.DefinePrim(f"/World/Looks/M{k}")
+        look.GetReferences().AddReference(Path(layer).as_posix(), mpath)
+        looks[mpath] = UsdShade.Material(look)
+    for k, mesh in enumerate(scene.meshes):
+        prim = UsdGeom.Mesh.Define(stage, f"/World/Geom/G{k}")
+        n = len(mesh.positions)
+        prim.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(mesh.positions, dtype=np.float32)))
+        prim.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(mesh.normals, dtype=np.float32)))
+        prim.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        prim.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n // 3, 3, dtype=np.int32)))
+        prim.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.arange(n, dtype=np.int32)))
+        prim.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        prim.CreateDoubleSidedAttr(True)
+        if mesh.material in looks:
+            UsdShade.MaterialBindingAPI.Apply(prim.GetPrim()).Bind(looks[mesh.material])
+    cam = UsdGeom.Camera.Define(stage, "/World/Camera")
+    attrs = _camera_attrs(scene.camera)
+    to_world = np.linalg.inv(np.asarray(scene.camera.view, dtype=np.float64))
+    cam.AddTransformOp().Set(Gf.Matrix4d(to_world.T.tolist()))  # Gf matrices act on row vectors
+    cam.CreateFocalLengthAttr(attrs["focal"])
+    cam.CreateHorizontalApertureAttr(attrs["aperture"])
+    cam.CreateVerticalApertureAttr(attrs["aperture"])
+    cam.CreateClippingRangeAttr(Gf.Vec2f(attrs["near"], attrs["far"]))
+    scale = max(1.0, float(np.linalg.norm(scene.camera.eye)))
+    for k, light in enumerate(scene.lights):
+        rgb = np.asarray(light.intensity, dtype=np.float64)
+        peak = float(rgb.max())
+        if light.is_point:
+            lux = UsdLux.SphereLight.Define(stage, f"/World/Lights/L{k}")
+            lux.CreateRadiusAttr(1e-3 * scale)  # a point; normalized, its radius does not change its intensity
+            lux.CreateTreatAsPointAttr(True)
+            lux.AddTranslateOp().Set(Gf.Vec3d(*map(float, light.position)))
+        else:
+            lux = UsdLux.DistantLight.Define(stage, f"/World/Lights/L{k}")
+            d = np.asarray(light.direction, dtype=np.float64)
+            # the light shines along its −Z: a frame whose −Z is d
+            z = -d / np.linalg.norm(d)
+            x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.99 else np.cross([1.0, 0.0, 0.0], z)
+            x /= np.linalg.norm(x)
+            y = np.cross(z, x)
+            m = np.eye(4)
+            m[:3, 0], m[:3, 1], m[:3, 2] = x, y, z
+            lux.AddTransformOp().Set(Gf.Matrix4d(m.T.tolist()))
+        lux.CreateNormalizeAttr(True)  # intensity is then I (point) or E (distant) itself
+        lux.CreateIntensityAttr(peak)
+        lux.CreateColorAttr(Gf.Vec3f(*map(float, rgb / peak)) if peak > 0 else Gf.Vec3f(0.0, 0.0, 0.0))
+    stage.GetRootLayer().Save()
+    return path
+
+
+def render_storm(stage: Path, out: Path, size: int, glslfx: bool = True, python: Path | None = None) -> Path:
+    """Render ``stage`` through Storm into ``out`` (linear EXR); one clear error when Storm fails."""
+    python = python or storm_python()
+    cmd = [str(python), str(STORM_SCRIPT), str(stage), str(out), "--size", str(int(size))]
+    if not glslfx:
+        cmd.append("--no-glslfx")
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=STORM_TIMEOUT_S)
+    except subprocess.TimeoutExpired as exc:
+        raise InputError(f"Storm did not finish {stage} within {STORM_TIMEOUT_S} s") from exc
+    if proc.returncode != 0 or not Path(out).is_file():
+        lines = [line for line in (proc.stderr or proc.stdout).strip().splitlines() if line.strip()]
+        raise InputError(f"Storm could not render {stage}: {lines[-1] if lines else f'exit {proc.returncode}'}")
+    return Path(out)
