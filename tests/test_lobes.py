@@ -117,6 +117,57 @@ def test_d_pgp_recovers_a_lambert_plus_ggx_sum(sum_fits):
     assert np.allclose(body, np.array([0.5, 0.35, 0.2]) / math.pi, rtol=0.3)
 
 
+def _azimuthal_spread(texture, theta_deg: float, azimuths: int = 72) -> float:
+    """Largest max/min over azimuth, per channel, of a parabolic map's bilinear lookups at one polar angle."""
+    ph = np.linspace(0.0, 2.0 * np.pi, azimuths, endpoint=False)
+    w = g.from_spherical(np.full(azimuths, math.radians(theta_deg)), ph)
+    v = np.asarray(g.bilinear_lookup(texture, g.parabolic_st(w)))
+    return float((v.max(axis=0) / v.min(axis=0)).max())
+
+
+def test_radial_profile_is_rotation_invariant_and_keeps_radial_maps():
+    from usdbrdf.factor.lobes import radial_profile
+
+    n = 32
+    uv = 2.0 * g.texel_centers(n) - 1.0
+    r2 = (uv * uv).sum(axis=-1)
+    radial = np.stack([np.exp(-3.0 * r2), 1.0 + r2, np.full_like(r2, 0.3)], axis=-1)
+    # a map that is already a function of r alone comes back (to the ring interpolation's accuracy) where
+    # lookups read it: the disk and the texels its rim's bilinear taps reach
+    disk = r2 <= 1.1 ** 2
+    np.testing.assert_allclose(radial_profile(radial)[disk], radial[disk], rtol=0.03)
+    # an azimuthal pattern is removed: cos(2φ) modulation averages out on every ring, in log space
+    phi = np.arctan2(uv[..., 1], uv[..., 0])
+    lumpy = radial * np.exp(0.3 * np.cos(2.0 * phi))[..., None]
+    flat = radial_profile(lumpy)
+    np.testing.assert_allclose(flat, radial_profile(radial), rtol=1e-9)
+    assert np.array_equal(flat, np.rot90(flat)) or np.allclose(flat, np.rot90(flat), rtol=1e-12)
+    assert _azimuthal_spread(lumpy, 45.0) > 1.5 and _azimuthal_spread(flat, 45.0) < 1.01
+    # additive maps are averaged linearly: a ring of 1 and 3 becomes 2, not √3
+    ring = np.where(phi > 0, 1.0, 3.0)[..., None]
+    np.testing.assert_allclose(radial_profile(ring, log=False), 2.0, atol=0.2)
+
+
+def test_isotropic_fits_render_alike_whatever_the_tangent(sum_fits):
+    """An isotropic material's frame-dependent factor maps (p on wi and wo) come out rotationally symmetric,
+    so a renderer's choice of tangent does not change the asset's look."""
+    from usdbrdf.factor.lobes import frame_dependent_textures
+
+    brdf, _, lobes, product = sum_fits
+    assert brdf.isotropic
+    assert frame_dependent_textures(lobes.layout) == ["p"]
+    for fact in (lobes, product):
+        for theta, bound in ((20.0, 1.02), (45.0, 1.02), (70.0, 1.04)):  # 70°: bilinear on a 16² grid
+            assert _azimuthal_spread(fact.textures["p"], theta) < bound, (fact.layout.name, theta)
+    # the pair's value does not change when both directions turn about the normal
+    wi, wo = render_pairs(500, seed=5)[:2]
+    turn = g.rotate_about_z
+    for angle in (0.4, 1.3):
+        a = lobes.evaluate(wi, wo)
+        b = lobes.evaluate(turn(wi, np.full(len(wi), angle)), turn(wo, np.full(len(wo), angle)))
+        assert np.median(np.abs(b / a - 1.0)) < 0.01
+
+
 def test_refinement_never_raises_the_held_out_error(sum_fits):
     _, _, lobes, _ = sum_fits
     info = lobes.diagnostics["refine"]

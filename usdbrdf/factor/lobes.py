@@ -26,7 +26,11 @@ the whole sum jointly:
    weights; factors on :data:`SECOND_STAGE_PROJECTIONS` (e(θ_h, φ_d)) in a
    second solve on the quotient of the others (:func:`_staged_solve`).
    Without a diffuse term the product is fitted to f itself.
-4. **Storable range**: each factor texture's texels are kept within
+4. **Frame-free factors** (isotropic data, :func:`isotropic_frame`): the
+   maps looked up by one direction in the shading frame (p on wi and wo, q on
+   h) are made rotationally symmetric, so that no renderer's tangent changes
+   the look.
+   **Storable range**: each factor texture's texels are kept within
    :data:`LOG_RANGE` (natural-log units) of its largest, so that half-float
    storage neither flushes texels to zero nor overflows
    (:func:`bound_range`); what the bound removes is below the body anyway.
@@ -37,7 +41,8 @@ the whole sum jointly:
    kept only if it lowers the judge's score (``judge``: ``convert`` passes
    the FLIP of a probe render, :mod:`usdbrdf.verify.probe`) or, without a
    judge, the held-out render error; otherwise the initialisation is
-   returned (``diagnostics["refine"]["accepted"]``).
+   returned (``diagnostics["refine"]["accepted"]``). The refined maps are
+   made frame-free again before they are judged.
 
 Every error in the diagnostics is measured on what the asset will hold:
 textures rounded to half float (:func:`as_stored`).
@@ -187,6 +192,49 @@ def bound_range(fact: Factorization, log_range: float = LOG_RANGE) -> Factorizat
             tex[spec.name] = np.maximum(a, low)
             changed = True
     return replace_textures(fact, tex) if changed else fact
+
+
+def frame_dependent_textures(layout: Layout) -> list[str]:
+    """Textures looked up only through parabolic maps of one direction in the shading frame (``wi``, ``wo``,
+    ``h``): turning the tangent about the normal turns their lookups about the map's centre."""
+    from .projections import get_projection
+
+    uses: dict[str, list] = {}
+    for term in (*layout.terms, *layout.additive):
+        uses.setdefault(term.texture, []).append(get_projection(term.projection))
+    return [name for name, projs in uses.items()
+            if all(p.layout == "parabolic" and not p.isotropic for p in projs)]
+
+
+def radial_profile(texture: np.ndarray, log: bool = True) -> np.ndarray:
+    """``texture`` (n, n, C) made a function of the distance from the map's centre alone: per ring of width
+    2/n (one texel) the mean (of the logarithm, for positive factors), interpolated back to every texel."""
+    n = texture.shape[0]
+    uv = 2.0 * _g.texel_centers(n) - 1.0
+    r = np.sqrt((uv * uv).sum(axis=-1)).ravel()
+    ring = np.minimum((r * n / 2.0).astype(int), int(np.ceil(r.max() * n / 2.0)))
+    flat = texture.reshape(n * n, -1).astype(np.float64)
+    vals = np.log(np.maximum(flat, 1e-300)) if log else flat
+    rings = np.unique(ring)
+    centre = np.array([r[ring == k].mean() for k in rings])
+    mean = np.stack([vals[ring == k].mean(axis=0) for k in rings])
+    out = np.stack([np.interp(r, centre, mean[:, c]) for c in range(flat.shape[1])], axis=-1)
+    return (np.exp(out) if log else out).reshape(texture.shape)
+
+
+def isotropic_frame(fact: Factorization) -> Factorization:
+    """``fact`` with every :func:`frame_dependent_textures` texture made rotationally symmetric
+    (:func:`radial_profile`): for an isotropic material the asset then renders the same whatever tangent a
+    renderer picks. A fit leaves them symmetric only up to its noise: 7–25 % between azimuths at 45° on the
+    RGL files' p maps, which made Storm (an arbitrary tangent) and the verifier (the mesh's) disagree."""
+    names = frame_dependent_textures(fact.layout)
+    if not names:
+        return fact
+    additive = {t.name for t in fact.layout.additive_textures}
+    tex = dict(fact.textures)
+    for name in names:
+        tex[name] = radial_profile(tex[name], log=name not in additive)
+    return replace_textures(fact, tex)
 
 
 def replace_textures(fact: Factorization, textures: Mapping, additive_scale: Mapping | None = None) -> Factorization:
@@ -397,7 +445,7 @@ def fit_material(
         init_held, init_score = start.diagnostics["holdout_errors"], start.diagnostics.get("judge")
         init_errors = start.diagnostics.get("errors")
     else:
-        init = bound_range(init)
+        init = bound_range(isotropic_frame(init) if brdf.isotropic else init)
         if scored_key is not None and scored_key in solve_cache:
             init_held, init_score, init_errors = solve_cache[scored_key]
         else:
@@ -414,7 +462,7 @@ def fit_material(
         sub = seeded_subset(fit, refine_samples, seed, fit.valid & (fit.weights > 0))
         # the start already holds a fitted body: no separate stage for the additive terms
         refined = refine_fn(init, sub, loss="render", maxiter=refine_maxiter, eps=eps, additive_stage=False)
-        refined = bound_range(refined)
+        refined = bound_range(isotropic_frame(refined) if brdf.isotropic else refined)
         ref_held = _errors(as_stored(refined), held, eps)
         if judge is not None:
             refined_score = float(judge(as_stored(refined)))
