@@ -213,3 +213,56 @@ def test_ggx_fit_preview_surface_parameters(ggx_samples):
     wi, wo = sample_pairs(500, "random", 4)
     keep = (wi[:, 2] > 0) & (wo[:, 2] > 0)
     assert np.allclose(fit.evaluate(wi[keep], wo[keep]), _ggx_closed_form(wi[keep], wo[keep], **TRUE_GGX), rtol=0.05)
+
+
+# --- UsdPreviewSurface as Storm shades it ------------------------------------------------------
+
+
+def test_preview_surface_closed_forms_and_workflows():
+    """Storm's previewSurface.glslfx at normal incidence and view: fresnel 0, G = 1, N·H = 1, so
+    f = k_d/π (1 − F0) + F0 (α² + 0.001) / (π α⁴ (4 + 0.001)); the metallic workflow's colours."""
+    from usdbrdf.preview_surface import preview_brdf, workflow_colors
+
+    kd, f0, alpha = np.array([0.5, 0.3, 0.1]), np.array([0.04, 0.2, 0.6]), 0.25
+    n = np.array([[0.0, 0.0, 1.0]])
+    got = preview_brdf(n, n, kd, f0, np.ones(3), alpha)[0]
+    a2 = alpha * alpha
+    want = kd / math.pi * (1 - f0) + f0 * (a2 + 0.001) / (math.pi * a2 * a2 * 4.001)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # grazing half-angle: E·H → 0 makes F → F90 and the diffuse vanish with (1 − F90) = 0
+    wi = np.array([[math.sin(1.5), 0.0, math.cos(1.5)]])
+    wo = np.array([[-math.sin(1.5), 0.0, math.cos(1.5)]])
+    spec_only = preview_brdf(wi, wo, kd, f0, np.ones(3), alpha)
+    assert np.all(spec_only > 0) and np.allclose(preview_brdf(wi, wo, np.zeros(3), f0, np.ones(3), alpha), spec_only,
+                                                  rtol=0.02)
+    assert np.all(preview_brdf(n, -n, kd, f0, np.ones(3), alpha) == 0.0)  # below the horizon
+    # workflows: specular F90 = 1; metallic 1 is a metal (no diffuse, F0 = F90 = diffuseColor)
+    kd_s, f0_s, f90_s, a_s = workflow_colors({"useSpecularWorkflow": 1, "diffuseColor": (0.5, 0.3, 0.1),
+                                              "specularColor": (0.04, 0.2, 0.6), "roughness": 0.5})
+    np.testing.assert_allclose(kd_s, kd) and np.testing.assert_allclose(f0_s, f0)
+    assert np.all(f90_s == 1.0) and a_s == pytest.approx(0.25)
+    kd_m, f0_m, f90_m, _ = workflow_colors({"diffuseColor": (0.9, 0.6, 0.3), "metallic": 1.0})
+    assert np.all(kd_m == 0.0) and np.allclose(f0_m, [0.9, 0.6, 0.3]) and np.allclose(f90_m, [0.9, 0.6, 0.3])
+    _, f0_d, f90_d, _ = workflow_colors({"metallic": 0.0, "ior": 1.5})  # dielectric: R² = 0.04
+    np.testing.assert_allclose(f0_d, 0.04) and np.testing.assert_allclose(f90_d, 1.0)
+
+
+def test_preview_fit_recovers_a_preview_surface_and_jax_mirrors_numpy():
+    from usdbrdf.analytic_fit import _jax, fit_ggx
+    from usdbrdf.preview_surface import preview_brdf
+
+    truth = {"kd": np.array([0.3, 0.2, 0.1]), "f0": np.array([0.5, 0.4, 0.2]), "alpha": 0.2}
+    wi, wo = sample_pairs(12000, "uniform", 5)
+    values = preview_brdf(wi, wo, truth["kd"], truth["f0"], np.ones(3), truth["alpha"])
+    _, jnp = _jax()
+    jax_values = np.asarray(preview_brdf(jnp.asarray(wi), jnp.asarray(wo), jnp.asarray(truth["kd"]),
+                                         jnp.asarray(truth["f0"]), 1.0, truth["alpha"]))
+    np.testing.assert_allclose(jax_values, values, rtol=1e-12, atol=1e-300)
+    ok = values.max(axis=1) > 0
+    brdf = MeasuredBrdf(wi=wi, wo=wo, values=values, weights=np.ones(len(wi)), valid=ok)
+    fit = fit_ggx(brdf, model="preview")
+    assert fit.model_name == "preview"
+    assert fit.alpha == pytest.approx(truth["alpha"], rel=0.02)
+    np.testing.assert_allclose(fit.diffuse_color, truth["kd"], rtol=0.02)
+    np.testing.assert_allclose(fit.specular_color, truth["f0"], rtol=0.02)
+    np.testing.assert_allclose(fit.evaluate(wi[ok], wo[ok]), values[ok], rtol=0.02)

@@ -140,3 +140,24 @@ def test_verify_storm_pass_reports_storm_beside_moderngl(tmp_path):
     for name in ("storm/scene.usda", "storm/storm_factored.exr", "storm/storm_fallback.exr", "contact_sheet.png"):
         assert (tmp_path / "v" / name).is_file(), name
     assert report["outputs"]["storm_factored"]["exr"] == "storm_factored.exr"
+
+
+def test_storm_draws_the_fallback_as_the_verifier_shades_it(tmp_path):
+    """A glossy UsdPreviewSurface fallback (specular workflow, roughness 0.35): Storm's own shader and the
+    verifier's (usdbrdf.preview_surface) draw the same image; before they were written alike, 0.17–0.27 FLIP."""
+    if not STORM_PY.is_file():
+        pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
+    from usdbrdf.geometry import uniform_hemisphere
+    from usdbrdf.verify import verify
+
+    r = 8
+    fac = Factorization(get_layout("pgp", r), {"p": np.ones((r, r, 3)), "g": np.ones((r, r, 3))}, ALBEDO / np.pi)
+    preview = {"diffuseColor": (0.3, 0.2, 0.1), "specularColor": (0.5, 0.45, 0.4), "useSpecularWorkflow": 1,
+               "roughness": 0.35, "metallic": 0.0}
+    uu.write_material_asset(fac, tmp_path / "gloss", "gloss", preview=preview)
+    wi, wo = uniform_hemisphere(4000, 1), uniform_hemisphere(4000, 2)
+    np.savez(tmp_path / "m.npz", wi=wi, wo=wo, f=fac.evaluate(wi, wo))
+    report = verify(tmp_path / "gloss" / "gloss.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
+                    source=tmp_path / "m.npz", storm=True)
+    print("fallback: Storm vs moderngl", round(report["storm"]["flip_fallback_vs_moderngl"], 4))
+    assert report["storm"]["flip_fallback_vs_moderngl"] < 0.03

@@ -77,13 +77,15 @@ def test_ggx_asset_end_to_end(ggx_report):
     assert m["factored"] and m["pixels"] > 0.3 * SIZE * SIZE
     # the GPU draws exactly what Factorization.evaluate computes from the same G-buffer
     assert report["gpu_cpu_max_rel_diff"] <= 1e-3
+    assert report["fallback_gpu_cpu_max_rel_diff"] <= 1e-3  # the GLSL fallback restates usdbrdf.preview_surface
     # the layout-specialised shader computes the same image
     assert report["unrolled_max_rel_diff"] <= 1e-6
     # a 32² pqp fit of a GGX lobe: visibly close to the measurement, and no worse than a coarse table
     assert report["flip_factored"] < 0.2
     assert report["psnr_factored"] > 25.0
-    # the fitted UsdPreviewSurface of a GGX measurement is GGX itself
-    assert report["flip_fallback"] < 0.1
+    # the fitted UsdPreviewSurface of a GGX measurement, as Storm shades it (usdbrdf.preview_surface: its
+    # separable G, diffuse × (1 − F) and 0.001 in D differ from height-correlated GGX; 0.22 measured)
+    assert report["flip_fallback"] < 0.3
     assert 0 < report["texture_bytes"] < report["tabulated_bytes"]
     assert report["tabulated_bytes"] == 16 * 16 * 32 * 3 * 4
     t = report["timing"]

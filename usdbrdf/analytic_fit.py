@@ -54,7 +54,8 @@ from .errors import InputError
 from .metrics import brdf_errors
 from .samples import MeasuredBrdf
 
-__all__ = ["GgxFit", "fit_ggx", "ggx_jax", "ggx_geometry", "ggx_from_geometry", "ALPHA_MIN", "ALPHA_STARTS", "LOSSES"]
+__all__ = ["GgxFit", "fit_ggx", "ggx_jax", "ggx_geometry", "ggx_from_geometry", "ALPHA_MIN", "ALPHA_STARTS", "LOSSES",
+           "MODELS"]
 
 #: Smallest roughness the reparameterisation can reach.
 ALPHA_MIN = 1e-3
@@ -129,6 +130,9 @@ class GgxFit:
     loss: str
     errors: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)
+    #: "ggx" (:class:`usdbrdf.analytic.Microfacet`) or "preview" (UsdPreviewSurface as Storm shades it,
+    #: :mod:`usdbrdf.preview_surface`, specular workflow: F90 = 1).
+    model_name: str = "ggx"
 
     @property
     def roughness(self) -> float:
@@ -162,8 +166,14 @@ class GgxFit:
         )
 
     def evaluate(self, wi, wo) -> np.ndarray:
-        """f̂ at direction pairs (N, 3) × (N, 3) → (N, C) through analytic.py's model."""
-        out = self.model()(np.asarray(wi, dtype=np.float64), np.asarray(wo, dtype=np.float64))
+        """f̂ at direction pairs (N, 3) × (N, 3) → (N, C) through the fitted model's one definition."""
+        wi, wo = np.asarray(wi, dtype=np.float64), np.asarray(wo, dtype=np.float64)
+        if self.model_name == "preview":
+            from .preview_surface import preview_brdf
+
+            kd, f0 = np.asarray(self.diffuse_color), np.asarray(self.specular_color)
+            return preview_brdf(wi, wo, kd, f0, np.ones_like(f0), self.alpha)
+        out = self.model()(wi, wo)
         return out[:, : len(self.diffuse_color)]
 
     def preview_surface_inputs(self) -> dict:
@@ -204,12 +214,25 @@ def _unpack(theta, channels: int):
     return kd, f0, alpha
 
 
-def _make_loss(loss: str, channels: int):
+#: The models :func:`fit_ggx` can fit: (parameter-free geometry of a pair, the rest), numpy or JAX arrays.
+MODELS = ("ggx", "preview")
+
+
+def _model_parts(model: str):
+    if model == "preview":
+        from .preview_surface import preview_from_geometry, preview_geometry
+
+        return preview_geometry, lambda geometry, kd, f0, alpha: preview_from_geometry(geometry, kd, f0, 1.0, alpha)
+    return ggx_geometry, ggx_from_geometry
+
+
+def _make_loss(loss: str, channels: int, model: str = "ggx"):
     jax, jnp = _jax()
+    _, from_geometry = _model_parts(model)
 
     def objective(theta, geometry, cos, f, w):
         kd, f0, alpha = _unpack(theta, channels)
-        fh = ggx_from_geometry(geometry, kd, f0, alpha)
+        fh = from_geometry(geometry, kd, f0, alpha)
         if loss == "log":
             d = jnp.log1p(fh * cos) - jnp.log1p(jnp.maximum(f, 0.0) * cos)
             return jnp.sum(w[:, None] * d * d) / (jnp.sum(w) * channels)
@@ -221,12 +244,12 @@ def _make_loss(loss: str, channels: int):
 
 
 @lru_cache(maxsize=16)
-def _solver(loss: str, channels: int, maxiter: int, tol: float):
-    """(jaxopt L-BFGS-B solver, jitted objective) for one loss and channel count, compiled once per shape."""
+def _solver(loss: str, channels: int, maxiter: int, tol: float, model: str = "ggx"):
+    """(jaxopt L-BFGS-B solver, jitted objective) for one loss, channel count and model, compiled once per shape."""
     import jaxopt
 
     jax, _ = _jax()
-    objective = _make_loss(loss, channels)
+    objective = _make_loss(loss, channels, model)
     solver = jaxopt.ScipyMinimize(fun=objective, method="L-BFGS-B", maxiter=maxiter, tol=tol, jit=True)
     return solver, jax.jit(objective)
 
@@ -237,8 +260,13 @@ def fit_ggx(
     maxiter: int = 500,
     alpha_starts: tuple[float, ...] = ALPHA_STARTS,
     tol: float = 1e-14,
+    model: str = "ggx",
 ) -> GgxFit:
     """Fit k_d, F0 and α of isotropic GGX to the valid samples of ``brdf`` (see the module docstring).
+
+    ``model="preview"`` fits UsdPreviewSurface as Hydra Storm shades it instead
+    (:mod:`usdbrdf.preview_surface`, specular workflow): what ``convert``
+    writes as the fallback, so that a stock viewer shows the fitted look.
 
     Args:
         brdf: the measurement; samples with either direction at or below the
@@ -251,6 +279,8 @@ def fit_ggx(
     """
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r}; expected one of {LOSSES}")
+    if model not in MODELS:
+        raise InputError(f"unknown model {model!r}; expected one of {MODELS}")
     jax, jnp = _jax()
     m = brdf.valid & (brdf.weights > 0) & (brdf.wi[:, 2] > 0) & (brdf.wo[:, 2] > 0)
     if np.count_nonzero(m) < 8:
@@ -265,8 +295,8 @@ def fit_ggx(
     fv = np.maximum(brdf.values[m], 0.0)
     kd0 = np.clip(math.pi * np.quantile(fv, 0.1, axis=0), 0.01, 0.95)
     f00 = np.full(c, 0.3)
-    solver, objective = _solver(loss, c, int(maxiter), float(tol))
-    geometry = jax.jit(ggx_geometry)(wi, wo)  # fixed per pair: computed once, not in every evaluation
+    solver, objective = _solver(loss, c, int(maxiter), float(tol), model)
+    geometry = jax.jit(_model_parts(model)[0])(wi, wo)  # fixed per pair: computed once, not in every evaluation
     cos = wi[:, 2:3]
 
     starts = []
@@ -287,6 +317,7 @@ def fit_ggx(
         specular_color=tuple(float(x) for x in f0),
         alpha=float(alpha),
         loss=loss,
+        model_name=model,
     )
     seconds = time.perf_counter() - t0
     valid = brdf.valid
@@ -297,6 +328,7 @@ def fit_ggx(
         alpha=fit.alpha,
         loss=loss,
         errors=errors,
+        model_name=model,
         diagnostics={
             "fit_seconds": seconds,
             "final_loss": value,

@@ -245,7 +245,7 @@ def convert_measurement(
     # The preview fit needs only the measurement: it runs beside the factor fit, on the second core (its
     # work is compiled JAX, which releases the interpreter while it computes). Results do not depend on it.
     preview_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="usdbrdf-preview")
-    preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES))
+    preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES), model="preview")
     preview_pool.shutdown(wait=False)
 
     if layout == "auto":
@@ -276,7 +276,7 @@ def convert_measurement(
         "asset": written,
         "fit": fit_report(brdf, fac, time.perf_counter() - t0),
         "preview": {
-            "model": "ggx",
+            "model": ggx.model_name,
             "inputs": ggx.preview_surface_inputs(),
             "alpha": ggx.alpha,
             **{k: v for k, v in ggx.errors.items()},

@@ -9,13 +9,9 @@ with the same interpolated values):
 * ``factored`` — the shared definition ``usdbrdf.usd.glsl_source()``
   (shaders/factored_brdf.glsl), with its own bindings; uniforms from
   ``usdbrdf.usd.glsl_uniforms``.
-* ``preview`` — the UsdPreviewSurface fallback as the fit defines it
-  (:mod:`usdbrdf.analytic_fit`, the one formula, restated here in GLSL):
-  f = F(cosθ_d) D(h) G2(wi, wo) / (4 cosθ_i cosθ_o) + k_d/π with GGX D of
-  α = roughness², height-correlated Smith G2, Schlick F of F0 = specularColor
-  (specular workflow) or mix(((1−ior)/(1+ior))², diffuseColor, metallic)
-  (metallic workflow, k_d = diffuseColor·(1−metallic)); 0 when either
-  direction is below the horizon.
+* ``preview`` — the UsdPreviewSurface fallback as Hydra Storm shades it
+  (:mod:`usdbrdf.preview_surface`, the one formula, restated here in GLSL);
+  0 when either direction is below the horizon.
 * ``unrolled`` (:func:`unrolled_program`, one per layout) — the same shared
   GLSL functions (``usdbrdf_texel``, ``usdbrdf_project``) called with the
   layout's slots and projection codes as constants instead of through the
@@ -126,26 +122,25 @@ _PREVIEW = """
 #define VERIFY_PI 3.14159265358979324
 uniform vec3 u_diffuse;
 uniform vec3 u_f0;
+uniform vec3 u_f90;
 uniform float u_alpha;
-
-float verify_lambda(vec3 w)
-{
-    float a2t2 = u_alpha * u_alpha * dot(w.xy, w.xy) / (w.z * w.z);
-    return 0.5 * (sqrt(1.0 + a2t2) - 1.0);
-}
 
 vec3 verify_brdf(vec3 wi, vec3 wo)
 {
     if (wi.z <= 0.0 || wo.z <= 0.0) return vec3(0.0);
     vec3 h = normalize(wi + wo);
+    float n_l = wi.z;
+    float n_e = wo.z;
+    float n_h = max(h.z, 0.0);
+    float w = 1.0 - clamp(dot(wo, h), 0.0, 1.0);
+    float fres = w * w * w * w * w;
     float a2 = u_alpha * u_alpha;
-    float x2 = dot(h.xy, h.xy) / a2;
-    float d = h.z > 0.0 ? 1.0 / (VERIFY_PI * a2 * (x2 + h.z * h.z) * (x2 + h.z * h.z)) : 0.0;
-    float g2 = 1.0 / (1.0 + verify_lambda(wi) + verify_lambda(wo));
-    float c = clamp(sqrt(max(0.5 + 0.5 * dot(wi, wo), 0.0)), 0.0, 1.0);
-    float w = 1.0 - c;
-    vec3 fresnel = u_f0 + (1.0 - u_f0) * (w * w * w * w * w);
-    return fresnel * (d * g2 / (4.0 * wi.z * wo.z)) + u_diffuse / VERIFY_PI;
+    float q = n_h * n_h * (a2 - 1.0) + 1.0;
+    float d = (a2 + 0.001) / (VERIFY_PI * q * q);
+    float k = 0.5 * u_alpha;
+    float g = n_e / (n_e * (1.0 - k) + k) * n_l / (n_l * (1.0 - k) + k);
+    vec3 f = mix(u_f0, u_f90, fres);
+    return u_diffuse / VERIFY_PI * (1.0 - f) + f * (g * d / (4.0 * n_l * n_e + 0.001));
 }
 """
 

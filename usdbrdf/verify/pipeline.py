@@ -162,6 +162,7 @@ def verify(
     covered = gbuf.covered
     reference = np.zeros((size, size, 3))
     cpu_factored = np.zeros((size, size, 3))
+    cpu_fallback = np.zeros((size, size, 3))
     order = list(gpu_mats)
     for k, mpath in enumerate(order):
         entry, fac, brdf, preview = info[mpath]
@@ -175,6 +176,7 @@ def verify(
             reference[mask] = shade(brdf.evaluate, gbuf, mask, scene.lights, scene.camera.eye)
             progress(stage_name, 0.7)
             cpu_factored[mask] = shade(fac.evaluate, gbuf, mask, scene.lights, scene.camera.eye)
+            cpu_fallback[mask] = shade(preview.evaluate, gbuf, mask, scene.lights, scene.camera.eye)
         else:  # a plain material: its preview is its truth in every image
             reference[mask] = cpu_factored[mask] = shade(preview.evaluate, gbuf, mask, scene.lights, scene.camera.eye)
         progress(stage_name, 1.0)
@@ -197,6 +199,7 @@ def verify(
             entry[f"flip_{kind}"] = float(maps[kind][mask].mean())
             entry[f"psnr_{kind}"] = compare.psnr(reference, images[kind], mask)
         entry["gpu_cpu_max_rel_diff"] = compare.max_rel_diff(images["factored"], cpu_factored, mask)
+        entry["fallback_gpu_cpu_max_rel_diff"] = compare.max_rel_diff(images["fallback"], cpu_fallback, mask)
         entry["unrolled_max_rel_diff"] = compare.max_rel_diff(unrolled, images["factored"], mask)
         entry["passed"] = max_flip is None or entry["flip_factored"] <= max_flip
     fmask = np.isin(gbuf.material, [order.index(p) for p in factored])
@@ -213,6 +216,7 @@ def verify(
         "psnr_fallback": compare.psnr(reference, images["fallback"], fmask),
         "psnr_tabulated": compare.psnr(reference, images["tabulated"], tmask) if "tabulated" in images and tmask.any() else None,
         "gpu_cpu_max_rel_diff": max(e["gpu_cpu_max_rel_diff"] for e in verified),
+        "fallback_gpu_cpu_max_rel_diff": max(e["fallback_gpu_cpu_max_rel_diff"] for e in verified),
         "gpu_cpu_rel_floor": compare.REL_DIFF_FLOOR,
         "unrolled_max_rel_diff": max(e["unrolled_max_rel_diff"] for e in verified),
         "texture_bytes": int(sum(e["texture_bytes"] for e in verified)),

@@ -45,15 +45,12 @@ _CHUNK = 1 << 18
 
 @dataclass(frozen=True)
 class PreviewGgx:
-    """The UsdPreviewSurface fallback as GGX parameters: diffuse k_d, Schlick F0 and α = roughness² (RGB).
-
-    Specular workflow: k_d = diffuseColor, F0 = specularColor. Metallic
-    workflow: k_d = diffuseColor·(1 − metallic), F0 = mix(((1 − ior)/(1 + ior))²,
-    diffuseColor, metallic). Unset inputs take UsdPreviewSurface's defaults.
-    """
+    """The UsdPreviewSurface fallback as Hydra Storm shades it (:mod:`usdbrdf.preview_surface`): diffuse k_d,
+    F0 and F90 (RGB) and α = roughness², from either workflow; unset inputs take the schema's defaults."""
 
     diffuse: tuple
     f0: tuple
+    f90: tuple
     alpha: float
     inputs: dict
 
@@ -77,36 +74,20 @@ class PreviewGgx:
 
     @classmethod
     def from_inputs(cls, values: dict) -> "PreviewGgx":
-        diffuse = np.asarray(values.get("diffuseColor", (0.18, 0.18, 0.18)), dtype=np.float64).reshape(-1)
-        diffuse = np.repeat(diffuse, 3) if diffuse.size == 1 else diffuse[:3]
-        roughness = float(values.get("roughness", 0.5))
-        alpha = max(roughness * roughness, 1e-3)
-        if int(values.get("useSpecularWorkflow", 0)):
-            f0 = np.asarray(values.get("specularColor", (0.0, 0.0, 0.0)), dtype=np.float64).reshape(-1)
-            f0 = np.repeat(f0, 3) if f0.size == 1 else f0[:3]
-            kd = diffuse
-        else:
-            ior = float(values.get("ior", 1.5))
-            metallic = float(values.get("metallic", 0.0))
-            base = ((1.0 - ior) / (1.0 + ior)) ** 2
-            f0 = (1.0 - metallic) * base + metallic * diffuse
-            kd = diffuse * (1.0 - metallic)
+        from ..preview_surface import workflow_colors
+
+        kd, f0, f90, alpha = workflow_colors(values)
         clean = {k: (list(v) if hasattr(v, "__len__") else v) for k, v in values.items()}
-        return cls(tuple(float(x) for x in kd), tuple(float(x) for x in f0), float(alpha), clean)
+        as_tuple = lambda v: tuple(float(x) for x in v)  # noqa: E731
+        return cls(as_tuple(kd), as_tuple(f0), as_tuple(f90), float(alpha), clean)
 
     def evaluate(self, wi, wo) -> np.ndarray:
-        """f (N, 3) through :class:`usdbrdf.analytic.Microfacet` (the fit's model); 0 below the horizon."""
-        from ..analytic import Microfacet
+        """f (N, 3) through :func:`usdbrdf.preview_surface.preview_brdf`; 0 below the horizon."""
+        from ..preview_surface import preview_brdf
 
         wi = np.asarray(wi, dtype=np.float64)
         wo = np.asarray(wo, dtype=np.float64)
-        model = Microfacet(distribution="ggx", alpha_x=self.alpha, masking="height-correlated",
-                           fresnel="schlick", f0=self.f0, kd=self.diffuse)
-        out = np.zeros((len(wi), 3))
-        ok = (wi[:, 2] > 0) & (wo[:, 2] > 0)
-        if ok.any():
-            out[ok] = model(wi[ok], wo[ok])
-        return out
+        return preview_brdf(wi, wo, np.asarray(self.diffuse), np.asarray(self.f0), np.asarray(self.f90), self.alpha)
 
 
 # --- the measurement ------------------------------------------------------------------------

@@ -120,6 +120,7 @@ class Renderer:
             p = mat.preview
             prog["u_diffuse"].value = tuple(float(x) for x in p.diffuse)
             prog["u_f0"].value = tuple(float(x) for x in p.f0)
+            prog["u_f90"].value = tuple(float(x) for x in p.f90)
             prog["u_alpha"].value = float(p.alpha)
         elif kind == "tabulated":
             mat._table_tex.use(4)
