@@ -323,3 +323,43 @@ def test_mesh_tangents_follow_the_uv_parameterisation(tmp_path):
     (quad,) = load_scene(path).meshes
     np.testing.assert_allclose(quad.normals, np.tile([0.0, 1.0, 0.0], (6, 1)), atol=1e-12)
     np.testing.assert_allclose(quad.tangents, np.tile([0.0, 0.0, -1.0], (6, 1)), atol=1e-12)
+
+
+@pytest.mark.parametrize("kind, attrs, area", [
+    ("Cube", {"size": 2.0}, 24.0),
+    ("Plane", {"width": 2.0, "length": 3.0}, 6.0),
+    ("Cylinder", {"radius": 1.0, "height": 2.0}, 6.0 * math.pi),                    # 2πrh + 2πr²
+    ("Cone", {"radius": 1.0, "height": 2.0}, math.pi * (1.0 + math.sqrt(5.0))),   # πr√(r²+h²) + πr²
+    ("Capsule", {"radius": 0.5, "height": 1.0}, 2.0 * math.pi),                   # 2πrh + 4πr²
+])
+def test_gprims_are_drawn_with_their_closed_form_area_and_outward_normals(kind, attrs, area):
+    from pxr import Sdf, Usd, UsdGeom
+
+    from usdbrdf.verify.scene import gprim_triangles
+
+    stage = Usd.Stage.CreateInMemory()
+    prim = getattr(UsdGeom, kind).Define(stage, "/G").GetPrim()
+    for name, value in attrs.items():
+        prim.GetAttribute(name).Set(value)
+    p, n, t = gprim_triangles(prim, Usd.TimeCode.Default())
+    tri = p.reshape(-1, 3, 3)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert 0.5 * np.linalg.norm(cross, axis=1).sum() == pytest.approx(area, rel=2e-3)  # 96-gon: 1 − 7e-4
+    # counter-clockwise seen from outside: each triangle's geometric normal agrees with its vertex normals
+    assert np.all(np.einsum("ij,ij->i", cross, n.reshape(-1, 3, 3).mean(axis=1)) > 0)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12)
+    assert np.allclose(np.einsum("ij,ij->i", n, t), 0.0, atol=1e-9)  # tangents lie in the surface
+    if kind in ("Cylinder", "Capsule"):  # an axis turns the shape: the height runs along it
+        prim.GetAttribute("axis").Set("X")
+        px, _, _ = gprim_triangles(prim, Usd.TimeCode.Default())
+        assert np.ptp(px[:, 0]) == pytest.approx(np.ptp(p[:, 2])) and np.ptp(px[:, 1]) == pytest.approx(np.ptp(p[:, 0]))
+
+
+def test_example_scene_draws_its_ground():
+    from pathlib import Path
+
+    from usdbrdf.verify.scene import load_scene
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "scene" / "scene.usda")
+    assert not any("not drawn" in note and "Ground" in note for note in scene.notes), scene.notes
+    assert any(m.name.endswith("Ground") for m in scene.meshes)

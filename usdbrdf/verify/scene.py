@@ -215,6 +215,98 @@ def uv_sphere(radius: float = 1.0, segments: int = 96, rings: int = 48, up_axis:
     return radius * nn[keep], nn[keep], tt[keep]
 
 
+def _revolve(profile, segments: int = 96):
+    """Unindexed triangles of profile strips turned about +Z: ``profile`` is a list of strips, each a list of
+    (r, z, n_r, n_z) samples (position and outward normal in the (r, z) half-plane), walked with the solid on
+    the left so the triangles face outward; the tangent is dP/dφ (along the parallels, as on the UV sphere)."""
+    phi = np.linspace(0.0, 2.0 * math.pi, segments + 1)
+    c, s = np.cos(phi), np.sin(phi)
+    out_p, out_n, out_t = [], [], []
+    for strip in profile:
+        prof = np.asarray(strip, dtype=np.float64)
+        r, z, nr, nz = prof[:, 0:1], prof[:, 1:2], prof[:, 2:3], prof[:, 3:4]
+        pts = np.stack([r * c, r * s, np.broadcast_to(z, r.shape[:1] + phi.shape)], axis=-1)  # (K, S+1, 3)
+        nrm = np.stack([nr * c, nr * s, np.broadcast_to(nz, r.shape[:1] + phi.shape)], axis=-1)
+        tan = np.broadcast_to(np.stack([-s, c, np.zeros_like(c)], axis=-1), pts.shape)
+        k, j = np.meshgrid(np.arange(len(prof) - 1), np.arange(segments), indexing="ij")
+        for tri in (((k, j), (k, j + 1), (k + 1, j + 1)), ((k, j), (k + 1, j + 1), (k + 1, j))):
+            idx = [(a.ravel(), b.ravel()) for a, b in tri]
+            corners_p = np.stack([pts[a, b] for a, b in idx], axis=1)  # (T, 3, 3)
+            area = np.linalg.norm(np.cross(corners_p[:, 1] - corners_p[:, 0], corners_p[:, 2] - corners_p[:, 0]), axis=-1)
+            keep = area > 1e-12
+            out_p.append(corners_p[keep].reshape(-1, 3))
+            out_n.append(np.stack([nrm[a, b] for a, b in idx], axis=1)[keep].reshape(-1, 3))
+            out_t.append(np.stack([tan[a, b] for a, b in idx], axis=1)[keep].reshape(-1, 3))
+    return np.concatenate(out_p), normalize(np.concatenate(out_n)), np.concatenate(out_t)
+
+
+def _disk(radius: float, z: float, up: bool, rings: int = 8):
+    """A profile strip: the flat cap of radius ``radius`` at height ``z``, facing +Z (``up``) or −Z."""
+    rs = np.linspace(radius, 0.0, rings + 1) if up else np.linspace(0.0, radius, rings + 1)
+    return [(r, z, 0.0, 1.0 if up else -1.0) for r in rs]
+
+
+def _axis_to(points, normals, tangents, axis: str):
+    """A shape built about +Z turned so that its axis is ``axis`` (a cyclic permutation: handedness kept)."""
+    perm = {"Z": [0, 1, 2], "X": [2, 0, 1], "Y": [1, 2, 0]}[axis]
+    return points[:, perm], normals[:, perm], tangents[:, perm]
+
+
+def gprim_triangles(prim, time, segments: int = 96, rings: int = 48):
+    """(positions, normals, tangents) in the prim's own space for a UsdGeom Cube, Cylinder, Cone, Capsule or
+    Plane (the schema's attributes and defaults), or None for another type."""
+    from pxr import UsdGeom
+
+    def get(attr, default):
+        value = attr.Get(time)
+        return default if value is None else value
+
+    if prim.IsA(UsdGeom.Cube):
+        h = 0.5 * float(get(UsdGeom.Cube(prim).GetSizeAttr(), 2.0))
+        p, n, t = [], [], []
+        for axis in range(3):
+            for sign in (1.0, -1.0):
+                nrm = np.zeros(3)
+                nrm[axis] = sign
+                u = np.zeros(3)
+                u[(axis + 1) % 3] = 1.0
+                v = np.cross(nrm, u)
+                quad = [h * (nrm + a * u + b * v) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+                for tri in ((0, 1, 2), (0, 2, 3)):
+                    p += [quad[k] for k in tri]
+                    n += [nrm] * 3
+                    t += [u] * 3
+        return np.array(p), np.array(n), np.array(t)
+    if prim.IsA(UsdGeom.Plane):
+        plane = UsdGeom.Plane(prim)
+        w, l = 0.5 * float(get(plane.GetWidthAttr(), 2.0)), 0.5 * float(get(plane.GetLengthAttr(), 2.0))
+        quad = np.array([(-w, -l, 0.0), (w, -l, 0.0), (w, l, 0.0), (-w, l, 0.0)])
+        p = quad[[0, 1, 2, 0, 2, 3]]
+        n, t = np.tile([0.0, 0.0, 1.0], (6, 1)), np.tile([1.0, 0.0, 0.0], (6, 1))
+        return _axis_to(p, n, t, str(get(plane.GetAxisAttr(), "Z")))
+    if prim.IsA(UsdGeom.Cylinder) or prim.IsA(UsdGeom.Cone) or prim.IsA(UsdGeom.Capsule):
+        schema = (UsdGeom.Cylinder if prim.IsA(UsdGeom.Cylinder) else
+                  UsdGeom.Cone if prim.IsA(UsdGeom.Cone) else UsdGeom.Capsule)(prim)
+        capsule = prim.IsA(UsdGeom.Capsule)
+        r = float(get(schema.GetRadiusAttr(), 0.5 if capsule else 1.0))
+        half = 0.5 * float(get(schema.GetHeightAttr(), 1.0 if capsule else 2.0))
+        zs = np.linspace(-half, half, max(2, rings // 4) + 1)
+        if prim.IsA(UsdGeom.Cone):
+            slope = math.hypot(2.0 * half, r)
+            side = [(r * (1.0 - k), -half + 2.0 * half * k, 2.0 * half / slope, r / slope)
+                    for k in np.linspace(0.0, 1.0, max(2, rings // 4) + 1)]
+            profile = [_disk(r, -half, False), side]
+        elif capsule:
+            a = np.linspace(-0.5 * math.pi, 0.5 * math.pi, rings + 1)
+            bottom = [(r * math.cos(x), -half + r * math.sin(x), math.cos(x), math.sin(x)) for x in a if x <= 0.0]
+            top = [(r * math.cos(x), half + r * math.sin(x), math.cos(x), math.sin(x)) for x in a if x >= 0.0]
+            profile = [bottom, [(r, z, 1.0, 0.0) for z in zs], top]
+        else:
+            profile = [_disk(r, -half, False), [(r, z, 1.0, 0.0) for z in zs], _disk(r, half, True)]
+        return _axis_to(*_revolve(profile, segments), str(get(schema.GetAxisAttr(), "Z")))
+    return None
+
+
 def _transform(points, normals, tangents, matrix: np.ndarray):
     """Apply a 4×4 column-vector transform: points affinely, tangents linearly, normals by the inverse transpose."""
     m3 = matrix[:3, :3]
@@ -576,8 +668,12 @@ def load_scene(path: str | Path, lights=None, time=None, segments: int = 96, rin
             radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get(time) or 1.0)
             p, n, t = uv_sphere(radius, segments, rings, up_axis=up)
         else:
-            notes.append(f"{prim.GetPath()}: {prim.GetTypeName()} is not drawn (only Mesh and Sphere)")
-            continue
+            shape = gprim_triangles(prim, time, segments, rings)
+            if shape is None:
+                notes.append(f"{prim.GetPath()}: {prim.GetTypeName()} is not drawn (Mesh, Sphere, Cube, Cylinder, "
+                             "Cone, Capsule and Plane are)")
+                continue
+            p, n, t = shape
         m = _gf_to_np(xcache.GetLocalToWorldTransform(prim))
         p, n, t = _transform(p, n, t, m)
         mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
