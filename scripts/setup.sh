@@ -37,8 +37,13 @@ fi
 if [ "$STORM" = 1 ]; then
     # bpy's pxr clashes with usd-core's: Storm gets its own environment (Python 3.11, as bpy 5.0.1 needs)
     PY311=${PYTHON311:-python3.11}
-    if [ ! -x .venv-storm/bin/python ]; then
-        "$PY311" -m venv .venv-storm
+    if [ ! -x .venv-storm/bin/python ] && ! command -v "$PY311" >/dev/null 2>&1; then
+        echo "setup.sh: no $PY311 for the Storm environment (bpy 5.0.1 needs Python 3.11; set PYTHON311):" \
+             "the Storm tests and verify --storm are skipped" >&2
+    else
+        if [ ! -x .venv-storm/bin/python ]; then
+            "$PY311" -m venv .venv-storm
+        fi
+        .venv-storm/bin/python -m pip install -q --disable-pip-version-check "bpy==5.0.1" "PyOpenGL>=3.1"
     fi
-    .venv-storm/bin/python -m pip install -q --disable-pip-version-check "bpy==5.0.1" "PyOpenGL>=3.1"
 fi
