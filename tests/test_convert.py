@@ -91,7 +91,7 @@ def test_cli_convert_json_report_and_bad_input(tmp_path, run_cli, shared_data):
                              "--resolution", "8", "--no-refine", "--json")
     assert code == 0, err
     report = json.loads(out)
-    assert report["asset"]["resolution"] == 8 and report["preview"]["model"] == "ggx"
+    assert report["asset"]["resolution"] == 8 and report["preview"]["model"] == "preview"  # as Storm shades it
     for key in ("log_rmse", "cos_nrmse", "rel_rmse", "fit_seconds", "samples", "valid_samples", "layout", "resolution"):
         assert key in report["fit"]
     bad = tmp_path / "bad.bsdf"
