@@ -68,7 +68,7 @@ def convert(
         f"wrote {layer} ({report['asset']['texture_bytes']} texture bytes); "
         f"factored {fit['layout']} {fit['resolution']}² render_rmse {fit['render_rmse']:.4g} "
         f"(held out {fit.get('holdout_errors', {}).get('render_rmse', float('nan')):.4g}); "
-        f"preview GGX log_rmse {report['preview']['log_rmse']:.4g}"
+        f"fallback UsdPreviewSurface log_rmse {report['preview']['log_rmse']:.4g}"
     )
     if "usdz" in report:
         console.print(f"packaged {report['usdz']}")
