@@ -161,3 +161,28 @@ def test_storm_draws_the_fallback_as_the_verifier_shades_it(tmp_path):
                     source=tmp_path / "m.npz", storm=True)
     print("fallback: Storm vs moderngl", round(report["storm"]["flip_fallback_vs_moderngl"], 4))
     assert report["storm"]["flip_fallback_vs_moderngl"] < 0.03
+
+
+def test_example_scene_in_storm_draws_what_the_verifier_draws(tmp_path):
+    """examples/scene converted (``usdbrdf scene``), then ``verify --storm``: its balls and ground through
+    Storm against moderngl, factored node and fallback (the bound asked for the fallback is 0.05)."""
+    if not STORM_PY.is_file():
+        pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
+    from usdbrdf.pipeline.scene import convert_scene
+    from usdbrdf.verify import verify
+
+    scene = REPO / "examples" / "scene" / "scene.usda"
+    result = convert_scene(scene, tmp_path / "out", resolution=16, refine=False)
+    report = verify(tmp_path / "out" / "scene.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
+                    storm=True)
+    st = report["storm"]
+    print("examples/scene: Storm vs moderngl", round(st["flip_factored_vs_moderngl"], 4),
+          round(st["flip_fallback_vs_moderngl"], 4), [m["status"] for m in result.get("materials", [])])
+    # measured at 128²: fallback 0.023, factored 0.058 (at 256²: 0.013, 0.031; the silhouette weighs more here)
+    assert st["flip_fallback_vs_moderngl"] < 0.05 and st["flip_factored_vs_moderngl"] < 0.08
+    # Storm was given every mesh the verifier drew, the Cube ground included
+    from usdbrdf.verify.scene import load_scene
+
+    drawn = load_scene(tmp_path / "out" / "scene.usda").meshes
+    assert any(m.name.endswith("Ground") for m in drawn)
+    assert (tmp_path / "v" / "storm" / "scene.usda").read_text().count("def Mesh") == len(drawn)
