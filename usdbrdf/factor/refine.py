@@ -106,7 +106,7 @@ from ..samples import MeasuredBrdf
 from .fit import rotate_pairs
 from .layouts import Layout, get_layout, layouts, register_layout
 from ..geometry import bilinear_taps, gather_taps
-from .model import Factorization, combine_terms
+from .model import Factorization, evaluate_taps
 from .projections import get_projection
 
 __all__ = ["refine", "LOSSES", "ADDITIVE_START", "PQP_S", "DEFAULT_MAXITER"]
@@ -182,7 +182,7 @@ def _functions(layout: Layout, loss: str, smooth: bool, xp):
         # the lookups from taps computed once (the projections of fixed pairs do not change while texels do):
         # what evaluate_layout computes, without its trigonometry in every iteration
         tex = textures_of(params)
-        fh = combine_terms(layout, scale, [gather_taps(tex[t.texture], *taps[k]) for k, t in enumerate(layout.terms)])
+        fh = evaluate_taps(layout, tex, scale, taps)
         for k, term in enumerate(layout.additive):
             fh = fh + add_scale[term.texture] * gather_taps(tex[term.texture], *add_taps[k])
         return _loss_terms(loss, xp, fh, f, cos, w[:, None], rel_mask, eps)

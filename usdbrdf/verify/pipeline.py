@@ -252,11 +252,10 @@ def verify(
         with atomic_dir(out_dir) as tmp:  # the whole folder at once: never a report beside older images
             if storm:
                 progress("Storm", 0.0)
-                storm_images = _storm_pass(tmp, scene, size, storm_py, reference, images, fmask, flip_mode,
-                                           exposure, report)
+                storm_images, storm_maps = _storm_pass(tmp, scene, size, storm_py, reference, images, covered,
+                                                       fmask, flip_mode, exposure, report)
                 images = {**images, **storm_images}
-                maps.update({kind: compare.flip(reference, img, covered, flip_mode, exposure)[0]
-                             for kind, img in storm_images.items()})
+                maps.update(storm_maps)
                 progress("Storm", 1.0)
             if write_images:
                 report["outputs"] = _write_outputs(tmp, reference, images, maps, covered, exposure, report)
@@ -268,10 +267,11 @@ def verify(
     return report
 
 
-def _storm_pass(tmp: Path, scene, size: int, python, reference, images, fmask, flip_mode, exposure,
-                report) -> dict:
+def _storm_pass(tmp: Path, scene, size: int, python, reference, images, covered, fmask, flip_mode, exposure,
+                report) -> tuple[dict, dict]:
     """Render ``scene`` through Storm into ``tmp/storm`` (factored node and fallback); fills ``report["storm"]``
-    and the ``flip_storm_*`` keys; returns the two images, keyed ``storm_factored`` and ``storm_fallback``."""
+    and the ``flip_storm_*`` keys; returns the two images and their FLIP maps against the reference, each
+    keyed ``storm_factored`` and ``storm_fallback``."""
     from .report import read_exr
     from .storm import render_storm, write_storm_stage
 
@@ -285,13 +285,15 @@ def _storm_pass(tmp: Path, scene, size: int, python, reference, images, fmask, f
             raise InputError(f"Storm rendered {img.shape[1]}×{img.shape[0]} pixels, expected {size}×{size}")
         out[kind] = img
     entry = {"stage": "storm/scene.usda", "seconds": time.perf_counter() - t0}
+    maps = {}
     for kind, img in out.items():
         short = kind.removeprefix("storm_")
-        entry[f"flip_{short}"] = float(compare.flip(reference, img, fmask, flip_mode, exposure)[1])
+        maps[kind] = compare.flip(reference, img, covered, flip_mode, exposure)[0]
+        entry[f"flip_{short}"] = float(maps[kind][fmask].mean())  # as the moderngl images' means are taken
         entry[f"flip_{short}_vs_moderngl"] = float(compare.flip(images[short], img, fmask, flip_mode, exposure)[1])
         report[f"flip_{kind}"] = entry[f"flip_{short}"]
     report["storm"] = entry
-    return out
+    return out, maps
 
 
 def _exposure(reference, covered):

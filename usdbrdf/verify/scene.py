@@ -215,6 +215,12 @@ def uv_sphere(radius: float = 1.0, segments: int = 96, rings: int = 48, up_axis:
     return radius * nn[keep], nn[keep], tt[keep]
 
 
+def _value(attr, time, default):
+    """An attribute's value at ``time``, or ``default`` where it has none (an attribute the prim lacks)."""
+    value = attr.Get(time)
+    return default if value is None else value
+
+
 def _revolve(profile, segments: int = 96):
     """Unindexed triangles of profile strips turned about +Z: ``profile`` is a list of strips, each a list of
     (r, z, n_r, n_z) samples (position and outward normal in the (r, z) half-plane), walked with the solid on
@@ -257,9 +263,7 @@ def gprim_triangles(prim, time, segments: int = 96, rings: int = 48):
     Plane (the schema's attributes and defaults), or None for another type."""
     from pxr import UsdGeom
 
-    def get(attr, default):
-        value = attr.Get(time)
-        return default if value is None else value
+    get = lambda attr, default: _value(attr, time, default)  # noqa: E731
 
     if prim.IsA(UsdGeom.Cube):
         h = 0.5 * float(get(UsdGeom.Cube(prim).GetSizeAttr(), 2.0))
@@ -512,9 +516,7 @@ def _emitting_measure(prim, time) -> float:
     or for a distant light the solid angle of its disc (default radius 0.5, angle 0.53°, as UsdLux has them)."""
     from pxr import UsdLux
 
-    def get(attr, default):
-        value = attr.Get(time)
-        return float(default if value is None else value)
+    get = lambda attr, default: float(_value(attr, time, default))  # noqa: E731
 
     if prim.IsA(UsdLux.DistantLight):
         half = math.radians(get(UsdLux.DistantLight(prim).GetAngleAttr(), 0.53)) / 2.0

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import frame_from_normal
 
 __all__ = ["storm_python", "write_storm_stage", "render_storm", "STORM_SCRIPT", "STORM_TIMEOUT_S"]
 
@@ -105,12 +106,8 @@ def write_storm_stage(scene, path: Path) -> Path:
             lux.AddTranslateOp().Set(Gf.Vec3d(*map(float, light.position)))
         else:
             lux = UsdLux.DistantLight.Define(stage, f"/World/Lights/L{k}")
-            d = np.asarray(light.direction, dtype=np.float64)
-            # the light shines along its −Z: a frame whose −Z is d
-            z = -d / np.linalg.norm(d)
-            x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.99 else np.cross([1.0, 0.0, 0.0], z)
-            x /= np.linalg.norm(x)
-            y = np.cross(z, x)
+            # the light shines along its −Z: a right-handed frame whose +Z is −direction
+            x, y, z = frame_from_normal(-np.asarray(light.direction, dtype=np.float64))
             m = np.eye(4)
             m[:3, 0], m[:3, 1], m[:3, 2] = x, y, z
             lux.AddTransformOp().Set(Gf.Matrix4d(m.T.tolist()))
