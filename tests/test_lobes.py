@@ -9,7 +9,7 @@ import pytest
 
 from usdbrdf import geometry as g
 from usdbrdf.analytic import Microfacet, as_measurement
-from usdbrdf.factor import get_projection, registered_layouts
+from usdbrdf.factor import get_layout, get_projection, registered_layouts
 from usdbrdf.factor.lobes import as_stored, auto_material, bound_range, fit_material, held_out_samples
 from usdbrdf.factor.sampling import render_pairs
 from usdbrdf.metrics import render_eps, render_rmse, render_weights
@@ -74,6 +74,18 @@ def test_theta_h_phi_d_folds_phi_d():
     st = proj(wi, wo)
     assert np.allclose(st[:, 0], math.sqrt(0.3 / (math.pi / 2)), atol=1e-9)
     assert np.allclose(st[:, 1], phi / (math.pi / 2), atol=1e-9)
+
+
+def test_theta_h_abs_phi_d_keeps_the_halves_apart():
+    proj = get_projection("theta_h_abs_phi_d")
+    th, tdd = np.full(4, 0.3), np.full(4, 0.5)
+    phi = 0.4
+    wi, wo = g.from_rusinkiewicz(th, np.zeros(4), tdd, np.array([phi, -phi, phi + math.pi, math.pi - phi]))
+    st = proj(wi, wo)
+    assert np.allclose(st[:, 0], math.sqrt(0.3 / (math.pi / 2)), atol=1e-9)
+    # the mirror -phi is the same pair of an isotropic BRDF; phi + pi (wi and wo exchanged) is not folded onto it
+    assert np.allclose(st[:, 1], [phi / math.pi, phi / math.pi, 1 - phi / math.pi, 1 - phi / math.pi], atol=1e-9)
+    assert not get_layout("d+pgep").is_reciprocal
 
 
 # --- fitting ----------------------------------------------------------------------------------

@@ -29,7 +29,7 @@ name            model                                        use
 ``pqp+s``       pqp + s(h)                                   McCool's separately stored specular
 ``d+pqp``       d(θ_i, θ_o) + pqp                            diffuse body plus a factored lobe
 ``d+pgp``       d(θ_i, θ_o) + pgp                            the same, isotropic lobe (Fresnel in θ_d)
-``d+pgep``      d(θ_i, θ_o) + p g(θ_h, θ_d) e(θ_h, φ_d) p    a lobe that sees φ_d (colour shifts)
+``d+pgep``      d(θ_i, θ_o) + p g(θ_h, θ_d) e(θ_h, |φ_d|) p  a lobe that sees φ_d (colour shifts)
 ``d+pgp+g``     d(θ_i, θ_o) + pgp + g₂(θ_h, θ_d)             a second lobe: two highlights, sheen,
                                                              retro-reflection
 ==============  ===========================================  ======================================
@@ -267,6 +267,6 @@ register_layout(replace(get_layout("pgp").with_additive("d", "theta_io", DIFFUSE
                         name="d+pgp"))
 register_layout(Layout("d+pgep", (TextureSpec("p"), TextureSpec("g"), TextureSpec("e"),
                                   TextureSpec("d", DIFFUSE_RESOLUTION, fixed=True)),
-                       (Term("p", "wo"), Term("g", "theta_hd"), Term("e", "theta_h_phi_d"), Term("p", "wi")),
+                       (Term("p", "wo"), Term("g", "theta_hd"), Term("e", "theta_h_abs_phi_d"), Term("p", "wi")),
                        (Term("d", "theta_io"),)))
 register_layout(replace(get_layout("d+pgp").with_additive("g2", "theta_hd"), name="d+pgp+g"))

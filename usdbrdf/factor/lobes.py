@@ -23,7 +23,7 @@ the whole sum jointly:
    (the floor policy: the lobe's log fit sees the highlight and a flat tail
    at a level the body hides, never ln 0 and never noise below the body),
    fitted by :func:`usdbrdf.factor.factorize` with the samples' render
-   weights; factors on :data:`SECOND_STAGE_PROJECTIONS` (e(θ_h, φ_d)) in a
+   weights; factors on :data:`SECOND_STAGE_PROJECTIONS` (e(θ_h, |φ_d|)) in a
    second solve on the quotient of the others (:func:`_staged_solve`).
    Without a diffuse term the product is fitted to f itself.
 4. **Frame-free factors** (isotropic data, :func:`isotropic_frame`): the
@@ -272,7 +272,7 @@ def _errors(stored: Factorization, data: MeasuredBrdf, eps: float) -> dict:
 _OWN_SETTINGS = ("layout", "resolution", "method", "samples", "refine", "residual_floor", "diffuse_quantile",
                  "log_range", "seed", "auto")
 #: Projections whose factors the log solve fits in a second stage, on the quotient of the others.
-SECOND_STAGE_PROJECTIONS = ("theta_h_phi_d",)
+SECOND_STAGE_PROJECTIONS = ("theta_h_phi_d", "theta_h_abs_phi_d")
 
 
 def _staged_solve(data: MeasuredBrdf, product: Layout, smoothness: float, backend: str, rotate, seed: int,

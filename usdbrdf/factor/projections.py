@@ -35,7 +35,8 @@ name                  layout     (s, t)
 ``d``                 parabolic  parabolic_st(d),  d = Rusinkiewicz difference vector
 ``theta_hd``          grid       (sqrt(θ_h / (π/2)), θ_d / (π/2))   (isotropic)
 ``theta_io``          grid       (min(θ_i, θ_o), max(θ_i, θ_o)) / (π/2)  (isotropic, reciprocal)
-``theta_h_phi_d``     grid       (sqrt(θ_h / (π/2)), |φ_d| / π, φ_d folded to [−π, π])  (isotropic)
+``theta_h_phi_d``     grid       (sqrt(θ_h / (π/2)), min(|φ_d|, π − |φ_d|) / (π/2))  (isotropic, reciprocal)
+``theta_h_abs_phi_d`` grid       (sqrt(θ_h / (π/2)), |φ_d| / π)  (isotropic)
 ====================  =========  ======================================================
 
 ``d`` is wi expressed in the frame whose pole is h (Rusinkiewicz 1998); its
@@ -54,6 +55,17 @@ change with it away from the specular peak. φ_d and −φ_d are the same pair
 mirrored (isotropy plus reciprocity), and φ_d and φ_d + π exchange wi and wo,
 so |φ_d| folded to [0, π/2] is what a reciprocal isotropic BRDF depends on;
 t = min(|φ_d|, π − |φ_d|) / (π/2).
+
+``theta_h_abs_phi_d`` keeps the two halves apart (t = |φ_d| / π): it assumes
+isotropy but not reciprocity. Measurements are not always reciprocal — an
+RGL file is measured per incidence with the light on one side, and
+``benchmarks/bench_reciprocity.py`` finds a median |ln f(wi, wo) / f(wo, wi)|
+of 0.096 on vch_golden_yellow and 0.163 on cc_ibiza_sunset (0.014 on
+paper_white) — and folding the halves together averages what a render shows
+apart: e on this projection instead of the folded one took the probe FLIP of
+``d+pgep`` 32² from 0.377 to 0.221 on cc_ibiza_sunset, 0.192 to 0.105 on
+vch_golden_yellow, 0.096 to 0.048 on acrylic_felt_green, 0.043 to 0.025 on
+paper_white (retro-gray-tape, ALTA: 0.331 to 0.324).
 """
 
 from __future__ import annotations
@@ -204,6 +216,17 @@ register_projection("theta_hd", _st_theta_hd, "grid", "usdbrdf_st_theta_hd", swa
                     description="(sqrt(theta_h / (pi/2)), theta_d / (pi/2)) grid, MERL spacing")
 register_projection("theta_io", _st_theta_io, "grid", "usdbrdf_st_theta_io", swap="theta_io", isotropic=True,
                     description="(min, max) of (theta_i, theta_o) / (pi/2): a diffuse body, reciprocal")
+def _st_theta_h_abs_phi_d(wi, wo):
+    xp = _g.xp_of(wi, wo)
+    theta_h, _, _, phi_d = _g.rusinkiewicz(wi, wo)
+    s = xp.sqrt(xp.clip(theta_h / (0.5 * math.pi), 0.0, 1.0))
+    t = xp.clip(xp.abs(phi_d) / math.pi, 0.0, 1.0)
+    return xp.stack([s, t], axis=-1)
+
+
 register_projection("theta_h_phi_d", _st_theta_h_phi_d, "grid", "usdbrdf_st_theta_h_phi_d", swap="theta_h_phi_d",
                     isotropic=True,
                     description="(sqrt(theta_h / (pi/2)), folded |phi_d| / (pi/2)): what (theta_h, theta_d) misses")
+register_projection("theta_h_abs_phi_d", _st_theta_h_abs_phi_d, "grid", "usdbrdf_st_theta_h_abs_phi_d", swap=None,
+                    isotropic=True,
+                    description="(sqrt(theta_h / (pi/2)), |phi_d| / pi): phi_d without assuming reciprocity")

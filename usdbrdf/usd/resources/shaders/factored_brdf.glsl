@@ -31,6 +31,7 @@
 #define USDBRDF_PROJ_THETA_HD 4
 #define USDBRDF_PROJ_THETA_IO 5
 #define USDBRDF_PROJ_THETA_H_PHI_D 6
+#define USDBRDF_PROJ_THETA_H_ABS_PHI_D 7
 
 #define USDBRDF_HALF_PI 1.57079632679489662
 #define USDBRDF_PI 3.14159265358979324
@@ -115,6 +116,15 @@ vec2 usdbrdf_st_theta_h_phi_d(vec3 wi, vec3 wo)
     return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(a / USDBRDF_HALF_PI, 0.0, 1.0));
 }
 
+// (sqrt(theta_h / (pi/2)), |phi_d| / pi): phi_d without assuming reciprocity.
+vec2 usdbrdf_st_theta_h_abs_phi_d(vec3 wi, vec3 wo)
+{
+    vec3 h = normalize(wi + wo);
+    float theta_h = atan(length(h.xy), h.z);
+    vec3 d = usdbrdf_difference(wi, h);
+    return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(abs(atan(d.y, d.x)) / USDBRDF_PI, 0.0, 1.0));
+}
+
 vec2 usdbrdf_project(int code, vec3 wi, vec3 wo)
 {
     if (code == USDBRDF_PROJ_WO) return usdbrdf_st_wo(wi, wo);
@@ -123,6 +133,7 @@ vec2 usdbrdf_project(int code, vec3 wi, vec3 wo)
     if (code == USDBRDF_PROJ_D) return usdbrdf_st_d(wi, wo);
     if (code == USDBRDF_PROJ_THETA_IO) return usdbrdf_st_theta_io(wi, wo);
     if (code == USDBRDF_PROJ_THETA_H_PHI_D) return usdbrdf_st_theta_h_phi_d(wi, wo);
+    if (code == USDBRDF_PROJ_THETA_H_ABS_PHI_D) return usdbrdf_st_theta_h_abs_phi_d(wi, wo);
     return usdbrdf_st_theta_hd(wi, wo);
 }
 
