@@ -197,7 +197,8 @@ def test_auto_picks_a_sum_on_a_sum_and_a_product_on_a_product(sum_fits):
     on_product = auto_material(_measurement(_product_model()), 100_000, cands, refine=False, samples=20_000)
     assert on_product.layout.name == "pgp"
     rows = on_product.diagnostics["auto"]["candidates"]
-    assert [r["layout"] for r in rows] == ["d+pgp", "pgp"] and sum(r["selected"] for r in rows) == 1
+    assert [r["layout"] for r in rows] == ["d+pgp", "pgp", "pgp+t"] and sum(r["selected"] for r in rows) == 1
+    assert rows[-1]["skipped"] == "no render judge"  # the residual table is judged by a render only
 
 
 def test_auto_refuses_a_budget_no_candidate_fits(sum_fits):

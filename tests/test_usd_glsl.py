@@ -80,7 +80,8 @@ def test_every_builtin_projection_has_its_glsl_function():
     src = shader.glsl_source()
     for name, proj in projections().items():
         assert name in shader.PROJECTION_CODES, name
-        assert re.search(rf"^vec2 {proj.glsl}\(vec3 wi, vec3 wo\)", src, flags=re.M), proj.glsl
+        kind = "vec3" if proj.layout == "table" else "vec2"  # a table's (u, v, w), usdbrdf.factor.table
+        assert re.search(rf"^{kind} {proj.glsl}\(vec3 wi, vec3 wo\)", src, flags=re.M), proj.glsl
 
 
 def test_generated_resources_are_current():
@@ -262,7 +263,8 @@ def test_every_layouts_storm_shader_is_straight_line_and_compiles_against_storm_
         source = config["techniques"]["default"]["surfaceShader"]["source"]
         assert source.index("UsdBrdf.Specialised") < source.index("UsdBrdf.Surface")
         special = sections["UsdBrdf.Specialised"]
-        assert "for (" not in special and special.count("usdbrdf_texel(") == len(layout.terms) + len(layout.additive)
+        lookups = special.count("usdbrdf_texel(") + special.count("usdbrdf_table(")
+        assert "for (" not in special and lookups == len(layout.terms) + len(layout.additive)
         assert "#define USDBRDF_SPECIALISED" in sections["UsdBrdf.StormDefines"]
         stubs = _STORM_STUBS + "#define HD_HAS_COORD_tex3 1\n#define HdGetSampler_tex3() stubTex\n" + "".join(
             f"int HdGet_{n}() {{ return 0; }}\n" for n in shader.node_input_names()

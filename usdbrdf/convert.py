@@ -111,7 +111,7 @@ def in_working_space(brdf: MeasuredBrdf, color_space: str) -> MeasuredBrdf:
 def fit_report(brdf, fac, wall_seconds: float) -> dict:
     """The report keys of `usdbrdf fit --json` (README command reference)."""
     diag = fac.diagnostics
-    resolution = max(spec.resolution for spec in fac.layout.textures)
+    resolution = fac.layout.resolution
     errors = diag.get("errors", {})
     report = {
         "source": brdf.source.path,

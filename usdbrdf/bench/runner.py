@@ -283,7 +283,7 @@ def run_bench(
                 if cfg.method == "refined":
                     row["refine_accepted"] = model.diagnostics.get("refine", {}).get("accepted")
                 if cfg.method in ("lobes", "auto"):
-                    row["chosen_layout"] = f"{model.layout.name} {max(t.resolution for t in model.layout.textures)}"
+                    row["chosen_layout"] = f"{model.layout.name} {model.layout.resolution}"
                 if cfg.method in VERIFIED_METHODS and verify_size:
                     row.update(_verify(model, mat, cfg, fitter, work, int(verify_size), frames))
                 row["status"] = "ok"

@@ -32,6 +32,8 @@ name            model                                        use
 ``d+pgep``      d(θ_i, θ_o) + p g(θ_h, θ_d) e(θ_h, |φ_d|) p  a lobe that sees φ_d (colour shifts)
 ``d+pgp+g``     d(θ_i, θ_o) + pgp + g₂(θ_h, θ_d)             a second lobe: two highlights, sheen,
                                                              retro-reflection
+``…+t``         one of the above + t(θ_h, θ_d, |φ_d|)        a residual table of what the factors
+                (``d+pgep+t``, ``d+pgp+t``, ``pgp+t``)       miss (:mod:`usdbrdf.factor.table`)
 ==============  ===========================================  ======================================
 
 The ``d+`` layouts are sums of lobes: a pure product cannot hold a diffuse
@@ -122,6 +124,16 @@ class Layout:
         if mult & add:
             raise InputError(f"layout {self.name!r}: textures {sorted(mult & add)} are used both "
                              "multiplicatively and additively")
+        for term in self.terms:
+            if get_projection(term.projection).layout == "table":
+                raise InputError(f"layout {self.name!r}: a table projection ({term.projection}) is an additive "
+                                 "lobe, not a factor")
+        for name in self.signed_textures:
+            from .table import TABLE_RESOLUTION
+
+            if self.texture(name).resolution != TABLE_RESOLUTION:
+                raise InputError(f"layout {self.name!r}: table texture {name!r} must be {TABLE_RESOLUTION}² "
+                                 f"(usdbrdf.factor.table), got {self.texture(name).resolution}²")
         unused = set(names) - mult - add
         if unused:
             raise InputError(f"layout {self.name!r}: textures {sorted(unused)} are used by no term")
@@ -144,6 +156,18 @@ class Layout:
     def additive_textures(self) -> tuple[TextureSpec, ...]:
         used = {t.texture for t in self.additive}
         return tuple(t for t in self.textures if t.name in used)
+
+    @property
+    def resolution(self) -> int:
+        """The layout's resolution as users name it: the largest texture that grows with it (not ``fixed``:
+        the 8×8 diffuse body and the 112² residual table keep their sizes), else the largest texture."""
+        grown = [t.resolution for t in self.textures if not t.fixed]
+        return max(grown or [t.resolution for t in self.textures])
+
+    @property
+    def signed_textures(self) -> tuple[str, ...]:
+        """Textures that may hold negative texels: those of the residual table lobe (table projections)."""
+        return tuple(dict.fromkeys(t.texture for t in self.additive if get_projection(t.projection).layout == "table"))
 
     def multiplicity(self, texture: str) -> int:
         """How many multiplicative terms use ``texture`` (its gauge weight: scaling the texture by
@@ -270,3 +294,18 @@ register_layout(Layout("d+pgep", (TextureSpec("p"), TextureSpec("g"), TextureSpe
                        (Term("p", "wo"), Term("g", "theta_hd"), Term("e", "theta_h_abs_phi_d"), Term("p", "wi")),
                        (Term("d", "theta_io"),)))
 register_layout(replace(get_layout("d+pgp").with_additive("g2", "theta_hd"), name="d+pgp+g"))
+
+# The residual table lobe (usdbrdf.factor.table): a fitted layout plus t(θ_h, θ_d, |φ_d|), 112² atlas, fixed size.
+#: Name suffix of the layouts with a residual table lobe.
+TABLE_SUFFIX = "+t"
+
+
+def _with_table(name: str) -> Layout:
+    from .table import TABLE_RESOLUTION
+
+    return replace(get_layout(name).with_additive("t", "rusinkiewicz_table", TABLE_RESOLUTION, fixed=True),
+                   name=name + TABLE_SUFFIX)
+
+
+for _name in ("d+pgep", "d+pgp", "pgp"):
+    register_layout(_with_table(_name))

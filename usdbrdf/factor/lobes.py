@@ -63,6 +63,7 @@ from ..metrics import brdf_errors, render_eps, render_weights
 from ..samples import MeasuredBrdf, seeded_subset
 from .fit import DEFAULT_SMOOTHNESS, factorize
 from .layouts import Layout, get_layout
+from .layouts import layouts as registered_layouts
 from .model import Factorization
 from .sampling import DEFAULT_FIT_SAMPLES, fit_samples
 
@@ -378,6 +379,14 @@ def fit_material(
     report = progress or (lambda stage, fraction: None)
     lay = get_layout(layout, resolution)
     fit, held, method = data if data is not None else held_out_samples(brdf, samples, seed)
+    if lay.signed_textures:  # a residual table lobe: fit the rest, then tabulate what it misses
+        from .table import base_layout
+
+        base = fit_material(brdf, base_layout(lay), None, smoothness, refine, samples=samples,
+                            refine_samples=refine_samples, refine_maxiter=refine_maxiter, seed=seed,
+                            backend=backend, data=(fit, held, method), judge=judge, solve_cache=solve_cache,
+                            measure_fit=measure_fit, progress=progress)
+        return with_residual_table(base, brdf, held, judge, fit if measure_fit else None)
     keep = fit.valid & (fit.weights > 0)
     if np.count_nonzero(keep) < 16:
         raise InputError(f"{brdf.source.path or 'measurement'}: fewer than 16 valid samples with positive "
@@ -523,6 +532,39 @@ def fit_material(
     return result
 
 
+def with_residual_table(fact: Factorization, brdf: MeasuredBrdf, held: MeasuredBrdf,
+                        judge: Judge | None = None, fit: MeasuredBrdf | None = None) -> Factorization:
+    """``fact`` plus the residual table lobe t (:mod:`usdbrdf.factor.table`): the reference evaluation
+    (``brdf``'s evaluator, or the IDW interpolant the verifier renders for scattered data) minus what
+    ``fact``'s asset stores, at the table's cells. Held-out errors (and with ``fit``, the fit samples'
+    errors; else None) and the judge's score are measured again on the result as stored;
+    ``diagnostics["table"]`` records the seconds and the score before."""
+    from ..interpolate import with_interpolator
+    from .layouts import TABLE_SUFFIX
+    from .table import TABLE_RESOLUTION, residual_table
+
+    t0 = time.perf_counter()
+    atlas = residual_table(with_interpolator(brdf).evaluate, as_stored(fact).evaluate, fact.num_channels)
+    layout = replace(fact.layout.with_additive("t", "rusinkiewicz_table", TABLE_RESOLUTION, fixed=True),
+                     name=fact.layout.name + TABLE_SUFFIX)
+    out = Factorization(
+        layout=layout, textures={**fact.textures, "t": atlas}, scale=fact.scale, channels=fact.channels,
+        color_space=fact.color_space, additive_scale={**fact.additive_scale, "t": np.ones(fact.num_channels)},
+        settings={**fact.settings, "layout": layout.name,
+                  "resolution": {sp.name: sp.resolution for sp in layout.textures}},
+        diagnostics=dict(fact.diagnostics), source_sha256=fact.source_sha256)
+    stored = as_stored(out)
+    eps = fact.diagnostics.get("render_eps")
+    eps = float(eps) if eps is not None else None
+    out.diagnostics["holdout_errors"] = _errors(stored, held, eps)
+    out.diagnostics["errors"] = _errors(stored, fit, eps) if fit is not None else None
+    out.diagnostics["table"] = {"score_before": fact.diagnostics.get("judge"),
+                                "holdout_render_rmse_before": (fact.diagnostics.get("holdout_errors") or {}).get("render_rmse")}
+    out.diagnostics["judge"] = float(judge(stored)) if judge is not None else None
+    out.diagnostics["table"]["seconds"] = time.perf_counter() - t0
+    return out
+
+
 #: Texture budget of :func:`auto_material` when none is given: 100 KB of half-float texels.
 DEFAULT_BUDGET = 100_000
 #: How many candidates :func:`auto_material` refines: the richest (most texture bytes, the earlier listed on a
@@ -539,6 +581,15 @@ AUTO_REFINE_SAMPLES = 16_000
 #: chrome 0.0123 / 0.0126, vch_golden_yellow 0.203 / 0.208, cc_ibiza_sunset 0.389 / 0.388, acrylic_felt_green
 #: 0.102 / 0.098, paper_white 0.043 / 0.042: level, at 2.6–7.8 s less a convert.
 AUTO_REFINE_MAXITER = 100
+
+
+#: The residual table lobe is tried only where the kept factors score above this (probe FLIP): below it the
+#: factors already render within what the bench asks of a median material (0.05), and the table's 75 KB
+#: and its second of evaluation buy little. Its effect where tried is in docs/accuracy.md and the README.
+TABLE_ABOVE = 0.05
+#: …and kept only where it lowers the score by at least this fraction: 75 KB more for a material that looks the
+#: same is what a studio would not want to load.
+TABLE_MIN_GAIN = 0.1
 
 
 def default_material_candidates(brdf: MeasuredBrdf | None, isotropic: bool = True) -> list[tuple[str, int]]:
@@ -565,6 +616,7 @@ def auto_material(
     backend: str = "auto",
     judge: Judge | None = None,
     progress: Progress | None = None,
+    table: bool = True,
 ) -> Factorization:
     """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest error.
 
@@ -576,8 +628,13 @@ def auto_material(
     (``convert`` passes the FLIP of a probe render,
     :class:`usdbrdf.verify.probe.Probe`), else by ``render_rmse`` of its
     stored textures on the held-out samples, which no candidate saw; ties
-    go to fewer texture bytes. ``diagnostics["auto"]`` lists every candidate
-    with its bytes, held-out errors, score and seconds.
+    go to fewer texture bytes. Then, with ``table`` and a ``judge`` on isotropic
+    data, the kept fit plus the residual table lobe (:func:`with_residual_table`,
+    layout ``…+t``) is scored too, where it fits the budget and the kept score is
+    above :data:`TABLE_ABOVE` (the table is for what a render shows), and kept if it lowers the score by
+    :data:`TABLE_MIN_GAIN` or more.
+    ``diagnostics["auto"]`` lists every candidate with its bytes, held-out
+    errors, score and seconds.
     """
     from .auto import candidate_texture_bytes
 
@@ -633,6 +690,30 @@ def auto_material(
         smallest = min(r["texture_bytes"] for r in rows)
         raise InputError(f"no candidate layout fits the texture budget of {budget} bytes (the smallest needs "
                          f"{smallest})")
+    # 3. the residual table lobe beside the kept factors, where the budget and the data allow it and the
+    #    factors leave something to see (see TABLE_ABOVE)
+    if table and brdf.isotropic and not best.layout.signed_textures:
+        from .table import TABLE_RESOLUTION
+
+        table_bytes = TABLE_RESOLUTION ** 2 * brdf.num_channels * 2
+        nbytes = best_row["texture_bytes"] + table_bytes
+        row = {"layout": best_row["layout"] + "+t", "resolution": best_row["resolution"],
+               "texture_bytes": int(nbytes), "within_budget": bool(nbytes <= budget), "fitted": False,
+               "refined": best_row["refined"], "selected": False}
+        worth = judge is not None and score(best) > TABLE_ABOVE
+        if row["within_budget"] and worth and row["layout"] in registered_layouts():
+            report("residual table", 0.95)
+            tabled = with_residual_table(best, brdf, data[1], judge)
+            row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
+                        "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
+            if score(tabled) < (1.0 - TABLE_MIN_GAIN) * score(best):
+                best, best_row = tabled, row
+        else:
+            row["skipped"] = ("over budget" if not row["within_budget"] else
+                              "no render judge" if judge is None else
+                              f"factored score {score(best):.3g} <= {TABLE_ABOVE}" if not worth else
+                              "no table variant of this layout")
+        rows.append(row)
     best_row["selected"] = True
     if best.diagnostics.get("errors") is None:  # measured for the kept candidate only
         best.diagnostics["errors"] = _errors(as_stored(best), data[0], best.diagnostics["render_eps"])

@@ -6,7 +6,9 @@ computes, for channel c::
     f_c(wi, wo) = scale_c · Π_terms T_term[c](π_term(wi, wo))
                   + Σ_additive  additive_scale_a,c · T_a[c](π_a(wi, wo))
 
-where T[c](s, t) is the GL_LINEAR / CLAMP_TO_EDGE bilinear interpolation of
+clamped at 0 when the layout has a signed texture (the residual table lobe,
+:mod:`usdbrdf.factor.table`; the node clamps every sum, a no-op where all
+terms are non-negative), where T[c](s, t) is the GL_LINEAR / CLAMP_TO_EDGE bilinear interpolation of
 the *linear* texel values (:func:`usdbrdf.geometry.bilinear_lookup`), not of
 their logarithms. (The log-space solve interpolates logarithms; the two agree
 to second order in the texel spacing, and a refinement can fit what the GPU
@@ -45,7 +47,7 @@ from ..jsonable import to_jsonable
 from .layouts import Layout
 from .projections import get_projection
 
-__all__ = ["Factorization", "evaluate_layout", "evaluate_taps", "combine_terms", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["Factorization", "evaluate_layout", "lookup", "evaluate_taps", "combine_terms", "FORMAT_NAME", "FORMAT_VERSION"]
 
 FORMAT_NAME = "usdbrdf.factorization"
 FORMAT_VERSION = 1
@@ -78,12 +80,25 @@ def evaluate_layout(layout: Layout, textures: Mapping, scale, wi, wo, additive_s
     docstring for the formula and the order of the products.
     """
 
-    values = [_g.bilinear_lookup(textures[t.texture], get_projection(t.projection)(wi, wo)) for t in layout.terms]
+    values = [lookup(textures[t.texture], t.projection, wi, wo) for t in layout.terms]
     out = combine_terms(layout, scale, values)
+    if not layout.additive:
+        return out
     for term in layout.additive:
         a = 1.0 if additive_scale is None or term.texture not in additive_scale else additive_scale[term.texture]
-        out = out + a * _g.bilinear_lookup(textures[term.texture], get_projection(term.projection)(wi, wo))
-    return out
+        out = out + a * lookup(textures[term.texture], term.projection, wi, wo)
+    return _g.xp_of(out).maximum(out, 0.0) if layout.signed_textures else out
+
+
+def lookup(texture, projection: str, wi, wo):
+    """One term's lookup (..., C): GPU bilinear of ``texture`` at the projection's (s, t), or the residual
+    table's trilinear atlas lookup for a ``table`` projection (:func:`usdbrdf.factor.table.table_lookup`)."""
+    proj = get_projection(projection)
+    if proj.layout == "table":
+        from .table import table_lookup
+
+        return table_lookup(texture, proj(wi, wo))
+    return _g.bilinear_lookup(texture, proj(wi, wo))
 
 
 def evaluate_taps(layout: Layout, textures: Mapping, scale, taps):

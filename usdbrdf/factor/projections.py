@@ -10,7 +10,9 @@ module is the registry of those maps. Each :class:`Projection` records
   parabolic map of the upper hemisphere, DESIGN.md §3: only the unit disk of
   the square is reachable) or ``"grid"`` (a plain 2D parameter grid that fills
   the square);
-* ``glsl`` — the name of the GLSL function ``vec2 NAME(vec3 wi, vec3 wo)``
+  ``"table"`` is the residual table lobe's: (u, v, w) ∈ [0, 1]³ looked up
+  trilinearly in an atlas (:mod:`usdbrdf.factor.table`), additive terms only;
+* ``glsl`` — the name of the GLSL function ``vec2 NAME(vec3 wi, vec3 wo)`` (``vec3`` for a table)
   that the shader stage implements for it (local-frame directions, the same
   formula as here);
 * ``swap`` — the projection obtained by exchanging wi and wo (``"wi"`` for
@@ -37,6 +39,7 @@ name                  layout     (s, t)
 ``theta_io``          grid       (min(θ_i, θ_o), max(θ_i, θ_o)) / (π/2)  (isotropic, reciprocal)
 ``theta_h_phi_d``     grid       (sqrt(θ_h / (π/2)), min(|φ_d|, π − |φ_d|) / (π/2))  (isotropic, reciprocal)
 ``theta_h_abs_phi_d`` grid       (sqrt(θ_h / (π/2)), |φ_d| / π)  (isotropic)
+``rusinkiewicz_table`` table     (sqrt(θ_h / (π/2)), θ_d / (π/2), |φ_d| / π)  (isotropic; a 3D lookup)
 ====================  =========  ======================================================
 
 ``d`` is wi expressed in the frame whose pole is h (Rusinkiewicz 1998); its
@@ -86,7 +89,7 @@ __all__ = [
 ]
 
 #: The 2D domains a projection's coordinates can live on.
-PROJECTION_LAYOUTS = ("parabolic", "grid")
+PROJECTION_LAYOUTS = ("parabolic", "grid", "table")
 
 
 @dataclass(frozen=True)
@@ -230,3 +233,13 @@ register_projection("theta_h_phi_d", _st_theta_h_phi_d, "grid", "usdbrdf_st_thet
 register_projection("theta_h_abs_phi_d", _st_theta_h_abs_phi_d, "grid", "usdbrdf_st_theta_h_abs_phi_d", swap=None,
                     isotropic=True,
                     description="(sqrt(theta_h / (pi/2)), |phi_d| / pi): phi_d without assuming reciprocity")
+
+
+def _uvw_table(wi, wo):
+    from .table import table_coordinates
+
+    return table_coordinates(wi, wo)
+
+
+register_projection("rusinkiewicz_table", _uvw_table, "table", "usdbrdf_table_uvw", swap=None, isotropic=True,
+                    description="(sqrt(theta_h / (pi/2)), theta_d / (pi/2), |phi_d| / pi): the residual table lobe")

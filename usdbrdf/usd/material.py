@@ -163,7 +163,7 @@ def _resampled(fac, resolution: int):
 
 def _prepare_lod(fac, name: str) -> _Lod:
     layout = fac.layout
-    resolution = max(t.resolution for t in layout.textures)
+    resolution = layout.resolution
     scale = fac.scale.copy()
     additive = {}
     stored, tscale, files = {}, {}, {}
@@ -411,6 +411,7 @@ def write_material_asset(
                     "channels": ",".join(fac.channels),
                     "texture_scale": [float(x) for x in lod.texture_scale[spec.name]],
                     "source_sha256": source[1],
+                    **({"signed": True} if spec.name in fac.layout.signed_textures else {}),
                 }
                 rel = lod.files[spec.name][2:]
                 if rel in written_texels:  # a fixed-size texture (the diffuse body) is shared by every LOD
@@ -581,7 +582,7 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
         additive_scale.setdefault(term.texture, np.asarray(_input_value(node, f"add{a}Scale"), dtype=np.float64)[:channels])
     layout = Layout(
         name=str(attr("layout")),
-        textures=tuple(TextureSpec(t, int(textures[t].shape[0])) for t in names),
+        textures=tuple(TextureSpec(t, int(textures[t].shape[0]), fixed=any(a.texture == t and a.projection == "rusinkiewicz_table" for a in additive)) for t in names),
         terms=product,
         additive=additive,
     )

@@ -2,8 +2,8 @@
 
 One node, ``UsdBrdfFactoredSurface`` (schemas/shaderDefs.usda), evaluates
 
-    f(wi, wo) = scale · Π_{k < termCount} T[term<k>Texture](π[term<k>Projection](wi, wo))
-              + Σ_{a < addCount} add<a>Scale · T[add<a>Texture](π[add<a>Projection](wi, wo))
+    f(wi, wo) = max(0, scale · Π_{k < termCount} T[term<k>Texture](π[term<k>Projection](wi, wo))
+                       + Σ_{a < addCount} add<a>Scale · T[add<a>Texture](π[add<a>Projection](wi, wo)))
 
 with up to :data:`MAX_TEXTURES` factor textures T (slots ``tex0`` …), each a
 UsdUVTexture whose ``outputs:rgb`` is connected to the slot, and integer
@@ -37,13 +37,13 @@ __all__ = [
 
 #: Our own render context: the Material output ``outputs:usdbrdf:surface``.
 RENDER_CONTEXT = "usdbrdf"
-MAX_TEXTURES = 4
+MAX_TEXTURES = 5
 MAX_TERMS = 6
 MAX_ADDITIVE = 2
 
 #: Projection name → integer code of the node's ``*Projection`` inputs and of the GLSL.
 PROJECTION_CODES = {"wo": 0, "wi": 1, "h": 2, "d": 3, "theta_hd": 4, "theta_io": 5, "theta_h_phi_d": 6,
-                    "theta_h_abs_phi_d": 7}
+                    "theta_h_abs_phi_d": 7, "rusinkiewicz_table": 8}
 
 
 def projection_code(name: str) -> int:
@@ -136,13 +136,16 @@ def specialised_source(layout, name: str = "usdbrdf_factored", scale: str = "usd
     names = texture_slots(layout)
 
     def lookup(term):
-        return f"usdbrdf_texel({names.index(term.texture)}, usdbrdf_project({PROJECTION_CODES[term.projection]}, wi, wo))"
+        slot = names.index(term.texture)
+        if term.projection == "rusinkiewicz_table":
+            return f"usdbrdf_table({slot}, wi, wo)"
+        return f"usdbrdf_texel({slot}, usdbrdf_project({PROJECTION_CODES[term.projection]}, wi, wo))"
 
     lines = [f"vec3 {name}(vec3 wi, vec3 wo)", "{", f"    vec3 product = {scale};"]
     lines += [f"    product *= {lookup(t)};" for t in layout.terms]
     lines.append("    vec3 sum = product;")
     lines += [f"    sum += {add_scale.format(a=a)} * {lookup(t)};" for a, t in enumerate(layout.additive)]
-    lines += ["    return sum;", "}", ""]
+    lines += ["    return max(sum, vec3(0.0));", "}", ""]
     return "\n".join(lines)
 
 

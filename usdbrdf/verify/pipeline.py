@@ -116,7 +116,7 @@ def verify(
             brdf = load_measurement(src, fac.color_space)
             entry.update({
                 "layout": fac.layout.name,
-                "resolution": max(t.resolution for t in fac.layout.textures),
+                "resolution": fac.layout.resolution,
                 "texture_bytes": fac.texture_bytes("float"),
                 "texture_bytes_half": fac.texture_bytes("half"),
                 "source": {

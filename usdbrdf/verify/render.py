@@ -96,7 +96,7 @@ class Renderer:
 
     def _bind_material(self, kind: str, prog, mat: MaterialGpu) -> str:
         """Set the material's uniforms for ``kind``; returns the kind actually drawn (fallback when not factored)."""
-        from ..usd import glsl_uniforms
+        from ..usd import MAX_TEXTURES, glsl_uniforms
 
         if kind in ("factored", "unrolled") and mat.factorization is None:
             kind = "preview"
@@ -104,7 +104,7 @@ class Renderer:
             kind = "preview"
         prog = self.programs[kind] if kind != "unrolled" else prog
         if kind in ("factored", "unrolled"):
-            for slot in range(4):  # unused slots get texture 0, so no sampler reads an unbound unit
+            for slot in range(MAX_TEXTURES):  # unused slots get texture 0, so no sampler reads an unbound unit
                 mat._textures[slot if slot < len(mat._textures) else 0].use(slot)
                 if f"usdbrdf_tex{slot}" in prog:
                     prog[f"usdbrdf_tex{slot}"].value = slot

@@ -20,7 +20,7 @@
 #ifndef USDBRDF_FACTORED_BRDF_GLSL
 #define USDBRDF_FACTORED_BRDF_GLSL
 
-#define USDBRDF_MAX_TEXTURES 4
+#define USDBRDF_MAX_TEXTURES 5
 #define USDBRDF_MAX_TERMS 6
 #define USDBRDF_MAX_ADDITIVE 2
 
@@ -32,6 +32,15 @@
 #define USDBRDF_PROJ_THETA_IO 5
 #define USDBRDF_PROJ_THETA_H_PHI_D 6
 #define USDBRDF_PROJ_THETA_H_ABS_PHI_D 7
+#define USDBRDF_PROJ_RUSINKIEWICZ_TABLE 8
+
+// The residual table lobe's atlas (usdbrdf.factor.table): NU x NV x NW cells, slice k along w
+// in the tile at column k mod COLUMNS, row k div COLUMNS of a RESOLUTION^2 texture.
+#define USDBRDF_TABLE_NU 56
+#define USDBRDF_TABLE_NV 14
+#define USDBRDF_TABLE_NW 16
+#define USDBRDF_TABLE_COLUMNS 2
+#define USDBRDF_TABLE_RESOLUTION 112
 
 #define USDBRDF_HALF_PI 1.57079632679489662
 #define USDBRDF_PI 3.14159265358979324
@@ -125,6 +134,17 @@ vec2 usdbrdf_st_theta_h_abs_phi_d(vec3 wi, vec3 wo)
     return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(abs(atan(d.y, d.x)) / USDBRDF_PI, 0.0, 1.0));
 }
 
+// (sqrt(theta_h / (pi/2)), theta_d / (pi/2), |phi_d| / pi): the residual table's cell coordinates.
+vec3 usdbrdf_table_uvw(vec3 wi, vec3 wo)
+{
+    vec3 h = normalize(wi + wo);
+    float theta_h = atan(length(h.xy), h.z);
+    float theta_d = atan(length(cross(wi, h)), dot(wi, h));
+    vec3 d = usdbrdf_difference(wi, h);
+    return vec3(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(theta_d / USDBRDF_HALF_PI, 0.0, 1.0),
+                clamp(abs(atan(d.y, d.x)) / USDBRDF_PI, 0.0, 1.0));
+}
+
 vec2 usdbrdf_project(int code, vec3 wi, vec3 wo)
 {
     if (code == USDBRDF_PROJ_WO) return usdbrdf_st_wo(wi, wo);
@@ -137,6 +157,38 @@ vec2 usdbrdf_project(int code, vec3 wi, vec3 wo)
     return usdbrdf_st_theta_hd(wi, wo);
 }
 
+// --- the residual table lobe (usdbrdf.factor.table) ------------------------------------
+
+// Atlas (s, t) of cell coordinate (x, y) (texel units inside a tile) in tile k.
+vec2 usdbrdf_table_st(float x, float y, float k)
+{
+    float row = floor(k / float(USDBRDF_TABLE_COLUMNS));
+    float col = k - row * float(USDBRDF_TABLE_COLUMNS);
+    return vec2(col * float(USDBRDF_TABLE_NU) + x + 0.5, row * float(USDBRDF_TABLE_NV) + y + 0.5)
+           / float(USDBRDF_TABLE_RESOLUTION);
+}
+
+// Trilinear, clamped at the border cells' centres: two fetches inside two tiles (clamped to the
+// tiles' texel centres, so no fetch reads a neighbouring tile), mixed along w.
+vec3 usdbrdf_table(int slot, vec3 wi, vec3 wo)
+{
+    vec3 c = usdbrdf_table_uvw(wi, wo);
+    float x = clamp(c.x * float(USDBRDF_TABLE_NU) - 0.5, 0.0, float(USDBRDF_TABLE_NU) - 1.0);
+    float y = clamp(c.y * float(USDBRDF_TABLE_NV) - 0.5, 0.0, float(USDBRDF_TABLE_NV) - 1.0);
+    float z = clamp(c.z * float(USDBRDF_TABLE_NW) - 0.5, 0.0, float(USDBRDF_TABLE_NW) - 1.0);
+    float z0 = floor(z);
+    float z1 = min(z0 + 1.0, float(USDBRDF_TABLE_NW) - 1.0);
+    return mix(usdbrdf_texel(slot, usdbrdf_table_st(x, y, z0)), usdbrdf_texel(slot, usdbrdf_table_st(x, y, z1)),
+               z - z0);
+}
+
+// One term's lookup: a texel at the projection's (s, t), or the table's trilinear read.
+vec3 usdbrdf_lookup(int slot, int code, vec3 wi, vec3 wo)
+{
+    if (code == USDBRDF_PROJ_RUSINKIEWICZ_TABLE) return usdbrdf_table(slot, wi, wo);
+    return usdbrdf_texel(slot, usdbrdf_project(code, wi, wo));
+}
+
 // --- bindings of our own render context (the moderngl verifier) --------------------
 
 #ifndef USDBRDF_EXTERNAL_BINDINGS
@@ -145,6 +197,7 @@ uniform sampler2D usdbrdf_tex0;
 uniform sampler2D usdbrdf_tex1;
 uniform sampler2D usdbrdf_tex2;
 uniform sampler2D usdbrdf_tex3;
+uniform sampler2D usdbrdf_tex4;
 
 uniform vec3 usdbrdf_scale;
 uniform int usdbrdf_term_count;
@@ -162,7 +215,8 @@ vec3 usdbrdf_texel(int slot, vec2 st)
     if (slot == 0) return textureLod(usdbrdf_tex0, st, 0.0).rgb;
     if (slot == 1) return textureLod(usdbrdf_tex1, st, 0.0).rgb;
     if (slot == 2) return textureLod(usdbrdf_tex2, st, 0.0).rgb;
-    return textureLod(usdbrdf_tex3, st, 0.0).rgb;
+    if (slot == 3) return textureLod(usdbrdf_tex3, st, 0.0).rgb;
+    return textureLod(usdbrdf_tex4, st, 0.0).rgb;
 }
 
 UsdBrdfParams usdbrdf_params()
@@ -193,14 +247,14 @@ vec3 usdbrdf_factored_params(UsdBrdfParams p, vec3 wi, vec3 wo)
     vec3 product = p.scale;
     for (int k = 0; k < USDBRDF_MAX_TERMS; ++k) {
         if (k >= p.termCount) break;
-        product *= usdbrdf_texel(p.termTexture[k], usdbrdf_project(p.termProjection[k], wi, wo));
+        product *= usdbrdf_lookup(p.termTexture[k], p.termProjection[k], wi, wo);
     }
     vec3 sum = product;
     for (int a = 0; a < USDBRDF_MAX_ADDITIVE; ++a) {
         if (a >= p.addCount) break;
-        sum += p.addScale[a] * usdbrdf_texel(p.addTexture[a], usdbrdf_project(p.addProjection[a], wi, wo));
+        sum += p.addScale[a] * usdbrdf_lookup(p.addTexture[a], p.addProjection[a], wi, wo);
     }
-    return sum;
+    return max(sum, vec3(0.0));
 }
 
 // A shader specialised to one layout defines USDBRDF_SPECIALISED and its own

@@ -1,0 +1,115 @@
+"""The residual table lobe (usdbrdf.factor.table): its atlas, its lookup, its fill and its assets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from usdbrdf import geometry as g
+from usdbrdf.factor import Factorization, get_layout
+from usdbrdf.factor.sampling import render_pairs
+from usdbrdf.factor.table import (TABLE_COLUMNS, TABLE_RESOLUTION, TABLE_SHAPE, cell_directions, residual_table,
+                                  table_coordinates, table_lookup)
+
+NU, NV, NW = TABLE_SHAPE
+
+
+def _atlas_of(fn) -> np.ndarray:
+    """An atlas whose texel holds fn(u, v, w) (..., C) at its cell's centre, written from the documented tiling."""
+    j, i = np.meshgrid(np.arange(TABLE_RESOLUTION), np.arange(TABLE_RESOLUTION), indexing="ij")
+    k = (j // NV) * TABLE_COLUMNS + i // NU
+    return fn(((i % NU) + 0.5) / NU, ((j % NV) + 0.5) / NV, (k + 0.5) / NW)
+
+
+def _multilinear(u, v, w):
+    return np.stack([1 + 2 * u - v + 0.5 * w, 3 * u * v * w - w, -0.25 + u * w], axis=-1)
+
+
+def test_coordinates_are_the_documented_angles():
+    th, td, pd = 0.4, 0.7, 2.5
+    wi, wo = g.from_rusinkiewicz(np.array([th]), np.array([1.1]), np.array([td]), np.array([pd]))
+    assert np.allclose(table_coordinates(wi, wo), [[math.sqrt(th / (math.pi / 2)), td / (math.pi / 2), pd / math.pi]])
+    wi2, wo2 = g.from_rusinkiewicz(np.array([th]), np.array([1.1]), np.array([td]), np.array([-pd]))
+    assert np.allclose(table_coordinates(wi2, wo2), table_coordinates(wi, wo))  # |φ_d|: the mirror pair
+
+
+def test_lookup_reproduces_a_multilinear_function_exactly():
+    # trilinear interpolation is exact for functions linear in each of u, v, w between the cell centres
+    atlas = _atlas_of(_multilinear)
+    rng = np.random.default_rng(3)
+    lo = 0.5 / np.array(TABLE_SHAPE)
+    uvw = lo + rng.random((5000, 3)) * (1 - 2 * lo)
+    assert np.allclose(table_lookup(atlas, uvw), _multilinear(*uvw.T), atol=1e-12)
+    # outside the centres it holds the border cells' values (clamped, like CLAMP_TO_EDGE)
+    edge = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    assert np.allclose(table_lookup(atlas, edge), _multilinear(*np.array([lo, 1 - lo]).T), atol=1e-12)
+
+
+def test_residual_of_the_coordinates_is_each_cells_centre():
+    # reference = (u, v, w), model = 0: the cell mean of a linear function is its value at the centre; the first
+    # column along u and the first row along v hold the mean over w (φ_d undefined there), i.e. w = 0.5
+    def coords(wi, wo):
+        return table_coordinates(wi, wo)
+
+    atlas = residual_table(coords, lambda wi, wo: np.zeros((len(wi), 3)), 3)
+    expected = _atlas_of(lambda u, v, w: np.stack([u, v, w], axis=-1))
+    j, i = np.meshgrid(np.arange(TABLE_RESOLUTION), np.arange(TABLE_RESOLUTION), indexing="ij")
+    degenerate = (i % NU == 0) | (j % NV == 0)
+    above = np.ones(atlas.shape[:2], dtype=bool)  # cells whose every sub-cell point is above the horizon
+    for offset in np.array(np.meshgrid([0.25, 0.75], [0.25, 0.75], [0.25, 0.75])).reshape(3, -1).T:
+        wi, wo = cell_directions(tuple(offset))
+        above &= (wi[..., 2] > 1e-6) & (wo[..., 2] > 1e-6)
+    inside = above & ~degenerate
+    assert inside.sum() > 0.4 * atlas.shape[0] * atlas.shape[1]
+    assert np.allclose(atlas[inside], expected[inside], atol=1e-9)
+    assert np.allclose(atlas[degenerate][:, 2], 0.5, atol=1e-9)
+
+
+def test_residual_of_the_model_itself_is_zero_and_a_constant_is_kept():
+    model = lambda wi, wo: np.stack([wi[:, 2], wo[:, 2], wi[:, 0] * 0 + 0.3], axis=-1)  # noqa: E731
+    assert np.abs(residual_table(model, model, 3)).max() == 0.0
+    shifted = residual_table(lambda wi, wo: model(wi, wo) + 0.125, model, 3)
+    assert np.allclose(shifted, 0.125, atol=1e-12)
+
+
+def test_table_layouts_are_signed_additive_and_keep_their_size():
+    for name in ("d+pgep+t", "d+pgp+t", "pgp+t"):
+        lay = get_layout(name, 16)
+        assert lay.signed_textures == ("t",)
+        assert lay.texture("t").resolution == TABLE_RESOLUTION and lay.resolution == 16
+        assert not lay.is_reciprocal
+    from usdbrdf.errors import InputError
+    from usdbrdf.factor import Layout, Term, TextureSpec
+
+    with pytest.raises(InputError, match="additive lobe, not a factor"):
+        Layout("bad", (TextureSpec("t", TABLE_RESOLUTION),), (Term("t", "rusinkiewicz_table"),))
+    with pytest.raises(InputError, match="must be 112"):
+        get_layout("pgp").with_additive("t", "rusinkiewicz_table", 64)
+
+
+def test_sum_is_clamped_at_zero():
+    lay = get_layout("pgp+t", 4)
+    fac = Factorization(layout=lay, textures={"p": np.ones((4, 4, 1)), "g": np.full((4, 4, 1), 0.5),
+                                               "t": np.full((TABLE_RESOLUTION, TABLE_RESOLUTION, 1), -0.75)},
+                        scale=np.ones(1), channels=("Y",), additive_scale={"t": np.ones(1)})
+    wi, wo = render_pairs(100, seed=1)[:2]
+    assert np.all(fac.evaluate(wi, wo) == 0.0)  # 0.5 - 0.75 < 0
+
+
+def test_asset_round_trip_keeps_negative_texels(tmp_path):
+    import usdbrdf.usd as uu
+
+    lay = get_layout("pgp+t", 8)
+    rng = np.random.default_rng(0)
+    atlas = rng.normal(0.0, 0.2, (TABLE_RESOLUTION, TABLE_RESOLUTION, 3))
+    fac = Factorization(layout=lay, textures={"p": 0.5 + rng.random((8, 8, 3)), "g": 0.5 + rng.random((8, 8, 3)),
+                                               "t": atlas}, scale=np.ones(3), additive_scale={"t": np.ones(3)})
+    uu.write_material_asset(fac, tmp_path / "a", name="signed")
+    back = uu.read_material_asset(next((tmp_path / "a").glob("*.usda")))
+    assert back.layout.name == "pgp+t" and back.layout.texture("t").fixed
+    assert (back.textures["t"] * back.additive_scale["t"] < 0).sum() > 0.4 * atlas[..., 0].size * 3
+    wi, wo = render_pairs(2000, seed=4)[:2]
+    a, b = fac.evaluate(wi, wo), back.evaluate(wi, wo)
+    assert np.max(np.abs(a - b)) <= 2e-3 * np.max(a)  # half-float texels
