@@ -10,8 +10,8 @@ import pytest
 from usdbrdf import geometry as g
 from usdbrdf.factor import Factorization, get_layout
 from usdbrdf.factor.sampling import render_pairs
-from usdbrdf.factor.table import (TABLE_COLUMNS, TABLE_RESOLUTION, TABLE_SHAPE, cell_directions, residual_table,
-                                  table_coordinates, table_lookup)
+from usdbrdf.factor.table import (TABLE_COLUMNS, TABLE_OFFSET, TABLE_RESOLUTION, TABLE_SHAPE, cell_directions,
+                                  cell_means, ratio_table, table_coordinates, table_lookup)
 
 NU, NV, NW = TABLE_SHAPE
 
@@ -47,13 +47,10 @@ def test_lookup_reproduces_a_multilinear_function_exactly():
     assert np.allclose(table_lookup(atlas, edge), _multilinear(*np.array([lo, 1 - lo]).T), atol=1e-12)
 
 
-def test_residual_of_the_coordinates_is_each_cells_centre():
-    # reference = (u, v, w), model = 0: the cell mean of a linear function is its value at the centre; the first
-    # column along u and the first row along v hold the mean over w (φ_d undefined there), i.e. w = 0.5
-    def coords(wi, wo):
-        return table_coordinates(wi, wo)
-
-    atlas = residual_table(coords, lambda wi, wo: np.zeros((len(wi), 3)), 3)
+def test_cell_means_of_the_coordinates_are_each_cells_centre():
+    # the cell mean of a linear function is its value at the centre; the first column along u and the first
+    # row along v hold the mean over w (φ_d undefined there), i.e. w = 0.5
+    atlas, ok = cell_means(table_coordinates, 3)
     expected = _atlas_of(lambda u, v, w: np.stack([u, v, w], axis=-1))
     j, i = np.meshgrid(np.arange(TABLE_RESOLUTION), np.arange(TABLE_RESOLUTION), indexing="ij")
     degenerate = (i % NU == 0) | (j % NV == 0)
@@ -62,22 +59,31 @@ def test_residual_of_the_coordinates_is_each_cells_centre():
         wi, wo = cell_directions(tuple(offset))
         above &= (wi[..., 2] > 1e-6) & (wo[..., 2] > 1e-6)
     inside = above & ~degenerate
-    assert inside.sum() > 0.4 * atlas.shape[0] * atlas.shape[1]
+    assert inside.sum() > 0.4 * atlas.shape[0] * atlas.shape[1] and np.all(ok[above])
     assert np.allclose(atlas[inside], expected[inside], atol=1e-9)
     assert np.allclose(atlas[degenerate][:, 2], 0.5, atol=1e-9)
 
 
-def test_residual_of_the_model_itself_is_zero_and_a_constant_is_kept():
-    model = lambda wi, wo: np.stack([wi[:, 2], wo[:, 2], wi[:, 0] * 0 + 0.3], axis=-1)  # noqa: E731
-    assert np.abs(residual_table(model, model, 3)).max() == 0.0
-    shifted = residual_table(lambda wi, wo: model(wi, wo) + 0.125, model, 3)
-    assert np.allclose(shifted, 0.125, atol=1e-12)
+def _model(wi, wo):
+    return np.stack([wi[:, 2], wo[:, 2], wi[:, 0] * 0 + 0.3], axis=-1)
+
+
+def test_ratio_of_the_model_to_itself_is_one_and_reproduces_the_reference_at_the_cells():
+    ratio, eps = ratio_table(_model, _model, 3)
+    assert np.allclose(ratio, 1.0, atol=1e-12)
+    reference = lambda wi, wo: 3.0 * _model(wi, wo) ** 2 + 0.05  # noqa: E731
+    ratio, eps = ratio_table(reference, _model, 3)
+    ref, ok = cell_means(reference, 3)
+    fit, _ = cell_means(_model, 3)
+    assert eps.shape == (3,) and np.all(eps == eps[0])
+    assert eps[0] == pytest.approx(TABLE_OFFSET * np.median(ref[ok].mean(axis=-1)))
+    assert np.allclose((fit + eps) * ratio - eps, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_table_layouts_are_signed_additive_and_keep_their_size():
     for name in ("d+pgep+t", "d+pgp+t", "pgp+t"):
         lay = get_layout(name, 16)
-        assert lay.signed_textures == ("t",)
+        assert lay.table_textures == ("t",)
         assert lay.texture("t").resolution == TABLE_RESOLUTION and lay.resolution == 16
         assert not lay.is_reciprocal
     from usdbrdf.errors import InputError
@@ -89,27 +95,33 @@ def test_table_layouts_are_signed_additive_and_keep_their_size():
         get_layout("pgp").with_additive("t", "rusinkiewicz_table", 64)
 
 
-def test_sum_is_clamped_at_zero():
+def test_the_table_term_is_the_offset_ratio_clamped_at_zero():
     lay = get_layout("pgp+t", 4)
-    fac = Factorization(layout=lay, textures={"p": np.ones((4, 4, 1)), "g": np.full((4, 4, 1), 0.5),
-                                               "t": np.full((TABLE_RESOLUTION, TABLE_RESOLUTION, 1), -0.75)},
-                        scale=np.ones(1), channels=("Y",), additive_scale={"t": np.ones(1)})
+
+    def fac(m, eps):
+        return Factorization(layout=lay, textures={"p": np.ones((4, 4, 1)), "g": np.full((4, 4, 1), 0.5),
+                                                    "t": np.full((TABLE_RESOLUTION, TABLE_RESOLUTION, 1), m)},
+                             scale=np.ones(1), channels=("Y",), additive_scale={"t": np.full(1, eps)})
+
     wi, wo = render_pairs(100, seed=1)[:2]
-    assert np.all(fac.evaluate(wi, wo) == 0.0)  # 0.5 - 0.75 < 0
+    assert np.allclose(fac(2.0, 0.25).evaluate(wi, wo), (0.5 + 0.25) * 2.0 - 0.25)
+    assert np.all(fac(0.1, 1.0).evaluate(wi, wo) == 0.0)  # (0.5 + 1) * 0.1 - 1 < 0
 
 
-def test_asset_round_trip_keeps_negative_texels(tmp_path):
+def test_asset_round_trip_keeps_the_ratio_and_its_offset(tmp_path):
     import usdbrdf.usd as uu
 
     lay = get_layout("pgp+t", 8)
     rng = np.random.default_rng(0)
-    atlas = rng.normal(0.0, 0.2, (TABLE_RESOLUTION, TABLE_RESOLUTION, 3))
+    atlas = np.exp(rng.normal(0.0, 1.0, (TABLE_RESOLUTION, TABLE_RESOLUTION, 3)))
+    eps = np.array([0.02, 0.03, 0.05])
     fac = Factorization(layout=lay, textures={"p": 0.5 + rng.random((8, 8, 3)), "g": 0.5 + rng.random((8, 8, 3)),
-                                               "t": atlas}, scale=np.ones(3), additive_scale={"t": np.ones(3)})
+                                               "t": atlas}, scale=np.ones(3), additive_scale={"t": eps})
     uu.write_material_asset(fac, tmp_path / "a", name="signed")
     back = uu.read_material_asset(next((tmp_path / "a").glob("*.usda")))
     assert back.layout.name == "pgp+t" and back.layout.texture("t").fixed
-    assert (back.textures["t"] * back.additive_scale["t"] < 0).sum() > 0.4 * atlas[..., 0].size * 3
+    assert np.allclose(back.additive_scale["t"], eps, rtol=1e-6)  # ε stands in the term's scale, M as it is
+    assert np.allclose(back.textures["t"], atlas, rtol=1e-3)
     wi, wo = render_pairs(2000, seed=4)[:2]
     a, b = fac.evaluate(wi, wo), back.evaluate(wi, wo)
     assert np.max(np.abs(a - b)) <= 2e-3 * np.max(a)  # half-float texels

@@ -54,9 +54,9 @@ def to_image_rows(texels: np.ndarray) -> np.ndarray:
 
 
 def half_range_scale(texels: np.ndarray) -> np.ndarray:
-    """Per-channel divisor that brings texels into half-float range.
+    """Per-channel divisor that brings positive texels into half-float range.
 
-    Chooses s_c so that |texels| / s_c has its maximum at most HALF_TARGET_MAX
+    Chooses s_c so that texels / s_c has its maximum at most HALF_TARGET_MAX
     and, where the channel's range allows, its geometric mean of max and min
     at 1 (centring the log range, where half float is most precise). Returns
     (C,) positive scales; 1 for an all-zero channel.
@@ -66,7 +66,7 @@ def half_range_scale(texels: np.ndarray) -> np.ndarray:
     flat = t.reshape(-1, c)
     out = np.ones(c)
     for k in range(c):
-        v = np.abs(flat[:, k])  # the residual table lobe is signed; factors are positive
+        v = flat[:, k]
         pos = v[v > 0]
         if pos.size == 0:
             continue
@@ -149,8 +149,7 @@ def read_factor_texture(path: str | Path) -> tuple[np.ndarray, dict]:
     Refused with :class:`TextureError` naming the file: not a regular file,
     larger than :data:`MAX_TEXTURE_BYTES`, unreadable, not square, not 1, 3 or
     4 channels, larger than ``MAX_RESOLUTION`` texels per side, non-finite or
-    negative texels (factors are positive; a texture whose metadata says ``"signed": true``, the
-    residual table lobe, may hold negative ones), or metadata that is not JSON.
+    negative texels (factors are positive), or metadata that is not JSON.
     """
     import stat
 
@@ -183,18 +182,13 @@ def read_factor_texture(path: str | Path) -> tuple[np.ndarray, dict]:
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float64).reshape(spec.height, spec.width, spec.nchannels)
+    bad = ~np.isfinite(pixels) | (pixels < 0)
+    if bad.any():
+        raise TextureError(f"{path}: {int(bad.sum())} texels are non-finite or negative; factors are positive")
     try:
         meta = json.loads(raw) if raw else {}
     except json.JSONDecodeError as exc:
         raise TextureError(f"{path}: usdbrdf:metadata is not JSON ({exc.msg} at character {exc.pos})") from None
     if not isinstance(meta, dict):
         raise TextureError(f"{path}: usdbrdf:metadata must be a JSON object")
-    if meta.get("signed") is True:
-        bad = ~np.isfinite(pixels)
-        if bad.any():
-            raise TextureError(f"{path}: {int(bad.sum())} texels are non-finite")
-    else:
-        bad = ~np.isfinite(pixels) | (pixels < 0)
-        if bad.any():
-            raise TextureError(f"{path}: {int(bad.sum())} texels are non-finite or negative; factors are positive")
     return to_image_rows(pixels), meta

@@ -138,6 +138,9 @@ def factorize(
     if not ok:
         raise InputError(f"smoothness must be a finite number > 0, got {smoothness!r}")
     smoothness = float(smoothness)
+    if lay.table_textures:
+        raise InputError(f"layout {lay.name!r} has a residual table lobe, which the log-space solve does not fit; "
+                         f"use `usdbrdf convert --layout {lay.name}` (usdbrdf.factor.lobes.fit_material)")
 
     keep = brdf.valid & (brdf.weights > 0)
     if not np.any(keep):

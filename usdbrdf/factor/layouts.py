@@ -128,7 +128,10 @@ class Layout:
             if get_projection(term.projection).layout == "table":
                 raise InputError(f"layout {self.name!r}: a table projection ({term.projection}) is an additive "
                                  "lobe, not a factor")
-        for name in self.signed_textures:
+        tables = [k for k, t in enumerate(self.additive) if get_projection(t.projection).layout == "table"]
+        if tables and tables != [len(self.additive) - 1]:
+            raise InputError(f"layout {self.name!r}: a table term is the last additive term, and there is one")
+        for name in self.table_textures:
             from .table import TABLE_RESOLUTION
 
             if self.texture(name).resolution != TABLE_RESOLUTION:
@@ -165,8 +168,8 @@ class Layout:
         return max(grown or [t.resolution for t in self.textures])
 
     @property
-    def signed_textures(self) -> tuple[str, ...]:
-        """Textures that may hold negative texels: those of the residual table lobe (table projections)."""
+    def table_textures(self) -> tuple[str, ...]:
+        """Textures of the residual table lobe (table projections, :mod:`usdbrdf.factor.table`)."""
         return tuple(dict.fromkeys(t.texture for t in self.additive if get_projection(t.projection).layout == "table"))
 
     def multiplicity(self, texture: str) -> int:

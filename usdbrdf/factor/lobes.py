@@ -249,15 +249,13 @@ def replace_textures(fact: Factorization, textures: Mapping, additive_scale: Map
 
 def as_stored(fact: Factorization) -> Factorization:
     """``fact`` as an asset stores it: each texture divided by its per-channel storage scale
-    (:func:`usdbrdf.textures.half_range_scale`), rounded to half float, scaled back.
+    (:meth:`Factorization.storage_scale`), rounded to half float, scaled back.
 
     Errors measured on this are the asset's, not the in-memory fit's.
     """
-    from ..textures import half_range_scale
-
     tex = {}
     for name, a in fact.textures.items():
-        s = half_range_scale(a)
+        s = fact.storage_scale(name)
         tex[name] = (a / s).astype(np.float16).astype(np.float64) * s
     return replace_textures(fact, tex)
 
@@ -379,7 +377,7 @@ def fit_material(
     report = progress or (lambda stage, fraction: None)
     lay = get_layout(layout, resolution)
     fit, held, method = data if data is not None else held_out_samples(brdf, samples, seed)
-    if lay.signed_textures:  # a residual table lobe: fit the rest, then tabulate what it misses
+    if lay.table_textures:  # a residual table lobe: fit the rest, then tabulate what it misses
         from .table import base_layout
 
         base = fit_material(brdf, base_layout(lay), None, smoothness, refine, samples=samples,
@@ -534,31 +532,31 @@ def fit_material(
 
 def with_residual_table(fact: Factorization, brdf: MeasuredBrdf, held: MeasuredBrdf,
                         judge: Judge | None = None, fit: MeasuredBrdf | None = None) -> Factorization:
-    """``fact`` plus the residual table lobe t (:mod:`usdbrdf.factor.table`): the reference evaluation
-    (``brdf``'s evaluator, or the IDW interpolant the verifier renders for scattered data) minus what
-    ``fact``'s asset stores, at the table's cells. Held-out errors (and with ``fit``, the fit samples'
+    """``fact`` plus the residual table lobe M (:mod:`usdbrdf.factor.table`): the ratio of the reference
+    evaluation (``brdf``'s evaluator, or the IDW interpolant the verifier renders for scattered data) to
+    what ``fact``'s asset stores, at the table's cells. Held-out errors (and with ``fit``, the fit samples'
     errors; else None) and the judge's score are measured again on the result as stored;
-    ``diagnostics["table"]`` records the seconds and the score before."""
+    ``diagnostics["table"]`` records the seconds, ε and the score before."""
     from ..interpolate import with_interpolator
     from .layouts import TABLE_SUFFIX
-    from .table import TABLE_RESOLUTION, residual_table
+    from .table import TABLE_RESOLUTION, ratio_table
 
     t0 = time.perf_counter()
-    atlas = residual_table(with_interpolator(brdf).evaluate, as_stored(fact).evaluate, fact.num_channels)
+    atlas, eps = ratio_table(with_interpolator(brdf).evaluate, as_stored(fact).evaluate, fact.num_channels)
     layout = replace(fact.layout.with_additive("t", "rusinkiewicz_table", TABLE_RESOLUTION, fixed=True),
                      name=fact.layout.name + TABLE_SUFFIX)
     out = Factorization(
         layout=layout, textures={**fact.textures, "t": atlas}, scale=fact.scale, channels=fact.channels,
-        color_space=fact.color_space, additive_scale={**fact.additive_scale, "t": np.ones(fact.num_channels)},
+        color_space=fact.color_space, additive_scale={**fact.additive_scale, "t": eps},
         settings={**fact.settings, "layout": layout.name,
                   "resolution": {sp.name: sp.resolution for sp in layout.textures}},
         diagnostics=dict(fact.diagnostics), source_sha256=fact.source_sha256)
     stored = as_stored(out)
-    eps = fact.diagnostics.get("render_eps")
-    eps = float(eps) if eps is not None else None
-    out.diagnostics["holdout_errors"] = _errors(stored, held, eps)
-    out.diagnostics["errors"] = _errors(stored, fit, eps) if fit is not None else None
-    out.diagnostics["table"] = {"score_before": fact.diagnostics.get("judge"),
+    eps_render = fact.diagnostics.get("render_eps")
+    eps_render = float(eps_render) if eps_render is not None else None
+    out.diagnostics["holdout_errors"] = _errors(stored, held, eps_render)
+    out.diagnostics["errors"] = _errors(stored, fit, eps_render) if fit is not None else None
+    out.diagnostics["table"] = {"offset": eps.tolist(), "score_before": fact.diagnostics.get("judge"),
                                 "holdout_render_rmse_before": (fact.diagnostics.get("holdout_errors") or {}).get("render_rmse")}
     out.diagnostics["judge"] = float(judge(stored)) if judge is not None else None
     out.diagnostics["table"]["seconds"] = time.perf_counter() - t0
@@ -692,7 +690,7 @@ def auto_material(
                          f"{smallest})")
     # 3. the residual table lobe beside the kept factors, where the budget and the data allow it and the
     #    factors leave something to see (see TABLE_ABOVE)
-    if table and brdf.isotropic and not best.layout.signed_textures:
+    if table and brdf.isotropic and not best.layout.table_textures:
         from .table import TABLE_RESOLUTION
 
         table_bytes = TABLE_RESOLUTION ** 2 * brdf.num_channels * 2

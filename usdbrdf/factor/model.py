@@ -6,9 +6,10 @@ computes, for channel c::
     f_c(wi, wo) = scale_c · Π_terms T_term[c](π_term(wi, wo))
                   + Σ_additive  additive_scale_a,c · T_a[c](π_a(wi, wo))
 
-clamped at 0 when the layout has a signed texture (the residual table lobe,
-:mod:`usdbrdf.factor.table`; the node clamps every sum, a no-op where all
-terms are non-negative), where T[c](s, t) is the GL_LINEAR / CLAMP_TO_EDGE bilinear interpolation of
+and, for a layout with the residual table lobe (its last additive term, a
+table projection; :mod:`usdbrdf.factor.table`), that sum F becomes
+max(0, (F + ε_c) · M[c](u, v, w) − ε_c) with ε = the term's additive scale
+(the node clamps every layout's sum at 0, a no-op for the others), where T[c](s, t) is the GL_LINEAR / CLAMP_TO_EDGE bilinear interpolation of
 the *linear* texel values (:func:`usdbrdf.geometry.bilinear_lookup`), not of
 their logarithms. (The log-space solve interpolates logarithms; the two agree
 to second order in the texel spacing, and a refinement can fit what the GPU
@@ -86,8 +87,11 @@ def evaluate_layout(layout: Layout, textures: Mapping, scale, wi, wo, additive_s
         return out
     for term in layout.additive:
         a = 1.0 if additive_scale is None or term.texture not in additive_scale else additive_scale[term.texture]
-        out = out + a * lookup(textures[term.texture], term.projection, wi, wo)
-    return _g.xp_of(out).maximum(out, 0.0) if layout.signed_textures else out
+        value = lookup(textures[term.texture], term.projection, wi, wo)
+        if get_projection(term.projection).layout == "table":  # the ratio table, last: a = its offset ε
+            return _g.xp_of(out).maximum((out + a) * value - a, 0.0)
+        out = out + a * value
+    return out
 
 
 def lookup(texture, projection: str, wi, wo):
@@ -190,6 +194,16 @@ class Factorization:
         wi = np.asarray(wi, dtype=np.float64)
         wo = np.asarray(wo, dtype=np.float64)
         return np.asarray(evaluate_layout(self.layout, self.textures, self.scale, wi, wo, self.additive_scale))
+
+    def storage_scale(self, name: str) -> np.ndarray:
+        """(C,) divisor texture ``name`` is stored with (the asset holds texels / s, its scales absorb s):
+        :func:`usdbrdf.textures.half_range_scale`, which brings a factor's range into half float; 1 for the
+        residual table, a ratio that half float holds as it is and whose term scale is its offset ε."""
+        if name in self.layout.table_textures:
+            return np.ones(self.num_channels)
+        from ..textures import half_range_scale
+
+        return half_range_scale(self.textures[name])
 
     def texture_bytes(self, dtype="half", mipmaps: bool = False) -> int:
         """Bytes of texel data of all textures stored as ``dtype`` ("half", "float" or a numpy dtype);

@@ -1,16 +1,20 @@
-"""The residual table lobe: t(θ_h, θ_d, |φ_d|) beside the factors, stored as one square atlas texture.
+"""The residual table lobe: M(θ_h, θ_d, |φ_d|) beside the factors, stored as one square atlas texture.
 
 What the 2D factors cannot hold — a colour-shifting film's look depends on (θ_h, θ_d, φ_d) jointly —
-a small 3D table of the measurement minus the factored model can: the ``+t`` layouts
-(``d+pgep+t``, ``d+pgp+t``, ``pgp+t``, :mod:`usdbrdf.factor.layouts`) add
+a small 3D table of what the factored model F misses can: the ``+t`` layouts (``d+pgep+t``,
+``d+pgp+t``, ``pgp+t``, :mod:`usdbrdf.factor.layouts`) render
 
-    f(wi, wo) = max(0, factors(wi, wo) + t(u, v, w)),
+    f(wi, wo) = max(0, (F(wi, wo) + ε) · M(u, v, w) − ε),
     u = sqrt(θ_h / (π/2)),  v = θ_d / (π/2),  w = |φ_d| / π,
 
 with u spaced like ``theta_hd`` and w without the reciprocity fold (measurements are not reciprocal,
-see ``theta_h_abs_phi_d`` in :mod:`usdbrdf.factor.projections`). t is signed; the sum is clamped at 0
-(the node clamps every layout's sum, a no-op for the others).
-
+see ``theta_h_abs_phi_d`` in :mod:`usdbrdf.factor.projections`). M is the ratio of the measurement to
+the factors, each offset by ε (:data:`TABLE_OFFSET` × the median of the measurement over the cells,
+per material): a ratio, not a difference, so that where the factors overshoot (by 44× at one rim pixel
+of cc_ibiza_sunset) the result is not a small difference of two large numbers, which a float32 shader
+computes to 1.6·10⁻³ where the CPU computes it in float64; and it rendered better (probe FLIP with
+the same cells: cc_ibiza_sunset 0.102 → 0.096, vch_golden_yellow 0.046 → 0.043, retro-gray-tape
+0.178 → 0.158). ε stands in the term's additive scale; M is stored as it is (storage scale 1).
 **Cells and atlas.** :data:`TABLE_SHAPE` = (n_u, n_v, n_w) = (56, 14, 16) cells, stored as one
 :data:`TABLE_RESOLUTION`² = 112² texture: slice k along w is the tile of n_u × n_v texels at column
 k mod :data:`TABLE_COLUMNS`, row k div :data:`TABLE_COLUMNS` (u along s, v along t). A lookup is
@@ -18,9 +22,10 @@ trilinear with clamping at the border cells' centres: two GL_LINEAR fetches insi
 coordinates are clamped to texel centres inside the tile, so no fetch reads a neighbouring tile),
 mixed along w — :func:`table_lookup` here, ``usdbrdf_table`` in the GLSL, the same arithmetic.
 
-**Filling it** (:func:`residual_table`): the reference evaluation (the measurement's evaluator; a
-scattered file's IDW interpolant, the one the verifier renders) minus the factored model, averaged over
-each cell (:data:`SUPERSAMPLE`³ points) — no fit, so it costs evaluations of 8 × 12,544 pairs.
+**Filling it** (:func:`ratio_table`): the reference evaluation (the measurement's evaluator; a scattered
+file's IDW interpolant, the one the verifier renders) and the factored model, each averaged over each
+cell (:data:`SUPERSAMPLE`³ points) and offset by ε, divided — no fit, so it costs evaluations of
+8 × 12,544 pairs. The ratio is kept within [:data:`RATIO_MIN`, :data:`RATIO_MAX`] (half float).
 
 Why this size (``benchmarks/bench_residual_table.py`` and the probe judge, 128² HDR-FLIP): on
 cc_ibiza_sunset with the ``d+pgep`` 32² asset (probe 0.221), the factors plus a residual of
@@ -38,7 +43,8 @@ import numpy as np
 from .. import geometry as _g
 
 __all__ = ["base_layout", "TABLE_SHAPE", "TABLE_RESOLUTION", "TABLE_COLUMNS", "table_coordinates", "table_lookup",
-           "cell_directions", "residual_table", "SUPERSAMPLE"]
+           "cell_directions", "cell_means", "ratio_table", "SUPERSAMPLE",
+           "TABLE_OFFSET", "RATIO_MIN", "RATIO_MAX"]
 
 #: Cells along (u, v, w) = (sqrt(θ_h / (π/2)), θ_d / (π/2), |φ_d| / π).
 TABLE_SHAPE = (56, 14, 16)
@@ -106,12 +112,22 @@ def cell_directions(offset=(0.5, 0.5, 0.5)) -> tuple[np.ndarray, np.ndarray]:
 SUPERSAMPLE = 2
 
 
-def residual_table(reference, model, channels: int, supersample: int = SUPERSAMPLE) -> np.ndarray:
-    """(R, R, C) atlas of the mean of ``reference(wi, wo) − model(wi, wo)`` over each cell (module docstring).
+#: ε of the ratio as a fraction of the measurement's median over the table's cells (channel mean): probe FLIP
+#: with ε at 0.01 / 0.1 / 1 of the body level: cc_ibiza_sunset 0.096 / 0.096 / 0.097, retro-gray-tape
+#: 0.159 / 0.158 / 0.162.
+TABLE_OFFSET = 0.1
+#: Bounds of the stored ratio: within half float's normal range.
+RATIO_MIN, RATIO_MAX = 1e-4, 6e4
 
-    ``reference`` and ``model`` map (N, 3) pairs to (N, C) values in 1/sr; non-finite reference values
-    and pairs below the horizon do not count; a cell with none above the horizon takes the value of the
-    nearest cell above it along v.
+
+def cell_means(fn, channels: int, supersample: int = SUPERSAMPLE) -> tuple[np.ndarray, np.ndarray]:
+    """((R, R, C) atlas of the mean of ``fn(wi, wo)`` over each cell, (R, R) bool: cells with any point).
+
+    ``fn`` maps (N, 3) pairs to (N, C) values; pairs below the horizon and non-finite values do not count.
+    A cell with none takes the value of the nearest cell above it along v. θ_h → 0 (h is the normal) and
+    θ_d → 0 (wi = wo = h): φ_d is then an azimuth an isotropic BRDF does not see and a float32 shader
+    cannot compute (it turns on 10⁻⁶ of a direction), so the first column along u and the first row
+    along v hold their mean over w.
     """
     nu, nv, _ = TABLE_SHAPE
     total = np.zeros((TABLE_RESOLUTION * TABLE_RESOLUTION, channels))
@@ -123,27 +139,35 @@ def residual_table(reference, model, channels: int, supersample: int = SUPERSAMP
                 wi, wo = cell_directions((a, b, c))
                 wi, wo = wi.reshape(-1, 3), wo.reshape(-1, 3)
                 above = np.flatnonzero((wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6))
-                ref = np.asarray(reference(wi[above], wo[above]), dtype=np.float64).reshape(-1, channels)
-                fit = np.asarray(model(wi[above], wo[above]), dtype=np.float64).reshape(-1, channels)
-                ok = np.all(np.isfinite(ref), axis=1)
-                total[above[ok]] += ref[ok] - fit[ok]
+                values = np.asarray(fn(wi[above], wo[above]), dtype=np.float64).reshape(len(above), -1)[:, :channels]
+                ok = np.all(np.isfinite(values), axis=1)
+                total[above[ok]] += values[ok]
                 count[above[ok]] += 1
     atlas = (total / np.maximum(count, 1)[:, None]).reshape(TABLE_RESOLUTION, TABLE_RESOLUTION, channels)
     ok = (count > 0).reshape(TABLE_RESOLUTION, TABLE_RESOLUTION)
-    for row, col in zip(*np.nonzero(~ok)):  # the nearest cell above the horizon along v, same u and w
+    for row, col in zip(*np.nonzero(~ok)):
         for src in range(row - 1, row - 1 - row % nv, -1):
             if ok[src, col]:
                 atlas[row, col] = atlas[src, col]
                 break
-    # θ_h → 0 (h is the normal) and θ_d → 0 (wi = wo = h): φ_d is then an azimuth that an isotropic BRDF
-    # does not see and a float32 shader cannot compute (it turns on 10⁻⁶ of a direction), so the first
-    # column along u and the first row along v hold their mean over w
     cells = atlas.reshape(TABLE_RESOLUTION // nv, nv, TABLE_COLUMNS, nu, channels)  # (w row, v, w col, u, C)
     first_u = cells[:, :, :, 0, :]  # (w row, v, w col, C)
     first_u[...] = first_u.mean(axis=(0, 2), keepdims=True)
     first_v = cells[:, 0, :, :, :]  # (w row, w col, u, C)
     first_v[...] = first_v.mean(axis=(0, 1), keepdims=True)
-    return atlas
+    return atlas, ok
+
+
+def ratio_table(reference, model, channels: int, supersample: int = SUPERSAMPLE) -> tuple[np.ndarray, np.ndarray]:
+    """(M, ε): the (R, R, C) atlas (cell mean of ``reference`` + ε) / (cell mean of ``model`` + ε) and the
+    (C,) offset ε (:data:`TABLE_OFFSET` × the median cell mean of ``reference``, channels averaged), so
+    that max(0, (model + ε) · M − ε) is ``reference`` at the cells (module docstring)."""
+    ref, ok = cell_means(reference, channels, supersample)
+    fit, _ = cell_means(model, channels, supersample)
+    level = float(np.median(np.mean(np.maximum(ref[ok], 0.0), axis=-1))) if ok.any() else 0.0
+    eps = TABLE_OFFSET * level if level > 0 else 1e-6
+    ratio = (np.maximum(ref, 0.0) + eps) / (np.maximum(fit, 0.0) + eps)
+    return np.clip(ratio, RATIO_MIN, RATIO_MAX), np.full(channels, eps)
 
 
 def base_layout(layout):
@@ -152,7 +176,7 @@ def base_layout(layout):
 
     from .layouts import TABLE_SUFFIX
 
-    signed = set(layout.signed_textures)
+    table = set(layout.table_textures)
     name = layout.name[: -len(TABLE_SUFFIX)] if layout.name.endswith(TABLE_SUFFIX) else layout.name + ":base"
-    return replace(layout, name=name, textures=tuple(t for t in layout.textures if t.name not in signed),
-                   additive=tuple(t for t in layout.additive if t.texture not in signed))
+    return replace(layout, name=name, textures=tuple(t for t in layout.textures if t.name not in table),
+                   additive=tuple(t for t in layout.additive if t.texture not in table))

@@ -24,7 +24,8 @@ and the layer holds (DESIGN.md §6)::
           PreviewSurface       the fitted preview parameters
 
 Half-float range: each texture T is written as T / s with s its per-channel
-:func:`usdbrdf.textures.half_range_scale`; a texture used by m product terms
+:meth:`usdbrdf.factor.Factorization.storage_scale` (:func:`usdbrdf.textures.half_range_scale`;
+1 for the residual table's ratio, whose range half float holds as it is); a texture used by m product terms
 multiplies the product by s^m, so the material's scale is
 ``scale · Π_tex s_tex^m_tex`` and an additive term's scale is
 ``additive_scale · s_tex``. The stored textures with the stored scales are
@@ -46,7 +47,7 @@ import numpy as np
 
 from ..atomic import atomic_dir, atomic_path
 from ..errors import InputError
-from ..textures import half_range_scale, read_factor_texture, write_factor_texture
+from ..textures import read_factor_texture, write_factor_texture
 from . import _plugin
 from .shader import (
     MAX_ADDITIVE,
@@ -170,7 +171,7 @@ def _prepare_lod(fac, name: str) -> _Lod:
     additive_names = {t.name for t in layout.additive_textures}
     for spec in layout.textures:
         tex = fac.textures[spec.name]
-        s = half_range_scale(tex)
+        s = fac.storage_scale(spec.name)
         stored_tex = tex / s
         if fac.num_channels == 1:
             stored_tex = np.repeat(stored_tex, 3, axis=-1)
@@ -411,7 +412,6 @@ def write_material_asset(
                     "channels": ",".join(fac.channels),
                     "texture_scale": [float(x) for x in lod.texture_scale[spec.name]],
                     "source_sha256": source[1],
-                    **({"signed": True} if spec.name in fac.layout.signed_textures else {}),
                 }
                 rel = lod.files[spec.name][2:]
                 if rel in written_texels:  # a fixed-size texture (the diffuse body) is shared by every LOD
@@ -527,7 +527,7 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     """
     from pxr import UsdShade
 
-    from ..factor import Factorization, Layout, Term, TextureSpec
+    from ..factor import Factorization, Layout, Term, TextureSpec, get_projection
 
     _plugin.register()
     path = Path(path)
@@ -582,7 +582,7 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
         additive_scale.setdefault(term.texture, np.asarray(_input_value(node, f"add{a}Scale"), dtype=np.float64)[:channels])
     layout = Layout(
         name=str(attr("layout")),
-        textures=tuple(TextureSpec(t, int(textures[t].shape[0]), fixed=any(a.texture == t and a.projection == "rusinkiewicz_table" for a in additive)) for t in names),
+        textures=tuple(TextureSpec(t, int(textures[t].shape[0]), fixed=any(a.texture == t and get_projection(a.projection).layout == "table" for a in additive)) for t in names),
         terms=product,
         additive=additive,
     )

@@ -2,8 +2,12 @@
 
 One node, ``UsdBrdfFactoredSurface`` (schemas/shaderDefs.usda), evaluates
 
-    f(wi, wo) = max(0, scale · Π_{k < termCount} T[term<k>Texture](π[term<k>Projection](wi, wo))
-                       + Σ_{a < addCount} add<a>Scale · T[add<a>Texture](π[add<a>Projection](wi, wo)))
+    f(wi, wo) = scale · Π_{k < termCount} T[term<k>Texture](π[term<k>Projection](wi, wo))
+              + Σ_{a < addCount} add<a>Scale · T[add<a>Texture](π[add<a>Projection](wi, wo))
+
+except that an additive term on the table projection (the residual table lobe,
+:mod:`usdbrdf.factor.table`, always the last) turns the sum F so far into
+max(0, (F + add<a>Scale) · M(u, v, w) − add<a>Scale)
 
 with up to :data:`MAX_TEXTURES` factor textures T (slots ``tex0`` …), each a
 UsdUVTexture whose ``outputs:rgb`` is connected to the slot, and integer
@@ -144,7 +148,11 @@ def specialised_source(layout, name: str = "usdbrdf_factored", scale: str = "usd
     lines = [f"vec3 {name}(vec3 wi, vec3 wo)", "{", f"    vec3 product = {scale};"]
     lines += [f"    product *= {lookup(t)};" for t in layout.terms]
     lines.append("    vec3 sum = product;")
-    lines += [f"    sum += {add_scale.format(a=a)} * {lookup(t)};" for a, t in enumerate(layout.additive)]
+    for a, t in enumerate(layout.additive):
+        if t.projection == "rusinkiewicz_table":
+            lines.append(f"    sum = (sum + {add_scale.format(a=a)}) * {lookup(t)} - {add_scale.format(a=a)};")
+        else:
+            lines.append(f"    sum += {add_scale.format(a=a)} * {lookup(t)};")
     lines += ["    return max(sum, vec3(0.0));", "}", ""]
     return "\n".join(lines)
 

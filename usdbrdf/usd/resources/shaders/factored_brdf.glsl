@@ -3,6 +3,10 @@
 //   f(wi, wo) = scale * prod_{k < termCount} T[termTexture[k]](pi[termProjection[k]](wi, wo))
 //             + sum_{a < addCount} addScale[a] * T[addTexture[a]](pi[addProjection[a]](wi, wo))
 //
+// except for an additive term on the table projection (the residual table lobe,
+// usdbrdf.factor.table; the last one): it turns the sum F so far into
+// max(0, (F + addScale[a]) * M(u, v, w) - addScale[a]), M read by usdbrdf_table below.
+//
 // in the local shading frame (z = normal, x = tangent, y = normal x tangent);
 // wi points to the light, wo to the viewer. Shading is f * max(0, wi.z) * light
 // (usdbrdf_shade). The projections pi are those of usdbrdf.factor.projections
@@ -252,7 +256,12 @@ vec3 usdbrdf_factored_params(UsdBrdfParams p, vec3 wi, vec3 wo)
     vec3 sum = product;
     for (int a = 0; a < USDBRDF_MAX_ADDITIVE; ++a) {
         if (a >= p.addCount) break;
-        sum += p.addScale[a] * usdbrdf_lookup(p.addTexture[a], p.addProjection[a], wi, wo);
+        vec3 v = usdbrdf_lookup(p.addTexture[a], p.addProjection[a], wi, wo);
+        if (p.addProjection[a] == USDBRDF_PROJ_RUSINKIEWICZ_TABLE) {
+            sum = (sum + p.addScale[a]) * v - p.addScale[a];
+        } else {
+            sum += p.addScale[a] * v;
+        }
     }
     return max(sum, vec3(0.0));
 }
