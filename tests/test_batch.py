@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from usdbrdf.usd import read_material_asset
+
 from usdbrdf.errors import InputError
 from usdbrdf.pipeline import batch as bt
 
@@ -63,7 +65,8 @@ def test_a_corrupt_input_is_reported_and_the_others_finish(tmp_path, inputs, run
     assert "no such file" in rows["missing.bsdf"]["error"]
     for name in ("paper", "felt"):
         assert (out / name / f"{name}.usda").is_file()
-        assert len(list((out / name / "textures").glob("*_r16.exr"))) == 2
+        layout = read_material_asset(out / name / f"{name}.usda").layout
+        assert len(list((out / name / "textures").glob("*_r16.exr"))) == sum(not t.fixed for t in layout.textures) >= 2
     assert not (out / "broken").exists()
 
     # Rerun in-process: everything that worked comes from the cache; the summary table goes to stderr.

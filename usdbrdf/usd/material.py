@@ -527,7 +527,7 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     """
     from pxr import UsdShade
 
-    from ..factor import Factorization, Layout, Term, TextureSpec, get_projection
+    from ..factor import Factorization, Layout, Term, TextureSpec, get_layout, get_projection
 
     _plugin.register()
     path = Path(path)
@@ -580,9 +580,17 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     additive_scale = {}
     for a, term in enumerate(additive):
         additive_scale.setdefault(term.texture, np.asarray(_input_value(node, f"add{a}Scale"), dtype=np.float64)[:channels])
+    # which textures keep their size at every resolution: as the registered layout of that name says, and
+    # the residual table's always
+    try:
+        known = {t.name: t.fixed for t in get_layout(str(attr("layout"))).textures}
+    except InputError:
+        known = {}
+    fixed = {t for t in names if known.get(t)} | {a.texture for a in additive
+                                                   if get_projection(a.projection).layout == "table"}
     layout = Layout(
         name=str(attr("layout")),
-        textures=tuple(TextureSpec(t, int(textures[t].shape[0]), fixed=any(a.texture == t and get_projection(a.projection).layout == "table" for a in additive)) for t in names),
+        textures=tuple(TextureSpec(t, int(textures[t].shape[0]), fixed=t in fixed) for t in names),
         terms=product,
         additive=additive,
     )
