@@ -1,9 +1,10 @@
 """What a residual table beside the factors would buy: probe FLIP of an asset, of the asset plus a small
 (θ_h, θ_d, φ_d) table of what it misses, and of a plain table of the same cells.
 
-An experiment for the worst cases of the faithful-materials bench, not a feature: the residual is the
-measurement minus the asset at the table's cell centres (no fit), looked up trilinearly like the
-verifier's tabulated shader, and the sum is clamped at 0. Scores are the fit's probe judge
+The experiment behind the residual table lobe (:mod:`usdbrdf.factor.table`, which stores a ratio in
+one atlas texture instead): here the residual is the measurement minus the asset at the table's cell
+centres (no fit), φ_d over [0, π], looked up trilinearly like the verifier's tabulated shader, and the
+sum is clamped at 0. Scores are the fit's probe judge
 (:mod:`usdbrdf.verify.probe`, 128², HDR-FLIP with 8 exposures), which tracks ``verify --size 256``.
 
     .venv/bin/python benchmarks/bench_residual_table.py ASSET_DIR MEASUREMENT [ASSET_DIR MEASUREMENT ...]

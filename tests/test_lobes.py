@@ -66,26 +66,20 @@ def test_theta_io_is_reciprocal_with_known_values():
     assert np.array_equal(proj(a, b), proj(b, a))
 
 
-def test_theta_h_phi_d_folds_phi_d():
-    proj = get_projection("theta_h_phi_d")
+@pytest.mark.parametrize("name, expected", [
+    ("theta_h_phi_d", lambda phi: [phi / (math.pi / 2)] * 4),  # folded: the four pairs are one
+    # |φ_d|: the mirror -φ is the same pair of an isotropic BRDF; φ + π (wi and wo exchanged) is kept apart
+    ("theta_h_abs_phi_d", lambda phi: [phi / math.pi] * 2 + [1 - phi / math.pi] * 2),
+])
+def test_phi_d_projections(name, expected):
+    proj = get_projection(name)
     th, tdd = np.full(4, 0.3), np.full(4, 0.5)
     phi = 0.4
     wi, wo = g.from_rusinkiewicz(th, np.zeros(4), tdd, np.array([phi, -phi, phi + math.pi, math.pi - phi]))
     st = proj(wi, wo)
     assert np.allclose(st[:, 0], math.sqrt(0.3 / (math.pi / 2)), atol=1e-9)
-    assert np.allclose(st[:, 1], phi / (math.pi / 2), atol=1e-9)
-
-
-def test_theta_h_abs_phi_d_keeps_the_halves_apart():
-    proj = get_projection("theta_h_abs_phi_d")
-    th, tdd = np.full(4, 0.3), np.full(4, 0.5)
-    phi = 0.4
-    wi, wo = g.from_rusinkiewicz(th, np.zeros(4), tdd, np.array([phi, -phi, phi + math.pi, math.pi - phi]))
-    st = proj(wi, wo)
-    assert np.allclose(st[:, 0], math.sqrt(0.3 / (math.pi / 2)), atol=1e-9)
-    # the mirror -phi is the same pair of an isotropic BRDF; phi + pi (wi and wo exchanged) is not folded onto it
-    assert np.allclose(st[:, 1], [phi / math.pi, phi / math.pi, 1 - phi / math.pi, 1 - phi / math.pi], atol=1e-9)
-    assert not get_layout("d+pgep").is_reciprocal
+    assert np.allclose(st[:, 1], expected(phi), atol=1e-9)
+    assert get_layout("d+pgep").is_reciprocal is False
 
 
 # --- fitting ----------------------------------------------------------------------------------

@@ -219,12 +219,19 @@ register_projection("theta_hd", _st_theta_hd, "grid", "usdbrdf_st_theta_hd", swa
                     description="(sqrt(theta_h / (pi/2)), theta_d / (pi/2)) grid, MERL spacing")
 register_projection("theta_io", _st_theta_io, "grid", "usdbrdf_st_theta_io", swap="theta_io", isotropic=True,
                     description="(min, max) of (theta_i, theta_o) / (pi/2): a diffuse body, reciprocal")
-def _st_theta_h_abs_phi_d(wi, wo):
+def rusinkiewicz_uvw(wi, wo):
+    """(u, v, w) = (sqrt(θ_h / (π/2)), θ_d / (π/2), |φ_d| / π), each clipped to [0, 1]: the coordinates of
+    ``theta_h_abs_phi_d`` (u, w) and of the residual table (:mod:`usdbrdf.factor.table`)."""
     xp = _g.xp_of(wi, wo)
-    theta_h, _, _, phi_d = _g.rusinkiewicz(wi, wo)
-    s = xp.sqrt(xp.clip(theta_h / (0.5 * math.pi), 0.0, 1.0))
-    t = xp.clip(xp.abs(phi_d) / math.pi, 0.0, 1.0)
-    return xp.stack([s, t], axis=-1)
+    theta_h, _, theta_d, phi_d = _g.rusinkiewicz(wi, wo)
+    half_pi = 0.5 * math.pi
+    return (xp.sqrt(xp.clip(theta_h / half_pi, 0.0, 1.0)), xp.clip(theta_d / half_pi, 0.0, 1.0),
+            xp.clip(xp.abs(phi_d) / math.pi, 0.0, 1.0))
+
+
+def _st_theta_h_abs_phi_d(wi, wo):
+    u, _, w = rusinkiewicz_uvw(wi, wo)
+    return _g.xp_of(wi, wo).stack([u, w], axis=-1)
 
 
 register_projection("theta_h_phi_d", _st_theta_h_phi_d, "grid", "usdbrdf_st_theta_h_phi_d", swap="theta_h_phi_d",

@@ -57,13 +57,9 @@ assert TABLE_RESOLUTION == TABLE_SHAPE[1] * TABLE_SHAPE[2] // TABLE_COLUMNS
 
 def table_coordinates(wi, wo):
     """(u, v, w) ∈ [0, 1]³ of direction pairs (..., 3), numpy or jax (the ``rusinkiewicz_table`` projection)."""
-    xp = _g.xp_of(wi, wo)
-    theta_h, _, theta_d, phi_d = _g.rusinkiewicz(wi, wo)
-    half_pi = 0.5 * math.pi
-    u = xp.sqrt(xp.clip(theta_h / half_pi, 0.0, 1.0))
-    v = xp.clip(theta_d / half_pi, 0.0, 1.0)
-    w = xp.clip(xp.abs(phi_d) / math.pi, 0.0, 1.0)
-    return xp.stack([u, v, w], axis=-1)
+    from .projections import rusinkiewicz_uvw
+
+    return _g.xp_of(wi, wo).stack(rusinkiewicz_uvw(wi, wo), axis=-1)
 
 
 def _tile_st(xp, x, y, k):
