@@ -81,17 +81,17 @@ def test_ratio_of_the_model_to_itself_is_one_and_reproduces_the_reference_at_the
 
 
 def test_table_layouts_are_signed_additive_and_keep_their_size():
-    for name in ("d+pgep+t", "d+pgp+t", "pgp+t"):
+    for name in ("d+pgep+t", "d+pgp+t", "pgp+t", "d+pgep+tw", "d+pgp+tw", "pgp+tw"):
         lay = get_layout(name, 16)
         assert lay.table_textures == ("t",)
-        assert lay.texture("t").resolution == TABLE_RESOLUTION and lay.resolution == 16
+        assert lay.texture("t").resolution in (TABLE_RESOLUTION, 128) and lay.resolution == 16
         assert not lay.is_reciprocal
     from usdbrdf.errors import InputError
     from usdbrdf.factor import Layout, Term, TextureSpec
 
     with pytest.raises(InputError, match="additive lobe, not a factor"):
         Layout("bad", (TextureSpec("t", TABLE_RESOLUTION),), (Term("t", "rusinkiewicz_table"),))
-    with pytest.raises(InputError, match="must be 112"):
+    with pytest.raises(InputError, match="must be 112²"):
         get_layout("pgp").with_additive("t", "rusinkiewicz_table", 64)
 
 
@@ -125,3 +125,40 @@ def test_asset_round_trip_keeps_the_ratio_and_its_offset(tmp_path):
     wi, wo = render_pairs(2000, seed=4)[:2]
     a, b = fac.evaluate(wi, wo), back.evaluate(wi, wo)
     assert np.max(np.abs(a - b)) <= 2e-3 * np.max(a)  # half-float texels
+
+
+def test_the_glsl_table_shapes_are_the_python_ones():
+    import re
+
+    from usdbrdf.factor.table import TABLES
+    from usdbrdf.usd import shader
+
+    src = shader.glsl_source()
+    body = src[src.index("vec4 usdbrdf_table_shape(int code)"):]
+    body = body[: body.index("}")]
+    found = {m[0]: tuple(float(x) for x in m[1].split(",")) for m in
+             re.findall(r"code == USDBRDF_PROJ_(\w+)\) return vec4\(([^)]*)\)", body)}
+    default = tuple(float(x) for x in re.search(r"\n    return vec4\(([^)]*)\)", body).group(1).split(","))
+    for name, shape in TABLES.items():
+        got = found.get(name.upper(), default)
+        assert got == (shape.nu, shape.nv, shape.nw, shape.columns), name
+    assert set(found) | {"RUSINKIEWICZ_TABLE"} == {n.upper() for n in TABLES}
+
+
+def test_the_phi_d_table_has_its_own_atlas():
+    from usdbrdf.factor.table import TABLES
+
+    shape = TABLES["rusinkiewicz_table_w"]
+    lay = get_layout("d+pgp+tw", 16)
+    assert lay.texture("t").resolution == shape.resolution == 128 and shape.cells == (32, 16, 32)
+    atlas = _multilinear_atlas(shape)
+    rng = np.random.default_rng(5)
+    lo = 0.5 / np.array(shape.cells)
+    uvw = lo + rng.random((2000, 3)) * (1 - 2 * lo)
+    assert np.allclose(table_lookup(atlas, uvw, "rusinkiewicz_table_w"), _multilinear(*uvw.T), atol=1e-12)
+
+
+def _multilinear_atlas(shape):
+    j, i = np.meshgrid(np.arange(shape.resolution), np.arange(shape.resolution), indexing="ij")
+    k = (j // shape.nv) * shape.columns + i // shape.nu
+    return _multilinear(((i % shape.nu) + 0.5) / shape.nu, ((j % shape.nv) + 0.5) / shape.nv, (k + 0.5) / shape.nw)

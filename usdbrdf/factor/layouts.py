@@ -32,8 +32,9 @@ name            model                                        use
 ``d+pgep``      d(θ_i, θ_o) + p g(θ_h, θ_d) e(θ_h, |φ_d|) p  a lobe that sees φ_d (colour shifts)
 ``d+pgp+g``     d(θ_i, θ_o) + pgp + g₂(θ_h, θ_d)             a second lobe: two highlights, sheen,
                                                              retro-reflection
-``…+t``         one of the above + t(θ_h, θ_d, |φ_d|)        a residual table of what the factors
-                (``d+pgep+t``, ``d+pgp+t``, ``pgp+t``)       miss (:mod:`usdbrdf.factor.table`)
+``…+t``         one of the above + M(θ_h, θ_d, |φ_d|)        a residual table of what the factors
+                (``d+pgep+t``, ``d+pgp+t``, ``pgp+t``;       miss (:mod:`usdbrdf.factor.table`)
+                ``…+tw``: more cells along φ_d)
 ==============  ===========================================  ======================================
 
 The ``d+`` layouts are sums of lobes: a pure product cannot hold a diffuse
@@ -131,12 +132,15 @@ class Layout:
         tables = [k for k, t in enumerate(self.additive) if get_projection(t.projection).layout == "table"]
         if tables and tables != [len(self.additive) - 1]:
             raise InputError(f"layout {self.name!r}: a table term is the last additive term, and there is one")
-        for name in self.table_textures:
-            from .table import TABLE_RESOLUTION
+        for term in self.additive:
+            if get_projection(term.projection).layout == "table":
+                from .table import table_shape
 
-            if self.texture(name).resolution != TABLE_RESOLUTION:
-                raise InputError(f"layout {self.name!r}: table texture {name!r} must be {TABLE_RESOLUTION}² "
-                                 f"(usdbrdf.factor.table), got {self.texture(name).resolution}²")
+                shape = table_shape(term.projection)
+                if self.texture(term.texture).resolution != shape.resolution:
+                    raise InputError(f"layout {self.name!r}: table texture {term.texture!r} on {term.projection} "
+                                     f"must be {shape.resolution}² (usdbrdf.factor.table), got "
+                                     f"{self.texture(term.texture).resolution}²")
         unused = set(names) - mult - add
         if unused:
             raise InputError(f"layout {self.name!r}: textures {sorted(unused)} are used by no term")
@@ -298,17 +302,20 @@ register_layout(Layout("d+pgep", (TextureSpec("p"), TextureSpec("g"), TextureSpe
                        (Term("d", "theta_io"),)))
 register_layout(replace(get_layout("d+pgp").with_additive("g2", "theta_hd"), name="d+pgp+g"))
 
-# The residual table lobe (usdbrdf.factor.table): a fitted layout plus t(θ_h, θ_d, |φ_d|), 112² atlas, fixed size.
-#: Name suffix of the layouts with a residual table lobe.
-TABLE_SUFFIX = "+t"
+# The residual table lobe (usdbrdf.factor.table): a fitted layout plus M(θ_h, θ_d, |φ_d|), fixed size.
+#: Layout name suffix → table projection of the residual table lobe.
+TABLE_VARIANTS = {"+t": "rusinkiewicz_table", "+tw": "rusinkiewicz_table_w"}
 
 
-def _with_table(name: str) -> Layout:
-    from .table import TABLE_RESOLUTION
+def with_table(layout: Layout, suffix: str = "+t") -> Layout:
+    """``layout`` plus the residual table lobe of ``suffix`` (:data:`TABLE_VARIANTS`), named layout + suffix."""
+    from .table import table_shape
 
-    return replace(get_layout(name).with_additive("t", "rusinkiewicz_table", TABLE_RESOLUTION, fixed=True),
-                   name=name + TABLE_SUFFIX)
+    projection = TABLE_VARIANTS[suffix]
+    return replace(layout.with_additive("t", projection, table_shape(projection).resolution, fixed=True),
+                   name=layout.name + suffix)
 
 
 for _name in ("d+pgep", "d+pgp", "pgp"):
-    register_layout(_with_table(_name))
+    for _suffix in TABLE_VARIANTS:
+        register_layout(with_table(get_layout(_name), _suffix))

@@ -384,7 +384,8 @@ def fit_material(
                             refine_samples=refine_samples, refine_maxiter=refine_maxiter, seed=seed,
                             backend=backend, data=(fit, held, method), judge=judge, solve_cache=solve_cache,
                             measure_fit=measure_fit, progress=progress)
-        return with_residual_table(base, brdf, held, judge, fit if measure_fit else None)
+        projection = next(t.projection for t in lay.additive if t.texture in lay.table_textures)
+        return with_residual_table(base, brdf, held, judge, fit if measure_fit else None, projection)
     keep = fit.valid & (fit.weights > 0)
     if np.count_nonzero(keep) < 16:
         raise InputError(f"{brdf.source.path or 'measurement'}: fewer than 16 valid samples with positive "
@@ -531,20 +532,23 @@ def fit_material(
 
 
 def with_residual_table(fact: Factorization, brdf: MeasuredBrdf, held: MeasuredBrdf,
-                        judge: Judge | None = None, fit: MeasuredBrdf | None = None) -> Factorization:
+                        judge: Judge | None = None, fit: MeasuredBrdf | None = None,
+                        projection: str = "rusinkiewicz_table") -> Factorization:
     """``fact`` plus the residual table lobe M (:mod:`usdbrdf.factor.table`): the ratio of the reference
     evaluation (``brdf``'s evaluator, or the IDW interpolant the verifier renders for scattered data) to
     what ``fact``'s asset stores, at the table's cells. Held-out errors (and with ``fit``, the fit samples'
     errors; else None) and the judge's score are measured again on the result as stored;
-    ``diagnostics["table"]`` records the seconds, ε and the score before."""
+    ``diagnostics["table"]`` records the seconds, ε and the score before. ``projection`` picks the table's
+    shape (:data:`usdbrdf.factor.table.TABLES`)."""
     from ..interpolate import with_interpolator
-    from .layouts import TABLE_SUFFIX
-    from .table import TABLE_RESOLUTION, ratio_table
+    from .layouts import TABLE_VARIANTS, with_table
+    from .table import ratio_table
 
     t0 = time.perf_counter()
-    atlas, eps = ratio_table(with_interpolator(brdf).evaluate, as_stored(fact).evaluate, fact.num_channels)
-    layout = replace(fact.layout.with_additive("t", "rusinkiewicz_table", TABLE_RESOLUTION, fixed=True),
-                     name=fact.layout.name + TABLE_SUFFIX)
+    atlas, eps = ratio_table(with_interpolator(brdf).evaluate, as_stored(fact).evaluate, fact.num_channels,
+                             shape=projection)
+    suffix = next(s for s, proj in TABLE_VARIANTS.items() if proj == projection)
+    layout = with_table(fact.layout, suffix)
     out = Factorization(
         layout=layout, textures={**fact.textures, "t": atlas}, scale=fact.scale, channels=fact.channels,
         color_space=fact.color_space, additive_scale={**fact.additive_scale, "t": eps},
@@ -691,27 +695,28 @@ def auto_material(
     # 3. the residual table lobe beside the kept factors, where the budget and the data allow it and the
     #    factors leave something to see (see TABLE_ABOVE)
     if table and brdf.isotropic and not best.layout.table_textures:
-        from .table import TABLE_RESOLUTION
+        from .layouts import TABLE_VARIANTS
+        from .table import table_shape
 
-        table_bytes = TABLE_RESOLUTION ** 2 * brdf.num_channels * 2
-        nbytes = best_row["texture_bytes"] + table_bytes
-        row = {"layout": best_row["layout"] + "+t", "resolution": best_row["resolution"],
-               "texture_bytes": int(nbytes), "within_budget": bool(nbytes <= budget), "fitted": False,
-               "refined": best_row["refined"], "selected": False}
-        worth = judge is not None and score(best) > TABLE_ABOVE
-        if row["within_budget"] and worth and row["layout"] in registered_layouts():
-            report("residual table", 0.95)
-            tabled = with_residual_table(best, brdf, data[1], judge)
+        base, base_row, worth = best, best_row, judge is not None and score(best) > TABLE_ABOVE
+        for suffix, projection in TABLE_VARIANTS.items():
+            nbytes = base_row["texture_bytes"] + table_shape(projection).resolution ** 2 * brdf.num_channels * 2
+            row = {"layout": base_row["layout"] + suffix, "resolution": base_row["resolution"],
+                   "texture_bytes": int(nbytes), "within_budget": bool(nbytes <= budget), "fitted": False,
+                   "refined": base_row["refined"], "selected": False}
+            rows.append(row)
+            if not (row["within_budget"] and worth and row["layout"] in registered_layouts()):
+                row["skipped"] = ("over budget" if not row["within_budget"] else
+                                  "no render judge" if judge is None else
+                                  f"factored score {score(base):.3g} <= {TABLE_ABOVE}" if not worth else
+                                  "no table variant of this layout")
+                continue
+            report(f"residual table {suffix}", 0.95)
+            tabled = with_residual_table(base, brdf, data[1], judge, projection=projection)
             row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
                         "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
-            if score(tabled) < (1.0 - TABLE_MIN_GAIN) * score(best):
+            if score(tabled) < min((1.0 - TABLE_MIN_GAIN) * score(base), score(best)):
                 best, best_row = tabled, row
-        else:
-            row["skipped"] = ("over budget" if not row["within_budget"] else
-                              "no render judge" if judge is None else
-                              f"factored score {score(best):.3g} <= {TABLE_ABOVE}" if not worth else
-                              "no table variant of this layout")
-        rows.append(row)
     best_row["selected"] = True
     if best.diagnostics.get("errors") is None:  # measured for the kept candidate only
         best.diagnostics["errors"] = _errors(as_stored(best), data[0], best.diagnostics["render_eps"])

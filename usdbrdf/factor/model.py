@@ -101,7 +101,7 @@ def lookup(texture, projection: str, wi, wo):
     if proj.layout == "table":
         from .table import table_lookup
 
-        return table_lookup(texture, proj(wi, wo))
+        return table_lookup(texture, proj(wi, wo), proj.name)
     return _g.bilinear_lookup(texture, proj(wi, wo))
 
 

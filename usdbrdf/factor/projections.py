@@ -40,6 +40,7 @@ name                  layout     (s, t)
 ``theta_h_phi_d``     grid       (sqrt(θ_h / (π/2)), min(|φ_d|, π − |φ_d|) / (π/2))  (isotropic, reciprocal)
 ``theta_h_abs_phi_d`` grid       (sqrt(θ_h / (π/2)), |φ_d| / π)  (isotropic)
 ``rusinkiewicz_table`` table     (sqrt(θ_h / (π/2)), θ_d / (π/2), |φ_d| / π)  (isotropic; a 3D lookup)
+``rusinkiewicz_table_w`` table   the same, for the table with more cells along φ_d
 ====================  =========  ======================================================
 
 ``d`` is wi expressed in the frame whose pole is h (Rusinkiewicz 1998); its
@@ -250,3 +251,5 @@ def _uvw_table(wi, wo):
 
 register_projection("rusinkiewicz_table", _uvw_table, "table", "usdbrdf_table_uvw", swap=None, isotropic=True,
                     description="(sqrt(theta_h / (pi/2)), theta_d / (pi/2), |phi_d| / pi): the residual table lobe")
+register_projection("rusinkiewicz_table_w", _uvw_table, "table", "usdbrdf_table_uvw", swap=None, isotropic=True,
+                    description="the same coordinates: the residual table lobe with more cells along phi_d")

@@ -15,9 +15,10 @@ of cc_ibiza_sunset) the result is not a small difference of two large numbers, w
 computes to 1.6·10⁻³ where the CPU computes it in float64; and it rendered better (probe FLIP with
 the same cells: cc_ibiza_sunset 0.102 → 0.096, vch_golden_yellow 0.046 → 0.043, retro-gray-tape
 0.178 → 0.158). ε stands in the term's additive scale; M is stored as it is (storage scale 1).
-**Cells and atlas.** :data:`TABLE_SHAPE` = (n_u, n_v, n_w) = (56, 14, 16) cells, stored as one
-:data:`TABLE_RESOLUTION`² = 112² texture: slice k along w is the tile of n_u × n_v texels at column
-k mod :data:`TABLE_COLUMNS`, row k div :data:`TABLE_COLUMNS` (u along s, v along t). A lookup is
+**Cells and atlas.** Two table projections (:data:`TABLES`): ``rusinkiewicz_table``, (n_u, n_v, n_w)
+= (56, 14, 16) cells in one 112² texture (layouts ``…+t``), and ``rusinkiewicz_table_w``, (32, 16, 32)
+in 128² (``…+tw``: finer in φ_d, for retro-reflection). Slice k along w is the tile of n_u × n_v
+texels at column k mod ``columns``, row k div ``columns`` (u along s, v along t). A lookup is
 trilinear with clamping at the border cells' centres: two GL_LINEAR fetches inside two tiles (the
 coordinates are clamped to texel centres inside the tile, so no fetch reads a neighbouring tile),
 mixed along w — :func:`table_lookup` here, ``usdbrdf_table`` in the GLSL, the same arithmetic.
@@ -37,22 +38,56 @@ largest that fits the default 100 KB budget beside ``d+pgep`` 32² (18,816 B).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from .. import geometry as _g
 
-__all__ = ["base_layout", "TABLE_SHAPE", "TABLE_RESOLUTION", "TABLE_COLUMNS", "table_coordinates", "table_lookup",
-           "cell_directions", "cell_means", "ratio_table", "SUPERSAMPLE",
+__all__ = ["base_layout", "TableShape", "TABLES", "table_shape", "TABLE_SHAPE", "TABLE_RESOLUTION", "TABLE_COLUMNS",
+           "table_coordinates", "table_lookup", "cell_directions", "cell_means", "ratio_table", "SUPERSAMPLE",
            "TABLE_OFFSET", "RATIO_MIN", "RATIO_MAX"]
 
-#: Cells along (u, v, w) = (sqrt(θ_h / (π/2)), θ_d / (π/2), |φ_d| / π).
-TABLE_SHAPE = (56, 14, 16)
-#: Tiles (w slices) per atlas row.
-TABLE_COLUMNS = 2
-#: Texels per side of the atlas texture.
-TABLE_RESOLUTION = TABLE_SHAPE[0] * TABLE_COLUMNS
-assert TABLE_RESOLUTION == TABLE_SHAPE[1] * TABLE_SHAPE[2] // TABLE_COLUMNS
+
+@dataclass(frozen=True)
+class TableShape:
+    """Cells along (u, v, w) = (sqrt(θ_h / (π/2)), θ_d / (π/2), |φ_d| / π) and tiles (w slices) per atlas row."""
+
+    nu: int
+    nv: int
+    nw: int
+    columns: int
+
+    def __post_init__(self):
+        if self.nu * self.columns != self.nv * (self.nw // self.columns) or self.nw % self.columns:
+            raise ValueError(f"{self}: the tiles do not fill a square atlas")
+
+    @property
+    def cells(self) -> tuple[int, int, int]:
+        return (self.nu, self.nv, self.nw)
+
+    @property
+    def resolution(self) -> int:
+        """Texels per side of the atlas."""
+        return self.nu * self.columns
+
+
+#: The table projections and their shapes (the GLSL's usdbrdf_table_shape says the same). ``rusinkiewicz_table``
+#: resolves θ_h (colour-shifting films: cc_ibiza_sunset verify 0.125); ``rusinkiewicz_table_w`` resolves φ_d
+#: (16,384 cells: 98 KB in RGB, 33 KB grey): as a plain table at verify 256 it renders retro-gray-tape at 0.135
+#: where 64×16×16 cells render it at 0.145 and 56×14×16 at 0.148.
+TABLES = {"rusinkiewicz_table": TableShape(56, 14, 16, 2), "rusinkiewicz_table_w": TableShape(32, 16, 32, 4)}
+#: The default table's cells, tiles per row and atlas resolution.
+TABLE_SHAPE = TABLES["rusinkiewicz_table"].cells
+TABLE_COLUMNS = TABLES["rusinkiewicz_table"].columns
+TABLE_RESOLUTION = TABLES["rusinkiewicz_table"].resolution
+
+
+def table_shape(shape: "TableShape | str | None" = None) -> TableShape:
+    """A :class:`TableShape`: given, by projection name, or the default table's."""
+    if shape is None:
+        return TABLES["rusinkiewicz_table"]
+    return TABLES[shape] if isinstance(shape, str) else shape
 
 
 def table_coordinates(wi, wo):
@@ -62,38 +97,40 @@ def table_coordinates(wi, wo):
     return _g.xp_of(wi, wo).stack(rusinkiewicz_uvw(wi, wo), axis=-1)
 
 
-def _tile_st(xp, x, y, k):
+def _tile_st(xp, x, y, k, shape: TableShape):
     """Atlas (s, t) of cell coordinate (x, y) (texel units inside a tile) in tile ``k`` (float array)."""
-    nu, nv, _ = TABLE_SHAPE
-    row = xp.floor(k / TABLE_COLUMNS)
-    col = k - row * TABLE_COLUMNS
-    return xp.stack([(col * nu + x + 0.5) / TABLE_RESOLUTION, (row * nv + y + 0.5) / TABLE_RESOLUTION], axis=-1)
+    row = xp.floor(k / shape.columns)
+    col = k - row * shape.columns
+    r = shape.resolution
+    return xp.stack([(col * shape.nu + x + 0.5) / r, (row * shape.nv + y + 0.5) / r], axis=-1)
 
 
-def table_lookup(atlas, uvw):
+def table_lookup(atlas, uvw, shape: "TableShape | str | None" = None):
     """The table's value (..., C) at ``uvw`` (..., 3): trilinear, clamped at the border cells' centres, as two
     GPU-exact bilinear fetches of the atlas (:func:`usdbrdf.geometry.bilinear_lookup`) mixed along w."""
     xp = _g.xp_of(uvw)
-    nu, nv, nw = TABLE_SHAPE
-    if atlas.shape[0] != TABLE_RESOLUTION:
-        raise ValueError(f"a table atlas is {TABLE_RESOLUTION}×{TABLE_RESOLUTION}, got {atlas.shape}")
+    shape = table_shape(shape)
+    nu, nv, nw = shape.cells
+    if atlas.shape[0] != shape.resolution:
+        raise ValueError(f"a {nu}×{nv}×{nw} table atlas is {shape.resolution}², got {atlas.shape}")
     x = xp.clip(uvw[..., 0] * nu - 0.5, 0.0, nu - 1.0)
     y = xp.clip(uvw[..., 1] * nv - 0.5, 0.0, nv - 1.0)
     z = xp.clip(uvw[..., 2] * nw - 0.5, 0.0, nw - 1.0)
     z0 = xp.floor(z)
     fz = (z - z0)[..., None]
     z1 = xp.minimum(z0 + 1.0, nw - 1.0)
-    a = _g.bilinear_lookup(atlas, _tile_st(xp, x, y, z0))
-    b = _g.bilinear_lookup(atlas, _tile_st(xp, x, y, z1))
+    a = _g.bilinear_lookup(atlas, _tile_st(xp, x, y, z0, shape))
+    b = _g.bilinear_lookup(atlas, _tile_st(xp, x, y, z1, shape))
     return a * (1.0 - fz) + b * fz
 
 
-def cell_directions(offset=(0.5, 0.5, 0.5)) -> tuple[np.ndarray, np.ndarray]:
+def cell_directions(offset=(0.5, 0.5, 0.5), shape: "TableShape | str | None" = None) -> tuple[np.ndarray, np.ndarray]:
     """(wi, wo), each (R, R, 3): for each atlas texel, the direction pair at ``offset`` (fractions of a cell
     along u, v, w; the centre by default) of the cell it holds (φ_h = 0; the table is isotropic)."""
-    nu, nv, nw = TABLE_SHAPE
-    j, i = np.meshgrid(np.arange(TABLE_RESOLUTION), np.arange(TABLE_RESOLUTION), indexing="ij")
-    k = (j // nv) * TABLE_COLUMNS + i // nu
+    shape = table_shape(shape)
+    nu, nv, nw = shape.cells
+    j, i = np.meshgrid(np.arange(shape.resolution), np.arange(shape.resolution), indexing="ij")
+    k = (j // nv) * shape.columns + i // nu
     u = ((i % nu) + offset[0]) / nu
     v = ((j % nv) + offset[1]) / nv
     w = (k + offset[2]) / nw
@@ -116,7 +153,8 @@ TABLE_OFFSET = 0.1
 RATIO_MIN, RATIO_MAX = 1e-4, 6e4
 
 
-def cell_means(fn, channels: int, supersample: int = SUPERSAMPLE) -> tuple[np.ndarray, np.ndarray]:
+def cell_means(fn, channels: int, supersample: int = SUPERSAMPLE,
+               shape: "TableShape | str | None" = None) -> tuple[np.ndarray, np.ndarray]:
     """((R, R, C) atlas of the mean of ``fn(wi, wo)`` over each cell, (R, R) bool: cells with any point).
 
     ``fn`` maps (N, 3) pairs to (N, C) values; pairs below the horizon and non-finite values do not count.
@@ -125,28 +163,30 @@ def cell_means(fn, channels: int, supersample: int = SUPERSAMPLE) -> tuple[np.nd
     cannot compute (it turns on 10⁻⁶ of a direction), so the first column along u and the first row
     along v hold their mean over w.
     """
-    nu, nv, _ = TABLE_SHAPE
-    total = np.zeros((TABLE_RESOLUTION * TABLE_RESOLUTION, channels))
-    count = np.zeros(TABLE_RESOLUTION * TABLE_RESOLUTION)
+    shape = table_shape(shape)
+    nu, nv, _ = shape.cells
+    res = shape.resolution
+    total = np.zeros((res * res, channels))
+    count = np.zeros(res * res)
     points = (np.arange(supersample) + 0.5) / supersample
     for a in points:
         for b in points:
             for c in points:
-                wi, wo = cell_directions((a, b, c))
+                wi, wo = cell_directions((a, b, c), shape)
                 wi, wo = wi.reshape(-1, 3), wo.reshape(-1, 3)
                 above = np.flatnonzero((wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6))
                 values = np.asarray(fn(wi[above], wo[above]), dtype=np.float64).reshape(len(above), -1)[:, :channels]
                 ok = np.all(np.isfinite(values), axis=1)
                 total[above[ok]] += values[ok]
                 count[above[ok]] += 1
-    atlas = (total / np.maximum(count, 1)[:, None]).reshape(TABLE_RESOLUTION, TABLE_RESOLUTION, channels)
-    ok = (count > 0).reshape(TABLE_RESOLUTION, TABLE_RESOLUTION)
+    atlas = (total / np.maximum(count, 1)[:, None]).reshape(res, res, channels)
+    ok = (count > 0).reshape(res, res)
     for row, col in zip(*np.nonzero(~ok)):
         for src in range(row - 1, row - 1 - row % nv, -1):
             if ok[src, col]:
                 atlas[row, col] = atlas[src, col]
                 break
-    cells = atlas.reshape(TABLE_RESOLUTION // nv, nv, TABLE_COLUMNS, nu, channels)  # (w row, v, w col, u, C)
+    cells = atlas.reshape(res // nv, nv, shape.columns, nu, channels)  # (w row, v, w col, u, C)
     first_u = cells[:, :, :, 0, :]  # (w row, v, w col, C)
     first_u[...] = first_u.mean(axis=(0, 2), keepdims=True)
     first_v = cells[:, 0, :, :, :]  # (w row, w col, u, C)
@@ -154,12 +194,13 @@ def cell_means(fn, channels: int, supersample: int = SUPERSAMPLE) -> tuple[np.nd
     return atlas, ok
 
 
-def ratio_table(reference, model, channels: int, supersample: int = SUPERSAMPLE) -> tuple[np.ndarray, np.ndarray]:
+def ratio_table(reference, model, channels: int, supersample: int = SUPERSAMPLE,
+                shape: "TableShape | str | None" = None) -> tuple[np.ndarray, np.ndarray]:
     """(M, ε): the (R, R, C) atlas (cell mean of ``reference`` + ε) / (cell mean of ``model`` + ε) and the
     (C,) offset ε (:data:`TABLE_OFFSET` × the median cell mean of ``reference``, channels averaged), so
     that max(0, (model + ε) · M − ε) is ``reference`` at the cells (module docstring)."""
-    ref, ok = cell_means(reference, channels, supersample)
-    fit, _ = cell_means(model, channels, supersample)
+    ref, ok = cell_means(reference, channels, supersample, shape)
+    fit, _ = cell_means(model, channels, supersample, shape)
     level = float(np.median(np.mean(np.maximum(ref[ok], 0.0), axis=-1))) if ok.any() else 0.0
     eps = TABLE_OFFSET * level if level > 0 else 1e-6
     ratio = (np.maximum(ref, 0.0) + eps) / (np.maximum(fit, 0.0) + eps)
@@ -170,9 +211,10 @@ def base_layout(layout):
     """``layout`` without its residual table lobe (the layout the factors are fitted as)."""
     from dataclasses import replace
 
-    from .layouts import TABLE_SUFFIX
+    from .layouts import TABLE_VARIANTS
 
     table = set(layout.table_textures)
-    name = layout.name[: -len(TABLE_SUFFIX)] if layout.name.endswith(TABLE_SUFFIX) else layout.name + ":base"
+    suffix = next((s for s in sorted(TABLE_VARIANTS, key=len, reverse=True) if layout.name.endswith(s)), None)
+    name = layout.name[: -len(suffix)] if suffix else layout.name + ":base"
     return replace(layout, name=name, textures=tuple(t for t in layout.textures if t.name not in table),
                    additive=tuple(t for t in layout.additive if t.texture not in table))

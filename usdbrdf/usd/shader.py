@@ -47,7 +47,7 @@ MAX_ADDITIVE = 2
 
 #: Projection name → integer code of the node's ``*Projection`` inputs and of the GLSL.
 PROJECTION_CODES = {"wo": 0, "wi": 1, "h": 2, "d": 3, "theta_hd": 4, "theta_io": 5, "theta_h_phi_d": 6,
-                    "theta_h_abs_phi_d": 7, "rusinkiewicz_table": 8}
+                    "theta_h_abs_phi_d": 7, "rusinkiewicz_table": 8, "rusinkiewicz_table_w": 9}
 
 
 def projection_code(name: str) -> int:
@@ -137,19 +137,21 @@ def specialised_source(layout, name: str = "usdbrdf_factored", scale: str = "usd
     ``scale`` and ``add_scale`` are the GLSL expressions of the node's scales
     (``{a}`` is the additive term's index).
     """
+    from ..factor.table import TABLES
+
     names = texture_slots(layout)
 
     def lookup(term):
         slot = names.index(term.texture)
-        if term.projection == "rusinkiewicz_table":
-            return f"usdbrdf_table({slot}, wi, wo)"
+        if term.projection in TABLES:
+            return f"usdbrdf_table({slot}, {PROJECTION_CODES[term.projection]}, wi, wo)"
         return f"usdbrdf_texel({slot}, usdbrdf_project({PROJECTION_CODES[term.projection]}, wi, wo))"
 
     lines = [f"vec3 {name}(vec3 wi, vec3 wo)", "{", f"    vec3 product = {scale};"]
     lines += [f"    product *= {lookup(t)};" for t in layout.terms]
     lines.append("    vec3 sum = product;")
     for a, t in enumerate(layout.additive):
-        if t.projection == "rusinkiewicz_table":
+        if t.projection in TABLES:
             lines.append(f"    sum = (sum + {add_scale.format(a=a)}) * {lookup(t)} - {add_scale.format(a=a)};")
         else:
             lines.append(f"    sum += {add_scale.format(a=a)} * {lookup(t)};")

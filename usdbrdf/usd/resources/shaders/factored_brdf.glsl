@@ -37,14 +37,7 @@
 #define USDBRDF_PROJ_THETA_H_PHI_D 6
 #define USDBRDF_PROJ_THETA_H_ABS_PHI_D 7
 #define USDBRDF_PROJ_RUSINKIEWICZ_TABLE 8
-
-// The residual table lobe's atlas (usdbrdf.factor.table): NU x NV x NW cells, slice k along w
-// in the tile at column k mod COLUMNS, row k div COLUMNS of a RESOLUTION^2 texture.
-#define USDBRDF_TABLE_NU 56
-#define USDBRDF_TABLE_NV 14
-#define USDBRDF_TABLE_NW 16
-#define USDBRDF_TABLE_COLUMNS 2
-#define USDBRDF_TABLE_RESOLUTION 112
+#define USDBRDF_PROJ_RUSINKIEWICZ_TABLE_W 9
 
 #define USDBRDF_HALF_PI 1.57079632679489662
 #define USDBRDF_PI 3.14159265358979324
@@ -163,33 +156,47 @@ vec2 usdbrdf_project(int code, vec3 wi, vec3 wo)
 
 // --- the residual table lobe (usdbrdf.factor.table) ------------------------------------
 
-// Atlas (s, t) of cell coordinate (x, y) (texel units inside a tile) in tile k.
-vec2 usdbrdf_table_st(float x, float y, float k)
+// (NU, NV, NW, COLUMNS) of a table projection (usdbrdf.factor.table.TABLES): NU x NV x NW cells,
+// slice k along w in the tile at column k mod COLUMNS, row k div COLUMNS of a square atlas of
+// NU * COLUMNS texels per side.
+vec4 usdbrdf_table_shape(int code)
 {
-    float row = floor(k / float(USDBRDF_TABLE_COLUMNS));
-    float col = k - row * float(USDBRDF_TABLE_COLUMNS);
-    return vec2(col * float(USDBRDF_TABLE_NU) + x + 0.5, row * float(USDBRDF_TABLE_NV) + y + 0.5)
-           / float(USDBRDF_TABLE_RESOLUTION);
+    if (code == USDBRDF_PROJ_RUSINKIEWICZ_TABLE_W) return vec4(32.0, 16.0, 32.0, 4.0);
+    return vec4(56.0, 14.0, 16.0, 2.0);
+}
+
+bool usdbrdf_is_table(int code)
+{
+    return code == USDBRDF_PROJ_RUSINKIEWICZ_TABLE || code == USDBRDF_PROJ_RUSINKIEWICZ_TABLE_W;
+}
+
+// Atlas (s, t) of cell coordinate (x, y) (texel units inside a tile) in tile k.
+vec2 usdbrdf_table_st(vec4 shape, float x, float y, float k)
+{
+    float row = floor(k / shape.w);
+    float col = k - row * shape.w;
+    return vec2(col * shape.x + x + 0.5, row * shape.y + y + 0.5) / (shape.x * shape.w);
 }
 
 // Trilinear, clamped at the border cells' centres: two fetches inside two tiles (clamped to the
 // tiles' texel centres, so no fetch reads a neighbouring tile), mixed along w.
-vec3 usdbrdf_table(int slot, vec3 wi, vec3 wo)
+vec3 usdbrdf_table(int slot, int code, vec3 wi, vec3 wo)
 {
+    vec4 shape = usdbrdf_table_shape(code);
     vec3 c = usdbrdf_table_uvw(wi, wo);
-    float x = clamp(c.x * float(USDBRDF_TABLE_NU) - 0.5, 0.0, float(USDBRDF_TABLE_NU) - 1.0);
-    float y = clamp(c.y * float(USDBRDF_TABLE_NV) - 0.5, 0.0, float(USDBRDF_TABLE_NV) - 1.0);
-    float z = clamp(c.z * float(USDBRDF_TABLE_NW) - 0.5, 0.0, float(USDBRDF_TABLE_NW) - 1.0);
+    float x = clamp(c.x * shape.x - 0.5, 0.0, shape.x - 1.0);
+    float y = clamp(c.y * shape.y - 0.5, 0.0, shape.y - 1.0);
+    float z = clamp(c.z * shape.z - 0.5, 0.0, shape.z - 1.0);
     float z0 = floor(z);
-    float z1 = min(z0 + 1.0, float(USDBRDF_TABLE_NW) - 1.0);
-    return mix(usdbrdf_texel(slot, usdbrdf_table_st(x, y, z0)), usdbrdf_texel(slot, usdbrdf_table_st(x, y, z1)),
-               z - z0);
+    float z1 = min(z0 + 1.0, shape.z - 1.0);
+    return mix(usdbrdf_texel(slot, usdbrdf_table_st(shape, x, y, z0)),
+               usdbrdf_texel(slot, usdbrdf_table_st(shape, x, y, z1)), z - z0);
 }
 
 // One term's lookup: a texel at the projection's (s, t), or the table's trilinear read.
 vec3 usdbrdf_lookup(int slot, int code, vec3 wi, vec3 wo)
 {
-    if (code == USDBRDF_PROJ_RUSINKIEWICZ_TABLE) return usdbrdf_table(slot, wi, wo);
+    if (usdbrdf_is_table(code)) return usdbrdf_table(slot, code, wi, wo);
     return usdbrdf_texel(slot, usdbrdf_project(code, wi, wo));
 }
 
@@ -257,7 +264,7 @@ vec3 usdbrdf_factored_params(UsdBrdfParams p, vec3 wi, vec3 wo)
     for (int a = 0; a < USDBRDF_MAX_ADDITIVE; ++a) {
         if (a >= p.addCount) break;
         vec3 v = usdbrdf_lookup(p.addTexture[a], p.addProjection[a], wi, wo);
-        if (p.addProjection[a] == USDBRDF_PROJ_RUSINKIEWICZ_TABLE) {
+        if (usdbrdf_is_table(p.addProjection[a])) {
             sum = (sum + p.addScale[a]) * v - p.addScale[a];
         } else {
             sum += p.addScale[a] * v;
