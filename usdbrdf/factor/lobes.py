@@ -631,8 +631,8 @@ def auto_material(
     :class:`usdbrdf.verify.probe.Probe`), else by ``render_rmse`` of its
     stored textures on the held-out samples, which no candidate saw; ties
     go to fewer texture bytes. Then, with ``table`` and a ``judge`` on isotropic
-    data, the kept fit plus the residual table lobe (:func:`with_residual_table`,
-    layout ``…+t``) is scored too, where it fits the budget and the kept score is
+    data, the kept fit plus each residual table lobe (:func:`with_residual_table`,
+    layouts ``…+t`` and ``…+tw``) is scored too, where it fits the budget and the kept score is
     above :data:`TABLE_ABOVE` (the table is for what a render shows), and kept if it lowers the score by
     :data:`TABLE_MIN_GAIN` or more.
     ``diagnostics["auto"]`` lists every candidate with its bytes, held-out
