@@ -65,7 +65,7 @@ def test_missing_layer_metadata_is_reported_by_usd_core(tmp_path):
         ('token inputs:sourceColorSpace = "raw"', 'token inputs:sourceColorSpace = "sRGB"', "TextureNotRaw"),
         ('token inputs:wrapS = "clamp"', 'token inputs:wrapS = "repeat"', "TextureNotClamped"),
         ("./textures/Good_q_r8.exr", "./textures/missing.exr", "UnresolvedTextureFile"),
-        ("int inputs:term1Projection = 2", "int inputs:term1Projection = 9", "BadProjection"),
+        ("int inputs:term1Projection = 2", "int inputs:term1Projection = 99", "BadProjection"),
         ("int inputs:termCount = 2", "int inputs:termCount = 7", "BadTermCount"),
         ('uniform token usdbrdf:layout = "pq"', 'uniform token usdbrdf:layout = ""', "MissingLayout"),
         ('uniform token usdbrdf:layout = "pq"', 'uniform token usdbrdf:layout = "pqq"', "UnknownLayout"),
