@@ -316,6 +316,12 @@ def test_usdz_opens_and_resolves_its_textures(asset, tmp_path):
 # --- levels of detail -------------------------------------------------------------------------
 
 
+def test_a_lod_list_naming_the_main_resolution_gives_each_level_once(tmp_path):
+    # `convert --lods 8,16` on a 16² fit: the 16² level is the main one, not a second variant
+    report = uu.write_material_asset(_pqp(seed=4), tmp_path / "D", "D", lods=[8, R, 8])
+    assert report["lods"] == ["r16", "r8"]
+
+
 def test_resolution_variants_switch_textures_and_scale(tmp_path):
     from pxr import UsdShade
 
@@ -355,7 +361,7 @@ def test_resolution_variants_switch_textures_and_scale(tmp_path):
         ({"name": "3d model"}, "identifier"),
         ({"preview": {"shininess": 3}}, "shininess"),
         ({"file_format": "obj"}, "file_format"),
-        ({"lods": [16]}, "distinct"),
+        ({"lods": [_pqp(seed=9)]}, "distinct"),  # a second 16² factorization: two different r16 levels
         ({"source_path": "/no/such/measurement.binary"}, "not found"),
     ],
 )

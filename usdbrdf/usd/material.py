@@ -387,6 +387,9 @@ def write_material_asset(
     _check_layout(factorization)
     chain = [factorization]
     for lod in lods or ():
+        if not hasattr(lod, "layout") and isinstance(lod, (int, np.integer)) and not isinstance(lod, bool) and \
+                int(lod) in {f.layout.resolution for f in chain}:
+            continue  # the main resolution (or a repeat) named again in the list: that level exists already
         chain.append(lod if hasattr(lod, "layout") else _resampled(factorization, lod))
     for other in chain[1:]:
         if not _same_structure(factorization, other):
