@@ -21,20 +21,11 @@ import numpy as np
 SHAPES = ((16, 16, 16), (24, 16, 24))
 
 
-def _centres(shape):
-    from usdbrdf.geometry import from_rusinkiewicz
-
-    nh, nd, npd = shape
-    th = ((np.arange(nh) + 0.5) / nh) ** 2 * (math.pi / 2)
-    td = (np.arange(nd) + 0.5) / nd * (math.pi / 2)
-    pd = (np.arange(npd) + 0.5) / npd * math.pi
-    PD, TD, TH = np.meshgrid(pd, td, th, indexing="ij")
-    return from_rusinkiewicz(TH.ravel(), np.zeros(TH.size), TD.ravel(), PD.ravel())
-
-
 def _table(fn, shape) -> np.ndarray:
     """(n_phi_d, n_theta_d, n_theta_h, 3) values of ``fn`` at the cell centres (0 below the horizon)."""
-    wi, wo = _centres(shape)
+    from usdbrdf.verify.reference import table_centres
+
+    wi, wo = table_centres(shape)
     ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
     out = np.zeros((len(wi), 3))
     out[ok] = np.asarray(fn(wi[ok], wo[ok]))[:, :3]

@@ -126,21 +126,21 @@ class Layout:
             raise InputError(f"layout {self.name!r}: textures {sorted(mult & add)} are used both "
                              "multiplicatively and additively")
         for term in self.terms:
-            if get_projection(term.projection).layout == "table":
+            if get_projection(term.projection).is_table:
                 raise InputError(f"layout {self.name!r}: a table projection ({term.projection}) is an additive "
                                  "lobe, not a factor")
-        tables = [k for k, t in enumerate(self.additive) if get_projection(t.projection).layout == "table"]
+        tables = [k for k, t in enumerate(self.additive) if get_projection(t.projection).is_table]
         if tables and tables != [len(self.additive) - 1]:
             raise InputError(f"layout {self.name!r}: a table term is the last additive term, and there is one")
-        for term in self.additive:
-            if get_projection(term.projection).layout == "table":
-                from .table import table_shape
+        if tables:
+            from .table import table_shape
 
-                shape = table_shape(term.projection)
-                if self.texture(term.texture).resolution != shape.resolution:
-                    raise InputError(f"layout {self.name!r}: table texture {term.texture!r} on {term.projection} "
-                                     f"must be {shape.resolution}² (usdbrdf.factor.table), got "
-                                     f"{self.texture(term.texture).resolution}²")
+            term = self.additive[-1]
+            shape = table_shape(term.projection)
+            if self.texture(term.texture).resolution != shape.resolution:
+                raise InputError(f"layout {self.name!r}: table texture {term.texture!r} on {term.projection} "
+                                 f"must be {shape.resolution}² (usdbrdf.factor.table), got "
+                                 f"{self.texture(term.texture).resolution}²")
         unused = set(names) - mult - add
         if unused:
             raise InputError(f"layout {self.name!r}: textures {sorted(unused)} are used by no term")
@@ -174,7 +174,7 @@ class Layout:
     @property
     def table_textures(self) -> tuple[str, ...]:
         """Textures of the residual table lobe (table projections, :mod:`usdbrdf.factor.table`)."""
-        return tuple(dict.fromkeys(t.texture for t in self.additive if get_projection(t.projection).layout == "table"))
+        return tuple(t.texture for t in self.additive if get_projection(t.projection).is_table)
 
     def multiplicity(self, texture: str) -> int:
         """How many multiplicative terms use ``texture`` (its gauge weight: scaling the texture by

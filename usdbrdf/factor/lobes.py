@@ -695,13 +695,13 @@ def auto_material(
     # 3. the residual table lobe beside the kept factors, where the budget and the data allow it and the
     #    factors leave something to see (see TABLE_ABOVE)
     if table and brdf.isotropic and not best.layout.table_textures:
-        from .layouts import TABLE_VARIANTS
-        from .table import table_shape
+        from .layouts import TABLE_VARIANTS, with_table
 
         base, base_row, worth = best, best_row, judge is not None and score(best) > TABLE_ABOVE
         for suffix, projection in TABLE_VARIANTS.items():
-            nbytes = base_row["texture_bytes"] + table_shape(projection).resolution ** 2 * brdf.num_channels * 2
-            row = {"layout": base_row["layout"] + suffix, "resolution": base_row["resolution"],
+            variant = with_table(base.layout, suffix)
+            nbytes = candidate_texture_bytes(variant, None, brdf.num_channels)
+            row = {"layout": variant.name, "resolution": base_row["resolution"],
                    "texture_bytes": int(nbytes), "within_budget": bool(nbytes <= budget), "fitted": False,
                    "refined": base_row["refined"], "selected": False}
             rows.append(row)

@@ -88,7 +88,7 @@ def evaluate_layout(layout: Layout, textures: Mapping, scale, wi, wo, additive_s
     for term in layout.additive:
         a = 1.0 if additive_scale is None or term.texture not in additive_scale else additive_scale[term.texture]
         value = lookup(textures[term.texture], term.projection, wi, wo)
-        if get_projection(term.projection).layout == "table":  # the ratio table, last: a = its offset ε
+        if get_projection(term.projection).is_table:  # the ratio table, last: a = its offset ε
             return _g.xp_of(out).maximum((out + a) * value - a, 0.0)
         out = out + a * value
     return out
@@ -98,7 +98,7 @@ def lookup(texture, projection: str, wi, wo):
     """One term's lookup (..., C): GPU bilinear of ``texture`` at the projection's (s, t), or the residual
     table's trilinear atlas lookup for a ``table`` projection (:func:`usdbrdf.factor.table.table_lookup`)."""
     proj = get_projection(projection)
-    if proj.layout == "table":
+    if proj.is_table:
         from .table import table_lookup
 
         return table_lookup(texture, proj(wi, wo), proj.name)

@@ -108,6 +108,11 @@ class Projection:
     def __call__(self, wi, wo):
         return self.fn(wi, wo)
 
+    @property
+    def is_table(self) -> bool:
+        """A residual table's projection: (u, v, w) looked up in an atlas, additive terms only."""
+        return self.layout == "table"
+
 
 _REGISTRY: dict[str, Projection] = {}
 

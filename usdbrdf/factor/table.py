@@ -15,6 +15,7 @@ of cc_ibiza_sunset) the result is not a small difference of two large numbers, w
 computes to 1.6·10⁻³ where the CPU computes it in float64; and it rendered better (probe FLIP with
 the same cells: cc_ibiza_sunset 0.102 → 0.096, vch_golden_yellow 0.046 → 0.043, retro-gray-tape
 0.178 → 0.158). ε stands in the term's additive scale; M is stored as it is (storage scale 1).
+
 **Cells and atlas.** Two table projections (:data:`TABLES`): ``rusinkiewicz_table``, (n_u, n_v, n_w)
 = (56, 14, 16) cells in one 112² texture (layouts ``…+t``), and ``rusinkiewicz_table_w``, (32, 16, 32)
 in 128² (``…+tw``: finer in φ_d, for retro-reflection). Slice k along w is the tile of n_u × n_v
@@ -26,7 +27,7 @@ mixed along w — :func:`table_lookup` here, ``usdbrdf_table`` in the GLSL, the 
 **Filling it** (:func:`ratio_table`): the reference evaluation (the measurement's evaluator; a scattered
 file's IDW interpolant, the one the verifier renders) and the factored model, each averaged over each
 cell (:data:`SUPERSAMPLE`³ points) and offset by ε, divided — no fit, so it costs evaluations of
-8 × 12,544 pairs. The ratio is kept within [:data:`RATIO_MIN`, :data:`RATIO_MAX`] (half float).
+8 × 12,544 pairs (8 × 16,384 for ``…+tw``). The ratio is kept within [:data:`RATIO_MIN`, :data:`RATIO_MAX`] (half float).
 
 Why this size (``benchmarks/bench_residual_table.py`` and the probe judge, 128² HDR-FLIP): on
 cc_ibiza_sunset with the ``d+pgep`` 32² asset (probe 0.221), the factors plus a residual of
@@ -139,7 +140,7 @@ def cell_directions(offset=(0.5, 0.5, 0.5), shape: "TableShape | str | None" = N
     return wi.reshape(j.shape + (3,)), wo.reshape(j.shape + (3,))
 
 
-#: Samples per cell and axis of :func:`residual_table`: the residual is the mean over SUPERSAMPLE³ points
+#: Samples per cell and axis of :func:`cell_means`: a cell's value is the mean over SUPERSAMPLE³ points
 #: spread evenly over each cell (a box filter), not one point value, so a lobe narrower than a cell
 #: is neither missed nor aliased.
 SUPERSAMPLE = 2

@@ -590,7 +590,7 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     except InputError:
         known = {}
     fixed = {t for t in names if known.get(t)} | {a.texture for a in additive
-                                                   if get_projection(a.projection).layout == "table"}
+                                                   if get_projection(a.projection).is_table}
     layout = Layout(
         name=str(attr("layout")),
         textures=tuple(TextureSpec(t, int(textures[t].shape[0]), fixed=t in fixed) for t in names),

@@ -137,13 +137,13 @@ def specialised_source(layout, name: str = "usdbrdf_factored", scale: str = "usd
     ``scale`` and ``add_scale`` are the GLSL expressions of the node's scales
     (``{a}`` is the additive term's index).
     """
-    from ..factor.table import TABLES
+    from ..factor.projections import get_projection
 
     names = texture_slots(layout)
 
     def lookup(term):
         slot = names.index(term.texture)
-        if term.projection in TABLES:
+        if get_projection(term.projection).is_table:
             return f"usdbrdf_table({slot}, {PROJECTION_CODES[term.projection]}, wi, wo)"
         return f"usdbrdf_texel({slot}, usdbrdf_project({PROJECTION_CODES[term.projection]}, wi, wo))"
 
@@ -151,7 +151,7 @@ def specialised_source(layout, name: str = "usdbrdf_factored", scale: str = "usd
     lines += [f"    product *= {lookup(t)};" for t in layout.terms]
     lines.append("    vec3 sum = product;")
     for a, t in enumerate(layout.additive):
-        if t.projection in TABLES:
+        if get_projection(t.projection).is_table:
             lines.append(f"    sum = (sum + {add_scale.format(a=a)}) * {lookup(t)} - {add_scale.format(a=a)};")
         else:
             lines.append(f"    sum += {add_scale.format(a=a)} * {lookup(t)};")

@@ -31,6 +31,7 @@ __all__ = [
     "load_measurement",
     "shade",
     "tabulate",
+    "table_centres",
     "table_bytes",
     "DEFAULT_TABLE_SHAPE",
 ]
@@ -198,6 +199,16 @@ def shade(evaluate, gbuf, mask, lights, eye) -> np.ndarray:
 # --- the tabulated reference ----------------------------------------------------------------
 
 
+def table_centres(shape=DEFAULT_TABLE_SHAPE) -> tuple[np.ndarray, np.ndarray]:
+    """(wi, wo), each (n_phi_d · n_theta_d · n_theta_h, 3): the cell centres of :func:`tabulate`, φ_d slowest."""
+    nh, nd, npd = (int(v) for v in shape)
+    th = ((np.arange(nh) + 0.5) / nh) ** 2 * (math.pi / 2)
+    td = (np.arange(nd) + 0.5) / nd * (math.pi / 2)
+    pd = (np.arange(npd) + 0.5) / npd * math.pi
+    PD, TD, TH = np.meshgrid(pd, td, th, indexing="ij")
+    return from_rusinkiewicz(TH.ravel(), np.zeros(TH.size), TD.ravel(), PD.ravel())
+
+
 def tabulate(evaluate, shape=DEFAULT_TABLE_SHAPE) -> np.ndarray:
     """An isotropic BRDF resampled at the cell centres of a Rusinkiewicz table: (n_phi_d, n_theta_d, n_theta_h, 3) float32.
 
@@ -208,12 +219,8 @@ def tabulate(evaluate, shape=DEFAULT_TABLE_SHAPE) -> np.ndarray:
     nh, nd, npd = (int(v) for v in shape)
     if min(nh, nd, npd) < 2:
         raise InputError(f"table shape {shape}: every axis needs >= 2 cells")
-    th = ((np.arange(nh) + 0.5) / nh) ** 2 * (math.pi / 2)
-    td = (np.arange(nd) + 0.5) / nd * (math.pi / 2)
-    pd = (np.arange(npd) + 0.5) / npd * math.pi
-    PD, TD, TH = np.meshgrid(pd, td, th, indexing="ij")
-    wi, wo = from_rusinkiewicz(TH.ravel(), np.zeros(TH.size), TD.ravel(), PD.ravel())
-    out = np.zeros((TH.size, 3))
+    wi, wo = table_centres(shape)
+    out = np.zeros((len(wi), 3))
     ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
     idx = np.flatnonzero(ok)
     for start in range(0, len(idx), _CHUNK):
