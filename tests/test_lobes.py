@@ -191,9 +191,12 @@ def test_auto_picks_a_sum_on_a_sum_and_a_product_on_a_product(sum_fits):
     on_product = auto_material(_measurement(_product_model()), 100_000, cands, refine=False, samples=20_000)
     assert on_product.layout.name == "pgp"
     rows = on_product.diagnostics["auto"]["candidates"]
-    assert [r["layout"] for r in rows] == ["d+pgp", "pgp", "pgp+t", "pgp+tw"] and sum(r["selected"] for r in rows) == 1
-    assert rows[-2]["skipped"] == "no render judge"  # a residual table is judged by a render
-    assert rows[-1]["skipped"] == "over budget" and rows[-1]["texture_bytes"] == 2 * 16 * 16 * 6 + 128 * 128 * 6
+    assert [r["layout"] for r in rows] == ["d+pgp", "pgp", "pgp+t", "pgp+tw", "pgp+t", "pgp+tw"]
+    assert sum(r["selected"] for r in rows) == 1
+    assert [r.get("base") for r in rows[2:]] == [None, None, "flat", "flat"]  # on the fit, then on flat factors
+    assert rows[2]["skipped"] == "no render judge"  # a residual table is judged by a render
+    assert rows[3]["skipped"] == "over budget" and rows[3]["texture_bytes"] == 2 * 16 * 16 * 6 + 128 * 128 * 6
+    assert rows[4]["resolution"] == 2 and rows[4]["texture_bytes"] == 2 * 2 * 2 * 6 + 112 * 112 * 6
 
 
 def test_auto_refuses_a_budget_no_candidate_fits(sum_fits):

@@ -80,6 +80,41 @@ def test_ratio_of_the_model_to_itself_is_one_and_reproduces_the_reference_at_the
     assert np.allclose((fit + eps) * ratio - eps, ref, rtol=1e-12, atol=1e-12)
 
 
+def test_a_table_on_flat_factors_renders_the_reference_between_the_cell_centres():
+    """f = 0.2 + u + 0.5 v + 0.3 w is linear in the table's coordinates: its cell means are its values at the
+    centres and trilinear interpolation between centres is exact, so flat factors plus the ratio table give f
+    back (to half-float rounding of M) anywhere between the centres (away from the first u column and v row,
+    which hold their mean over w)."""
+    from usdbrdf.factor.lobes import flat_factors, with_residual_table
+    from usdbrdf.samples import MeasuredBrdf
+
+    def linear(wi, wo):
+        u, v, w = np.moveaxis(table_coordinates(wi, wo), -1, 0)
+        return np.stack([0.2 + u + 0.5 * v + 0.3 * w, 0.4 + 0 * u, 1.0 - 0.5 * v], axis=-1)
+
+    wi, wo = render_pairs(8, seed=2)[:2]
+    brdf = MeasuredBrdf(wi=wi, wo=wo, values=linear(wi, wo), weights=np.ones(len(wi)),
+                        valid=(wi[:, 2] > 0) & (wo[:, 2] > 0), evaluator=linear)
+    like = Factorization(layout=get_layout("pgp", 4), textures={"p": np.ones((4, 4, 3)), "g": np.ones((4, 4, 3))},
+                         scale=np.ones(3), diagnostics={"render_eps": 0.01})
+    flat = flat_factors(like, brdf)
+    assert flat.layout.name == "pgp" and flat.layout.resolution == 2
+    assert np.allclose(flat.scale, np.median(brdf.values, axis=0))
+    tabled = with_residual_table(flat, brdf, brdf, projection="rusinkiewicz_table")
+    assert tabled.layout.name == "pgp+t" and tabled.texture_bytes("half") == (2 * 2 * 2 + TABLE_RESOLUTION ** 2) * 6
+    rng = np.random.default_rng(3)
+    uvw = np.stack([rng.uniform(1.5 / NU, 1 - 0.5 / NU, 4000), rng.uniform(1.5 / NV, 1 - 0.5 / NV, 4000),
+                    rng.uniform(0.5 / NW, 1 - 0.5 / NW, 4000)], axis=-1)
+    th, td, pd = uvw[:, 0] ** 2 * (math.pi / 2), uvw[:, 1] * (math.pi / 2), uvw[:, 2] * math.pi
+    wi, wo = g.from_rusinkiewicz(th, np.zeros(len(th)), td, pd)
+    # cells (and their neighbours) wholly above the horizon, θ_h + θ_d < π/2 at their far corner: their means
+    # count every point
+    above = ((uvw[:, 0] + 1.0 / NU) ** 2 + uvw[:, 1] + 1.0 / NV) < 1.0
+    got, want = tabled.evaluate(wi[above], wo[above]), linear(wi[above], wo[above])
+    assert above.sum() > 1000
+    assert np.allclose(got, want, rtol=2e-3, atol=1e-6)
+
+
 def test_table_layouts_are_signed_additive_and_keep_their_size():
     for name in ("d+pgep+t", "d+pgp+t", "pgp+t", "d+pgep+tw", "d+pgp+tw", "pgp+tw"):
         lay = get_layout(name, 16)

@@ -50,6 +50,7 @@ textures rounded to half float (:func:`as_stored`).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import replace
@@ -567,6 +568,33 @@ def with_residual_table(fact: Factorization, brdf: MeasuredBrdf, held: MeasuredB
     return out
 
 
+#: Texels per side of the flat factors that carry a table alone (:func:`flat_factors`): the smallest a texture may be.
+FLAT_RESOLUTION = 2
+
+
+def flat_factors(like: Factorization, brdf: MeasuredBrdf) -> Factorization:
+    """``pgp`` at :data:`FLAT_RESOLUTION`² with every texel 1 and the measurement's per-channel median as its
+    scale: a constant, the base of a residual table that holds the material alone (:func:`with_residual_table`
+    on it stores the reference's cell means). Where the fitted factors put structure inside the table's cells
+    that the reference does not have — a retro-reflective peak the bivariate lobe places too wide — the ratio
+    keeps that structure; the flat base does not (probe FLIP on retro-gray-tape: the fitted ``d+pgp`` plus the
+    ``+tw`` table 0.153, flat plus the same table 0.138). ``like`` gives channels, colour space and the
+    render error's ε; its other diagnostics (the refinement's) are not this fit's and are left out."""
+    layout = get_layout("pgp", FLAT_RESOLUTION)
+    c = like.num_channels
+    values = np.asarray(brdf.values, dtype=np.float64).reshape(brdf.count, -1)[:, :c]
+    good = brdf.valid & np.all(np.isfinite(values), axis=1)
+    level = np.median(np.maximum(values[good], 0.0), axis=0) if good.any() else np.ones(c)
+    level = np.where(level > 0, level, 1e-6)
+    keep = ("render_eps", "samples_method", "samples_total", "samples_used", "samples_held_out", "diffuse")
+    return Factorization(
+        layout=layout, textures={t.name: np.ones((t.resolution, t.resolution, c)) for t in layout.textures},
+        scale=level, channels=like.channels, color_space=like.color_space,
+        settings={**like.settings, "layout": layout.name, "resolution": {t.name: t.resolution for t in layout.textures},
+                  "method": "flat", "refine": False},
+        diagnostics={k: like.diagnostics[k] for k in keep if k in like.diagnostics}, source_sha256=like.source_sha256)
+
+
 #: Texture budget of :func:`auto_material` when none is given: 100 KB of half-float texels.
 DEFAULT_BUDGET = 100_000
 #: How many candidates :func:`auto_material` refines: the richest (most texture bytes, the earlier listed on a
@@ -698,12 +726,16 @@ def auto_material(
         from .layouts import TABLE_VARIANTS, with_table
 
         base, base_row, worth = best, best_row, judge is not None and score(best) > TABLE_ABOVE
-        for suffix, projection in TABLE_VARIANTS.items():
-            variant = with_table(base.layout, suffix)
+        flat = flat_factors(base, brdf)
+        for (under, resolution, refined), (suffix, projection) in itertools.product(
+                ((base, base_row["resolution"], base_row["refined"]), (flat, FLAT_RESOLUTION, False)),
+                TABLE_VARIANTS.items()):
+            variant = with_table(under.layout, suffix)
             nbytes = candidate_texture_bytes(variant, None, brdf.num_channels)
-            row = {"layout": variant.name, "resolution": base_row["resolution"],
-                   "texture_bytes": int(nbytes), "within_budget": bool(nbytes <= budget), "fitted": False,
-                   "refined": base_row["refined"], "selected": False}
+            row = {"layout": variant.name, "resolution": resolution, "texture_bytes": int(nbytes),
+                   "within_budget": bool(nbytes <= budget), "fitted": False, "refined": refined, "selected": False}
+            if under is flat:
+                row["base"] = "flat"  # the table alone (flat_factors)
             rows.append(row)
             if not (row["within_budget"] and worth and row["layout"] in registered_layouts()):
                 row["skipped"] = ("over budget" if not row["within_budget"] else
@@ -711,8 +743,8 @@ def auto_material(
                                   f"factored score {score(base):.3g} <= {TABLE_ABOVE}" if not worth else
                                   "no table variant of this layout")
                 continue
-            report(f"residual table {suffix}", 0.95)
-            tabled = with_residual_table(base, brdf, data[1], judge, projection=projection)
+            report(f"residual table {suffix}{' on flat factors' if under is flat else ''}", 0.95)
+            tabled = with_residual_table(under, brdf, data[1], judge, projection=projection)
             row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
                         "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
             if score(tabled) < min((1.0 - TABLE_MIN_GAIN) * score(base), score(best)):
