@@ -24,6 +24,7 @@ __all__ = [
     "recommended_layout",
     "recommended_resolution",
     "PREVIEW_FIT_SAMPLES",
+    "PREVIEW_FIT_TOL",
     "fit_report",
     "DENSE_SAMPLES",
     "RECOMMENDED_LAYOUTS",
@@ -32,9 +33,14 @@ __all__ = [
 #: What ``layout="recommended"`` can resolve to (:func:`recommended_layout`).
 RECOMMENDED_LAYOUTS = ("pgp", "pqp")
 
-#: The UsdPreviewSurface fit uses at most this many valid samples (a seeded
-#: subset): three GGX parameters are determined long before 1.5M samples.
-PREVIEW_FIT_SAMPLES = 60_000
+#: The UsdPreviewSurface fit uses at most this many valid samples (a seeded subset) and stops at this relative
+#: tolerance: seven parameters are determined long before 1.5M samples. Probe FLIP of the fallback (128²,
+#: :mod:`usdbrdf.verify.probe`) with 60,000 samples to 1e-14 against 20,000 to 1e-10: paper_white 0.0850 /
+#: 0.0850, acrylic_felt_green 0.4083 / 0.4083, vch_golden_yellow 0.6035 / 0.6034, cc_ibiza_sunset 0.6872 /
+#: 0.6872, retro-gray-tape 0.8804 / 0.8804, ABC chrome 0.756 / 0.762, at 5.5 s → 2.7 s of fit on chrome (a
+#: fit that runs beside the factor fit and took 8 s of a 20 s convert from it on two cores).
+PREVIEW_FIT_SAMPLES = 20_000
+PREVIEW_FIT_TOL = 1e-10
 
 
 #: From this many valid samples on, a measurement counts as dense enough for 64² factors.
@@ -245,7 +251,8 @@ def convert_measurement(
     # The preview fit needs only the measurement: it runs beside the factor fit, on the second core (its
     # work is compiled JAX, which releases the interpreter while it computes). Results do not depend on it.
     preview_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="usdbrdf-preview")
-    preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES), model="preview")
+    preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES), model="preview",
+                                        tol=PREVIEW_FIT_TOL)
     preview_pool.shutdown(wait=False)
 
     if layout == "auto":
@@ -253,7 +260,7 @@ def convert_measurement(
         if resolution is not None:
             candidates = [(candidate, resolution) for candidate, _ in default_material_candidates(brdf)]
         fac = auto_material(brdf, budget, candidates, refine=refine, smoothness=smoothness, backend=backend,
-                            judge=scorer, progress=fit_progress)
+                            judge=scorer, progress=fit_progress, flat_table=resolution is None)
     else:
         if layout == "recommended":
             layout = recommended_layout(brdf)

@@ -647,6 +647,7 @@ def auto_material(
     judge: Judge | None = None,
     progress: Progress | None = None,
     table: bool = True,
+    flat_table: bool = True,
 ) -> Factorization:
     """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest error.
 
@@ -662,7 +663,8 @@ def auto_material(
     data, the kept fit plus each residual table lobe (:func:`with_residual_table`,
     layouts ``…+t`` and ``…+tw``) is scored too, where it fits the budget and the kept score is
     above :data:`TABLE_ABOVE` (the table is for what a render shows), and kept if it lowers the score by
-    :data:`TABLE_MIN_GAIN` or more.
+    :data:`TABLE_MIN_GAIN` or more; with ``flat_table`` as well, each table on flat factors
+    (:func:`flat_factors`, at :data:`FLAT_RESOLUTION`²: off where a caller fixed the resolution).
     ``diagnostics["auto"]`` lists every candidate with its bytes, held-out
     errors, score and seconds.
     """
@@ -726,15 +728,15 @@ def auto_material(
         from .layouts import TABLE_VARIANTS, with_table
 
         base, base_row, worth = best, best_row, judge is not None and score(best) > TABLE_ABOVE
-        flat = flat_factors(base, brdf)
-        for (under, resolution, refined), (suffix, projection) in itertools.product(
-                ((base, base_row["resolution"], base_row["refined"]), (flat, FLAT_RESOLUTION, False)),
-                TABLE_VARIANTS.items()):
+        bases = [(base, base_row["resolution"], base_row["refined"])]
+        if flat_table:
+            bases.append((flat_factors(base, brdf), FLAT_RESOLUTION, False))
+        for (under, resolution, refined), (suffix, projection) in itertools.product(bases, TABLE_VARIANTS.items()):
             variant = with_table(under.layout, suffix)
             nbytes = candidate_texture_bytes(variant, None, brdf.num_channels)
             row = {"layout": variant.name, "resolution": resolution, "texture_bytes": int(nbytes),
                    "within_budget": bool(nbytes <= budget), "fitted": False, "refined": refined, "selected": False}
-            if under is flat:
+            if under is not base:
                 row["base"] = "flat"  # the table alone (flat_factors)
             rows.append(row)
             if not (row["within_budget"] and worth and row["layout"] in registered_layouts()):
@@ -743,7 +745,7 @@ def auto_material(
                                   f"factored score {score(base):.3g} <= {TABLE_ABOVE}" if not worth else
                                   "no table variant of this layout")
                 continue
-            report(f"residual table {suffix}{' on flat factors' if under is flat else ''}", 0.95)
+            report(f"residual table {suffix}{'' if under is base else ' on flat factors'}", 0.95)
             tabled = with_residual_table(under, brdf, data[1], judge, projection=projection)
             row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
                         "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
