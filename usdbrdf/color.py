@@ -60,6 +60,7 @@ __all__ = [
     "xyz_to_rgb",
     "spectral_to_rgb",
     "convert_rgb",
+    "in_working_space",
 ]
 
 #: Our working-space names → colour-science RGB colourspace names (linear, no transfer function).
@@ -208,3 +209,25 @@ def convert_rgb(rgb, src: str, dst: str) -> np.ndarray:
         apply_cctf_encoding=False,
     )
     return np.asarray(out, dtype=np.float64)
+
+
+def in_working_space(brdf, color_space: str):
+    """The measurement (:class:`usdbrdf.samples.MeasuredBrdf`) with RGB values (and its evaluator) converted
+    to ``color_space`` via colour-science: what every front fits and renders in."""
+    from dataclasses import replace
+
+    if color_space not in WORKING_SPACES:
+        raise InputError(f"unknown colour space {color_space!r}; known: {', '.join(WORKING_SPACES)}")
+    if color_space == brdf.color_space or brdf.num_channels != 3:
+        return brdf
+    src = brdf.color_space
+    evaluator = None
+    if brdf.evaluator is not None:
+        inner = brdf.evaluator
+
+        def evaluator(wi, wo):
+            return convert_rgb(inner(wi, wo), src, color_space)
+
+    values = brdf.values.copy()
+    values[brdf.valid] = convert_rgb(values[brdf.valid], src, color_space)
+    return replace(brdf, values=values, color_space=color_space, evaluator=evaluator)

@@ -10,9 +10,9 @@ from __future__ import annotations
 import re
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
 from pathlib import Path
 
+from .color import in_working_space
 from .errors import InputError
 from .memory import check_memory
 from .samples import MeasuredBrdf, seeded_subset
@@ -20,7 +20,6 @@ from .samples import MeasuredBrdf, seeded_subset
 __all__ = [
     "convert_measurement",
     "asset_name_for",
-    "in_working_space",
     "recommended_layout",
     "recommended_resolution",
     "PREVIEW_FIT_SAMPLES",
@@ -91,27 +90,6 @@ def asset_name_for(path: str | Path) -> str:
     stem = Path(path).name.split(".")[0]
     name = re.sub(r"[^A-Za-z0-9_]", "_", stem)[:MAX_NAME_LENGTH - 2] or "material"
     return f"m_{name}" if name[0].isdigit() else name
-
-
-def in_working_space(brdf: MeasuredBrdf, color_space: str) -> MeasuredBrdf:
-    """The measurement with RGB values (and its evaluator) converted to ``color_space`` via colour-science."""
-    from .color import WORKING_SPACES, convert_rgb
-
-    if color_space not in WORKING_SPACES:
-        raise InputError(f"unknown colour space {color_space!r}; known: {', '.join(WORKING_SPACES)}")
-    if color_space == brdf.color_space or brdf.num_channels != 3:
-        return brdf
-    src = brdf.color_space
-    evaluator = None
-    if brdf.evaluator is not None:
-        inner = brdf.evaluator
-
-        def evaluator(wi, wo):
-            return convert_rgb(inner(wi, wo), src, color_space)
-
-    values = brdf.values.copy()
-    values[brdf.valid] = convert_rgb(values[brdf.valid], src, color_space)
-    return replace(brdf, values=values, color_space=color_space, evaluator=evaluator)
 
 
 def fit_report(brdf, fac, wall_seconds: float) -> dict:

@@ -7,6 +7,6 @@
 * :mod:`.make_docs` — the one command that regenerates docs/accuracy.md and docs/factorization.md.
 """
 
-from .report import pareto_front
+from .pareto import pareto_front
 
 __all__ = ["pareto_front"]

@@ -361,7 +361,7 @@ def main(argv=None) -> None:
     ap.add_argument("--materials", default=None, help="comma-separated ABC names (default: the 20-subset)")
     ap.add_argument("--no-rgl", action="store_true")
     args = ap.parse_args(argv)
-    from ..cli.bench import count_progress
+    from ..progress import count_progress
 
     mats = args.materials.split(",") if args.materials else None
     with count_progress() as progress:

@@ -2,7 +2,7 @@
 
 Each plot has one point per configuration (method, layout, resolution): the median over the materials of
 the suite; faint dots are the individual materials. The Pareto front of the configuration points
-(:func:`usdbrdf.bench.report.pareto_front`) is drawn as a step line and its points ringed. Analytic fits
+(:func:`usdbrdf.bench.pareto.pareto_front`) is drawn as a step line and its points ringed. Analytic fits
 store no texture: on the bytes axis they sit at 1 byte (labelled). Figures are small PNGs (≈ 6 × 4 in, 90 dpi).
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import pareto_front
+from .pareto import pareto_front
 
 __all__ = ["plot_all", "plot_tradeoff", "AXES"]
 

@@ -13,11 +13,11 @@ import json
 import math
 import platform
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from ..atomic import atomic_path
+from .pareto import pareto_front
 
 __all__ = ["pareto_front", "summarize", "write_csv", "write_json", "write_markdown", "write_outputs",
            "CSV_COLUMNS", "machine_info", "markdown_table", "fmt"]
@@ -28,29 +28,6 @@ CSV_COLUMNS = [
     "test_log_rmse", "test_cos_nrmse", "test_rel_rmse", "train_log_rmse", "train_cos_nrmse", "train_rel_rmse",
     "flip", "psnr", "render_ms", "render_ms_generic", "flip_fallback", "render_ms_fallback", "error",
 ]
-
-
-def pareto_front(points: Sequence[Sequence[float]]) -> list[int]:
-    """Indices (ascending) of the points (cost, error) not dominated by any other; both axes minimised.
-
-    Point a dominates b when a ≤ b on both axes and a < b on at least one. Points with a NaN
-    coordinate are never on the front; duplicates are all kept.
-    """
-    pts = [(float(x), float(y)) for x, y in points]
-    front = []
-    for i, (x, y) in enumerate(pts):
-        if math.isnan(x) or math.isnan(y):
-            continue
-        dominated = False
-        for j, (u, v) in enumerate(pts):
-            if j == i or math.isnan(u) or math.isnan(v):
-                continue
-            if u <= x and v <= y and (u < x or v < y):
-                dominated = True
-                break
-        if not dominated:
-            front.append(i)
-    return front
 
 
 def _num(v):

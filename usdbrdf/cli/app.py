@@ -6,7 +6,8 @@ import json
 import sys
 
 import typer
-from rich.console import Console
+
+from ..progress import console  # noqa: F401  (human-readable output on stderr; --json on stdout)
 
 app = typer.Typer(
     name="usdbrdf",
@@ -15,9 +16,6 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-
-#: Human-readable output goes to stderr so that --json output on stdout stays machine-readable.
-console = Console(stderr=True)
 
 
 def emit_json(obj) -> None:

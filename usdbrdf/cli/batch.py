@@ -8,7 +8,7 @@ import typer
 
 from ..factor.layouts import MAX_RESOLUTION
 from .app import app, console, emit_json
-from .progress import stage_progress
+from ..progress import stage_progress
 
 __all__ = ["batch", "print_summary"]
 

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import typer
 
 from ..errors import InputError
+from ..progress import count_progress
 from .app import app, console, emit_json
 
-__all__ = ["bench", "parse_list", "count_progress"]
+__all__ = ["bench", "parse_list"]
 
 SUITES = ("abc-merl", "rgl", "stiff")
 
@@ -25,22 +25,6 @@ def parse_list(text: str | None, cast=str) -> list:
         raise InputError(f"cannot parse {text!r}: {exc}") from exc
 
 
-@contextlib.contextmanager
-def count_progress(enabled: bool = True):
-    """Yield ``progress(done, total, label)`` drawing one rich bar (rows done of all rows) on stderr."""
-    if not enabled:
-        yield lambda done, total, label: None
-        return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    with Progress(TextColumn("{task.description:<44}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console, transient=False) as bar:
-        task = bar.add_task("bench", total=1)
-
-        def progress(done: int, total: int, label: str) -> None:
-            bar.update(task, completed=done, total=max(total, 1), description=label[:44])
-
-        yield progress
 
 
 def _stiff_rows(out: Path, progress) -> tuple[list[dict], list[str]]:

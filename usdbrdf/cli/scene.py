@@ -10,7 +10,7 @@ import typer
 from ..errors import InputError
 from ..factor.layouts import MAX_RESOLUTION
 from .app import app, console, emit_json
-from .progress import stage_progress
+from ..progress import stage_progress
 
 __all__ = ["parse_bytes", "scene"]
 

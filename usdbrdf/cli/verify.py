@@ -13,7 +13,7 @@ import typer
 
 from ..errors import InputError
 from .app import app, console, emit_json
-from .progress import stage_progress
+from ..progress import stage_progress
 
 
 #: Bounds of ``--table``: 4 × the default's cells (each cell costs an evaluation and 12 bytes of GPU texture).

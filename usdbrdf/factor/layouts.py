@@ -65,6 +65,9 @@ __all__ = [
     "layouts",
     "DEFAULT_RESOLUTION",
     "DIFFUSE_RESOLUTION",
+    "TABLE_VARIANTS",
+    "with_table",
+    "base_layout",
 ]
 
 #: Texture resolution of the named layouts when none is given.
@@ -305,6 +308,15 @@ register_layout(replace(get_layout("d+pgp").with_additive("g2", "theta_hd"), nam
 # The residual table lobe (usdbrdf.factor.table): a fitted layout plus M(θ_h, θ_d, |φ_d|), fixed size.
 #: Layout name suffix → table projection of the residual table lobe.
 TABLE_VARIANTS = {"+t": "rusinkiewicz_table", "+tw": "rusinkiewicz_table_w"}
+
+
+def base_layout(layout):
+    """``layout`` without its residual table lobe (the layout the factors are fitted as)."""
+    table = set(layout.table_textures)
+    suffix = next((s for s in sorted(TABLE_VARIANTS, key=len, reverse=True) if layout.name.endswith(s)), None)
+    name = layout.name[: -len(suffix)] if suffix else layout.name + ":base"
+    return replace(layout, name=name, textures=tuple(t for t in layout.textures if t.name not in table),
+                   additive=tuple(t for t in layout.additive if t.texture not in table))
 
 
 def with_table(layout: Layout, suffix: str = "+t") -> Layout:

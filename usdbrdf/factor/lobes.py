@@ -379,7 +379,7 @@ def fit_material(
     lay = get_layout(layout, resolution)
     fit, held, method = data if data is not None else held_out_samples(brdf, samples, seed)
     if lay.table_textures:  # a residual table lobe: fit the rest, then tabulate what it misses
-        from .table import base_layout
+        from .layouts import base_layout
 
         base = fit_material(brdf, base_layout(lay), None, smoothness, refine, samples=samples,
                             refine_samples=refine_samples, refine_maxiter=refine_maxiter, seed=seed,

@@ -249,9 +249,7 @@ register_projection("theta_h_abs_phi_d", _st_theta_h_abs_phi_d, "grid", "usdbrdf
 
 
 def _uvw_table(wi, wo):
-    from .table import table_coordinates
-
-    return table_coordinates(wi, wo)
+    return _g.xp_of(wi, wo).stack(rusinkiewicz_uvw(wi, wo), axis=-1)
 
 
 register_projection("rusinkiewicz_table", _uvw_table, "table", "usdbrdf_table_uvw", swap=None, isotropic=True,

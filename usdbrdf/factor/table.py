@@ -44,8 +44,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry as _g
+from .projections import rusinkiewicz_uvw
 
-__all__ = ["base_layout", "TableShape", "TABLES", "table_shape", "TABLE_SHAPE", "TABLE_RESOLUTION", "TABLE_COLUMNS",
+__all__ = ["TableShape", "TABLES", "table_shape", "TABLE_SHAPE", "TABLE_RESOLUTION", "TABLE_COLUMNS",
            "table_coordinates", "table_lookup", "cell_directions", "cell_means", "ratio_table", "SUPERSAMPLE",
            "TABLE_OFFSET", "RATIO_MIN", "RATIO_MAX"]
 
@@ -93,8 +94,6 @@ def table_shape(shape: "TableShape | str | None" = None) -> TableShape:
 
 def table_coordinates(wi, wo):
     """(u, v, w) ∈ [0, 1]³ of direction pairs (..., 3), numpy or jax (the ``rusinkiewicz_table`` projection)."""
-    from .projections import rusinkiewicz_uvw
-
     return _g.xp_of(wi, wo).stack(rusinkiewicz_uvw(wi, wo), axis=-1)
 
 
@@ -206,16 +205,3 @@ def ratio_table(reference, model, channels: int, supersample: int = SUPERSAMPLE,
     eps = TABLE_OFFSET * level if level > 0 else 1e-6
     ratio = (np.maximum(ref, 0.0) + eps) / (np.maximum(fit, 0.0) + eps)
     return np.clip(ratio, RATIO_MIN, RATIO_MAX), np.full(channels, eps)
-
-
-def base_layout(layout):
-    """``layout`` without its residual table lobe (the layout the factors are fitted as)."""
-    from dataclasses import replace
-
-    from .layouts import TABLE_VARIANTS
-
-    table = set(layout.table_textures)
-    suffix = next((s for s in sorted(TABLE_VARIANTS, key=len, reverse=True) if layout.name.endswith(s)), None)
-    name = layout.name[: -len(suffix)] if suffix else layout.name + ":base"
-    return replace(layout, name=name, textures=tuple(t for t in layout.textures if t.name not in table),
-                   additive=tuple(t for t in layout.additive if t.texture not in table))

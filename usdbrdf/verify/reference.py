@@ -137,7 +137,7 @@ def resolve_source(prim, override: str | Path | None = None) -> tuple[Path, str]
 def load_measurement(path: Path, color_space: str):
     """The measurement at ``path`` in ``color_space``, with an evaluator (IDW for scattered data without one)."""
     from .. import read
-    from ..convert import in_working_space
+    from ..color import in_working_space
     from ..interpolate import with_interpolator
 
     brdf = read(path)
