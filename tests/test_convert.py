@@ -105,6 +105,20 @@ def test_cli_convert_json_report_and_bad_input(tmp_path, run_cli, shared_data):
 def test_asset_name_and_recommended_layout():
     assert asset_name_for("/x/3-blue.binary") == "m_3_blue"
     assert asset_name_for("paper white.bsdf") == "paper_white"
+    from usdbrdf.convert import DENSE_SAMPLES, recommended_resolution
+    from usdbrdf.samples import MeasuredBrdf
+
+    def measurement(n_valid, n, isotropic=True):
+        wi = np.tile([[0.0, 0.0, 1.0]], (n, 1))
+        valid = np.arange(n) < n_valid
+        return MeasuredBrdf(wi=wi, wo=wi.copy(), values=np.ones((n, 3)), weights=np.ones(n), valid=valid,
+                            isotropic=isotropic)
+
+    assert recommended_layout(measurement(10, 10)) == "pgp"
+    assert recommended_layout(measurement(10, 10, isotropic=False)) == "pqp"
+    # dense (>= DENSE_SAMPLES valid samples, not samples) gets 64², sparse 32²
+    assert recommended_resolution(measurement(DENSE_SAMPLES, DENSE_SAMPLES)) == 64
+    assert recommended_resolution(measurement(DENSE_SAMPLES - 1, DENSE_SAMPLES + 5)) == 32
 
 
 def test_acescg_working_space_is_authored(tmp_path, shared_data):

@@ -28,7 +28,7 @@ def glossy():
 
 def test_pqp_s_layout_is_registered_with_an_additive_half_vector_term():
     layout = get_layout("pqp+s", 32)
-    assert layout is not None and PQP_S.name == "pqp+s"
+    assert PQP_S.name == "pqp+s" and layout.name == "pqp+s" and layout.with_resolution(None) is layout
     assert [(t.texture, t.projection) for t in layout.terms] == [("p", "wo"), ("q", "h"), ("p", "wi")]
     assert [(t.texture, t.projection) for t in layout.additive] == [("s", "h")]
     assert all(t.resolution == 32 for t in layout.textures)
