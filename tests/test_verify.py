@@ -363,3 +363,35 @@ def test_example_scene_draws_its_ground():
     scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "scene" / "scene.usda")
     assert not any("not drawn" in note and "Ground" in note for note in scene.notes), scene.notes
     assert any(m.name.endswith("Ground") for m in scene.meshes)
+
+
+def test_a_pass_that_cannot_draw_a_material_draws_it_with_its_fallback(tmp_path, gl_ok):
+    """A plain material (no factorization, no table): the factored, unrolled and tabulated passes draw it as
+    the preview pass does, pixel for pixel; the registry refuses an unknown fallback and a second name."""
+    from pxr import Usd, UsdShade
+
+    from usdbrdf.verify.passes import PASSES, RenderPass, register_pass
+    from usdbrdf.verify.reference import PreviewGgx
+    from usdbrdf.verify.render import MaterialGpu, Renderer
+    from usdbrdf.verify.scene import default_scene
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdShade.Material.Define(stage, "/m")
+    scene = default_scene(stage, tmp_path / "m.usda", "/m")
+    plain = MaterialGpu(None, PreviewGgx.from_inputs({"diffuseColor": (0.5, 0.3, 0.2), "roughness": 0.4}), None)
+    renderer = Renderer(scene, {p: plain for p in scene.materials}, 64)
+    try:
+        assert {key[0] for key in renderer.programs} == {"gbuffer", "preview", "factored", "tabulated"}
+        preview = renderer.render("preview")
+        assert preview.max() > 0.01  # the sphere is lit
+        for name in ("factored", "unrolled", "tabulated"):
+            assert np.array_equal(renderer.render(name), preview)
+    finally:
+        renderer.release()
+        renderer.ctx.release()
+    assert PASSES["unrolled"].per_material and PASSES["preview"].applies([plain])
+    assert not PASSES["factored"].applies([plain]) and not PASSES["tabulated"].applies([plain])
+    with pytest.raises(ValueError, match="unknown fallback"):
+        register_pass(RenderPass("x", compile=None, can_draw=None, bind=None, fallback="nope", image=None, timing="x"))
+    with pytest.raises(ValueError, match="already registered"):
+        register_pass(PASSES["preview"])

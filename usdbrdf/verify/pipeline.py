@@ -25,6 +25,7 @@ import numpy as np
 from ..atomic import atomic_dir, check_output_dir
 from ..errors import InputError
 from . import compare
+from .passes import PASSES
 from .reference import DEFAULT_TABLE_SHAPE, PreviewGgx, load_measurement, resolve_source, shade, table_bytes, tabulate
 from .render import MaterialGpu, Renderer
 from .scene import MAX_VERIFY_SIZE, load_scene
@@ -140,18 +141,15 @@ def verify(
     renderer = Renderer(scene, gpu_mats, size)
     try:
         gbuf = renderer.gbuffer()
-        images = {"factored": renderer.render("factored"), "fallback": renderer.render("preview")}
-        unrolled = renderer.render("unrolled")
-        has_table = any(m.table is not None for m in gpu_mats.values())
-        if has_table:
-            images["tabulated"] = renderer.render("tabulated")
+        drawn = [rp for rp in PASSES.values() if rp.applies(gpu_mats.values())]
+        frames_of = {rp.name: renderer.render(rp.name) for rp in drawn}
+        images = {rp.image: frames_of[rp.name] for rp in drawn if rp.image is not None}
+        unrolled = frames_of["unrolled"]
         progress("GPU passes", 0.5)
         timing = {"frames": int(frames)}
         if frames > 0:
-            timing["factored_ms"] = renderer.time("factored", frames)
-            timing["factored_unrolled_ms"] = renderer.time("unrolled", frames)
-            timing["fallback_ms"] = renderer.time("preview", frames)
-            timing["tabulated_ms"] = renderer.time("tabulated", frames) if has_table else None
+            for rp in PASSES.values():
+                timing[rp.timing] = renderer.time(rp.name, frames) if rp in drawn else None
         timing["renderer"] = renderer.ctx.info.get("GL_RENDERER", "")
         progress("GPU passes", 1.0)
     finally:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import gl as _gl
+from .passes import PASSES, get_pass
 
 __all__ = ["MaterialGpu", "Renderer", "GBuffer"]
 
@@ -46,7 +47,8 @@ class GBuffer:
 
 
 class Renderer:
-    """Draws a :class:`usdbrdf.verify.scene.Scene` headlessly at ``size`` × ``size``."""
+    """Draws a :class:`usdbrdf.verify.scene.Scene` headlessly at ``size`` × ``size``: the G-buffer and every
+    registered shading pass (:data:`usdbrdf.verify.passes.PASSES`)."""
 
     def __init__(self, scene, materials: dict, size: int, ctx=None):
         import moderngl
@@ -57,32 +59,24 @@ class Renderer:
         self.materials = materials  # path -> MaterialGpu
         self.order = list(materials)  # material index = position in this list
         ctx = self.ctx
-        self.programs = {k: _gl.program(ctx, k) for k in _gl.PROGRAMS}
-        vp = np.ascontiguousarray(scene.camera.view_projection.T, dtype="f4")  # column-major for GL
-        for prog in self.programs.values():
-            prog["u_view_proj"].write(vp.tobytes())
-            if "u_light_count" in prog:
-                _gl.set_lights(prog, scene.lights, scene.camera.eye)
-        self.buffers, self.vaos = [], {k: [] for k in _gl.PROGRAMS}
+        self.buffers = []
         for mesh in scene.meshes:
             data = np.concatenate([mesh.positions, mesh.normals, mesh.tangents], axis=1).astype("f4")
-            buf = ctx.buffer(np.ascontiguousarray(data).tobytes())
-            self.buffers.append(buf)
-            for k, prog in self.programs.items():
-                attrs = [a for a in ("in_pos", "in_nrm", "in_tan") if a in prog]
-                fmt = " ".join("3f" if a in attrs else "12x" for a in ("in_pos", "in_nrm", "in_tan"))
-                self.vaos[k].append(ctx.vertex_array(prog, [(buf, fmt, *attrs)]))
-        self.unrolled = {}  # material path -> (program, [vao per mesh])
-        for path, mat in materials.items():
+            self.buffers.append(ctx.buffer(np.ascontiguousarray(data).tobytes()))
+        for mat in materials.values():
             if mat.factorization is not None:
                 mat._textures = _gl.upload_factor_textures(ctx, mat.factorization)
-                prog = _gl.unrolled_program(ctx, mat.factorization)
-                prog["u_view_proj"].write(vp.tobytes())
-                _gl.set_lights(prog, scene.lights, scene.camera.eye)
-                self.unrolled[path] = (prog, [ctx.vertex_array(prog, [(b, "3f 3f 3f", "in_pos", "in_nrm", "in_tan")])
-                                              for b in self.buffers])
             if mat.table is not None:
                 mat._table_tex = _gl.upload_table(ctx, mat.table)
+        # (pass name, material path or None) -> (program, [vertex array per mesh])
+        self.programs = {("gbuffer", None): self._program(_gl.program(ctx, "gbuffer"))}
+        for rp in PASSES.values():
+            if rp.per_material:
+                for path, mat in materials.items():
+                    if rp.can_draw(mat):
+                        self.programs[(rp.name, path)] = self._program(rp.compile(ctx, mat))
+            else:
+                self.programs[(rp.name, None)] = self._program(rp.compile(ctx, None))
         s = self.size
         self.depth = ctx.depth_renderbuffer((s, s))
         self.color = ctx.texture((s, s), 4, dtype="f4")
@@ -92,40 +86,27 @@ class Renderer:
         self.gfbo = ctx.framebuffer(color_attachments=self.gtex, depth_attachment=self.gdepth)
         self._moderngl = moderngl
 
+    def _program(self, prog):
+        """``prog`` with the camera and lights set, and its vertex array per mesh."""
+        vp = np.ascontiguousarray(self.scene.camera.view_projection.T, dtype="f4")  # column-major for GL
+        prog["u_view_proj"].write(vp.tobytes())
+        if "u_light_count" in prog:
+            _gl.set_lights(prog, self.scene.lights, self.scene.camera.eye)
+        attrs = [a for a in ("in_pos", "in_nrm", "in_tan") if a in prog]
+        fmt = " ".join("3f" if a in attrs else "12x" for a in ("in_pos", "in_nrm", "in_tan"))
+        return prog, [self.ctx.vertex_array(prog, [(buf, fmt, *attrs)]) for buf in self.buffers]
+
     # --- drawing ------------------------------------------------------------------------
 
-    def _bind_material(self, kind: str, prog, mat: MaterialGpu) -> str:
-        """Set the material's uniforms for ``kind``; returns the kind actually drawn (fallback when not factored)."""
-        from ..usd import MAX_TEXTURES, glsl_uniforms
+    def _drawn_by(self, name: str, mat: MaterialGpu | None):
+        """The pass that draws ``mat`` when ``name`` is asked for (following fallbacks) and its program's key."""
+        rp = get_pass(name)
+        while not rp.can_draw(mat):
+            rp = get_pass(rp.fallback)
+        return rp, (rp.name, self._path(mat) if rp.per_material else None)
 
-        if kind in ("factored", "unrolled") and mat.factorization is None:
-            kind = "preview"
-        if kind == "tabulated" and mat._table_tex is None:
-            kind = "preview"
-        prog = self.programs[kind] if kind != "unrolled" else prog
-        if kind in ("factored", "unrolled"):
-            for slot in range(MAX_TEXTURES):  # unused slots get texture 0, so no sampler reads an unbound unit
-                mat._textures[slot if slot < len(mat._textures) else 0].use(slot)
-                if f"usdbrdf_tex{slot}" in prog:
-                    prog[f"usdbrdf_tex{slot}"].value = slot
-            for name, value in glsl_uniforms(mat.factorization).items():
-                if name in prog:
-                    uniform = prog[name]
-                    if isinstance(value, list):
-                        # a program specialised to its layout keeps only the array elements it reads
-                        n = max(1, int(getattr(uniform, "array_length", len(value))))
-                        value = value[:n] if n > 1 else value[0]
-                    uniform.value = value
-        elif kind == "preview":
-            p = mat.preview
-            prog["u_diffuse"].value = tuple(float(x) for x in p.diffuse)
-            prog["u_f0"].value = tuple(float(x) for x in p.f0)
-            prog["u_f90"].value = tuple(float(x) for x in p.f90)
-            prog["u_alpha"].value = float(p.alpha)
-        elif kind == "tabulated":
-            mat._table_tex.use(4)
-            prog["u_table"].value = 4
-        return kind
+    def _path(self, mat) -> str | None:
+        return next(p for p, m in self.materials.items() if m is mat)
 
     def _draw(self, kind: str) -> None:
         ctx = self.ctx
@@ -133,8 +114,8 @@ class Renderer:
         if kind == "gbuffer":
             self.gfbo.use()
             self.gfbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            prog = self.programs["gbuffer"]
-            for mesh, vao in zip(self.scene.meshes, self.vaos["gbuffer"]):
+            prog, vaos = self.programs[("gbuffer", None)]
+            for mesh, vao in zip(self.scene.meshes, vaos):
                 prog["u_material_id"].value = float(self._index(mesh.material) + 1)
                 vao.render(self._moderngl.TRIANGLES)
             return
@@ -142,11 +123,10 @@ class Renderer:
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         for k, mesh in enumerate(self.scene.meshes):
             mat = self.materials.get(mesh.material)
-            unrolled = self.unrolled.get(mesh.material) if kind == "unrolled" else None
-            prog = unrolled[0] if unrolled else self.programs["preview" if kind == "unrolled" else kind]
-            drawn = self._bind_material(kind, prog, mat)
-            vao = unrolled[1][k] if drawn == "unrolled" else self.vaos[drawn][k]
-            vao.render(self._moderngl.TRIANGLES)
+            rp, key = self._drawn_by(kind, mat)
+            prog, vaos = self.programs[key]
+            rp.bind(prog, mat)
+            vaos[k].render(self._moderngl.TRIANGLES)
 
     def _index(self, material) -> int:
         return self.order.index(material) if material in self.materials else -1
@@ -157,7 +137,7 @@ class Renderer:
         return np.frombuffer(raw, dtype="f4").reshape(s, s, 4)[::-1].astype(np.float64)
 
     def render(self, kind: str) -> np.ndarray:
-        """One frame of ``"factored"``, ``"unrolled"``, ``"preview"`` or ``"tabulated"``: linear radiance (H, W, 3)."""
+        """One frame of a registered pass (:data:`usdbrdf.verify.passes.PASSES`): linear radiance (H, W, 3)."""
         self._draw(kind)
         return self._read(self.fbo)[..., :3]
 
@@ -186,14 +166,11 @@ class Renderer:
                 tex.release()
             if mat._table_tex is not None:
                 mat._table_tex.release()
-        for vaos in self.vaos.values():
-            for vao in vaos:
-                vao.release()
-        for prog, vaos in self.unrolled.values():
+        for prog, vaos in self.programs.values():
             for vao in vaos:
                 vao.release()
             prog.release()
-        for obj in self.buffers + list(self.programs.values()) + self.gtex + [
+        for obj in self.buffers + self.gtex + [
             self.color, self.depth, self.fbo, self.gdepth, self.gfbo
         ]:
             obj.release()

@@ -1,0 +1,126 @@
+"""The verifier's shading passes as objects: what each draws, with which program, and what it falls back to.
+
+A :class:`RenderPass` says how its program is compiled (one for the scene, or one per material when the
+program is specialised to the material's layout), which materials it can draw, how a material's
+uniforms and textures are bound, and which pass draws a material it cannot (a plain UsdPreviewSurface
+material in a factored pass is drawn by ``preview``). :class:`usdbrdf.verify.render.Renderer` compiles
+and draws every registered pass; :func:`usdbrdf.verify.verify` renders, compares and times them by
+iterating :data:`PASSES`, so a new pass is one :func:`register_pass` here.
+
+============  ===================  ===================  ============================================
+pass          image in the report  timing key          what it draws
+============  ===================  ===================  ============================================
+``factored``  ``factored``         ``factored_ms``      the node's shared GLSL with its uniform loops
+``unrolled``  (checked against     ``factored_``        the same GLSL specialised to the layout
+              ``factored``)        ``unrolled_ms``      (:func:`usdbrdf.usd.shader.specialised_source`)
+``preview``   ``fallback``         ``fallback_ms``      UsdPreviewSurface as Storm shades it
+``tabulated`` ``tabulated``        ``tabulated_ms``     the measurement resampled into a 3D table
+============  ===================  ===================  ============================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from . import gl as _gl
+
+__all__ = ["RenderPass", "PASSES", "register_pass", "get_pass"]
+
+
+@dataclass(frozen=True)
+class RenderPass:
+    """One shading pass (see the module docstring).
+
+    ``compile(ctx, material)`` builds the program (``material`` is None for a pass that is not
+    ``per_material``); ``can_draw(material)`` says whether this pass draws the material itself;
+    ``bind(program, material)`` sets its uniforms and texture units; ``fallback`` names the pass drawn
+    otherwise. ``image`` is the key of its image in the report (None: not reported as an image) and
+    ``timing`` the key of its milliseconds per frame.
+    """
+
+    name: str
+    compile: Callable
+    can_draw: Callable
+    bind: Callable
+    fallback: str | None
+    image: str | None
+    timing: str
+    per_material: bool = False
+
+    def applies(self, materials) -> bool:
+        """Whether any of ``materials`` (MaterialGpu) is drawn by this pass itself."""
+        return any(self.can_draw(m) for m in materials)
+
+
+PASSES: dict[str, RenderPass] = {}
+
+
+def register_pass(render_pass: RenderPass) -> RenderPass:
+    """Add a pass (its fallback must be registered already, so a chain of fallbacks always ends)."""
+    if render_pass.name in PASSES:
+        raise ValueError(f"render pass {render_pass.name!r} is already registered")
+    if render_pass.fallback is not None and render_pass.fallback not in PASSES:
+        raise ValueError(f"render pass {render_pass.name!r}: unknown fallback {render_pass.fallback!r}")
+    PASSES[render_pass.name] = render_pass
+    return render_pass
+
+
+def get_pass(name: str) -> RenderPass:
+    try:
+        return PASSES[name]
+    except KeyError:
+        raise ValueError(f"unknown render pass {name!r}; registered: {', '.join(PASSES)}") from None
+
+
+# --- binding ---------------------------------------------------------------------------------
+
+
+def _bind_preview(prog, mat) -> None:
+    p = mat.preview
+    prog["u_diffuse"].value = tuple(float(x) for x in p.diffuse)
+    prog["u_f0"].value = tuple(float(x) for x in p.f0)
+    prog["u_f90"].value = tuple(float(x) for x in p.f90)
+    prog["u_alpha"].value = float(p.alpha)
+
+
+def _bind_factored(prog, mat) -> None:
+    from ..usd import MAX_TEXTURES, glsl_uniforms
+
+    for slot in range(MAX_TEXTURES):  # unused slots get texture 0, so no sampler reads an unbound unit
+        mat._textures[slot if slot < len(mat._textures) else 0].use(slot)
+        if f"usdbrdf_tex{slot}" in prog:
+            prog[f"usdbrdf_tex{slot}"].value = slot
+    for name, value in glsl_uniforms(mat.factorization).items():
+        if name in prog:
+            uniform = prog[name]
+            if isinstance(value, list):
+                # a program specialised to its layout keeps only the array elements it reads
+                n = max(1, int(getattr(uniform, "array_length", len(value))))
+                value = value[:n] if n > 1 else value[0]
+            uniform.value = value
+
+
+#: Texture unit of the tabulated pass's 3D table.
+TABLE_UNIT = 4
+
+
+def _bind_table(prog, mat) -> None:
+    mat._table_tex.use(TABLE_UNIT)
+    prog["u_table"].value = TABLE_UNIT
+
+
+def _factored(mat) -> bool:
+    return mat is not None and mat.factorization is not None
+
+
+register_pass(RenderPass("preview", compile=lambda ctx, mat: _gl.program(ctx, "preview"), can_draw=lambda mat: True,
+                         bind=_bind_preview, fallback=None, image="fallback", timing="fallback_ms"))
+register_pass(RenderPass("factored", compile=lambda ctx, mat: _gl.program(ctx, "factored"), can_draw=_factored,
+                         bind=_bind_factored, fallback="preview", image="factored", timing="factored_ms"))
+register_pass(RenderPass("unrolled", compile=lambda ctx, mat: _gl.unrolled_program(ctx, mat.factorization),
+                         can_draw=_factored, bind=_bind_factored, fallback="preview", image=None,
+                         timing="factored_unrolled_ms", per_material=True))
+register_pass(RenderPass("tabulated", compile=lambda ctx, mat: _gl.program(ctx, "tabulated"),
+                         can_draw=lambda mat: mat is not None and mat.table is not None, bind=_bind_table,
+                         fallback="preview", image="tabulated", timing="tabulated_ms"))
