@@ -458,7 +458,7 @@ def test_abc_fits_match_the_published_table(shared_data):
         assert m.kd == tuple(float(r[f"kD_{c}"]) for c in "rgb")
         assert m.A == tuple(float(r[f"A_{c}"]) for c in "rgb")
         assert (m.B, m.C, m.ior) == (float(r["B"]), float(r["C"]), float(r["ior"]))
-    packaged = Path(an.__file__).parent / "data" / "merl_abc_fits_low2012.csv"
+    packaged = Path(an.__file__).parents[1] / "data" / "merl_abc_fits_low2012.csv"
     assert packaged.read_bytes() == (shared_data / "fits" / "merl_abc_fits_low2012.csv").read_bytes()
 
 
