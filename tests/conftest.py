@@ -44,3 +44,15 @@ def run_cli(capsys):
         return code, out, err
 
     return run
+
+
+@pytest.fixture(scope="module")
+def gl():
+    """A headless moderngl context (EGL), or a skip where none can be made."""
+    moderngl = pytest.importorskip("moderngl")
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl")
+    except Exception as exc:  # no EGL on this machine
+        pytest.skip(f"no headless OpenGL context: {exc}")
+    yield ctx
+    ctx.release()

@@ -11,11 +11,10 @@ import pytest
 import usdbrdf.usd  # noqa: F401  (registers the plugin before any schema use)
 from usdbrdf.usd import _resources, shader
 
-_VERTEX = """#version 330 core
-in vec2 pos;
-out vec2 uv;
-void main() { uv = 0.5 * pos + 0.5; gl_Position = vec4(pos, 0.0, 1.0); }
-"""
+from gpu_eval import VERTEX as _VERTEX
+from gpu_eval import direction_pairs as _direction_pairs
+from gpu_eval import render_factored as _render_factored
+from gpu_eval import smooth_texture as _smooth_texture
 
 # Stand-ins for what Storm's code generator provides to a surface shader (as
 # OpenUSD 25.08's Storm emits them: HD_HAS_COORD_<tex> and HdGetSampler_<tex>() for a
@@ -39,17 +38,6 @@ vec3 HdGet_scale() { return vec3(1.0); }
 vec3 HdGet_add0Scale() { return vec3(0.0); }
 vec3 HdGet_add1Scale() { return vec3(0.0); }
 """
-
-
-@pytest.fixture(scope="module")
-def gl():
-    moderngl = pytest.importorskip("moderngl")
-    try:
-        ctx = moderngl.create_standalone_context(backend="egl")
-    except Exception as exc:  # no EGL on this machine
-        pytest.skip(f"no headless OpenGL context: {exc}")
-    yield ctx
-    ctx.release()
 
 
 def _glslfx_sections(text: str) -> tuple[dict, dict[str, str]]:
@@ -133,16 +121,6 @@ def test_glslfx_wraps_the_glsl_verbatim_and_compiles_against_storm_stubs(gl):
 # --- the GLSL against the CPU evaluation ----------------------------------------------------
 
 
-def _smooth_texture(rng, r: int, c: int, asymmetric: bool) -> np.ndarray:
-    """A positive (r, r, c) texture that varies smoothly (so bilinear filtering precision is not the test)."""
-    s, t = np.meshgrid((np.arange(r) + 0.5) / r, (np.arange(r) + 0.5) / r, indexing="xy")
-    out = np.empty((r, r, c))
-    for k in range(c):
-        a, b, ph = rng.uniform(0.5, 2.0, 3)
-        out[..., k] = np.exp(0.4 * np.sin(a * 3 * s + ph) * np.cos(b * 2 * t) + (0.8 * s if asymmetric else 0.0))
-    return out
-
-
 def _every_projection_factorization():
     """Four textures, five projections, product and additive terms: the whole node in one model."""
     from usdbrdf.factor import Factorization, Layout, Term, TextureSpec
@@ -156,65 +134,6 @@ def _every_projection_factorization():
     rng = np.random.default_rng(7)
     textures = {t.name: _smooth_texture(rng, t.resolution, 3, asymmetric=t.name == "p") for t in layout.textures}
     return Factorization(layout, textures, np.array([0.3, 0.5, 0.8]), additive_scale={"s": np.array([0.2, 0.1, 0.05])})
-
-
-def _direction_pairs(n: int, seed: int = 3):
-    from usdbrdf.geometry import uniform_hemisphere
-
-    wi = uniform_hemisphere(4 * n, seed)
-    wo = uniform_hemisphere(4 * n, seed + 1)
-    keep = (wi[:, 2] > 0.05) & (wo[:, 2] > 0.05)
-    return wi[keep][:n], wo[keep][:n]
-
-
-def _render_factored(ctx, fac, wi, wo, width: int) -> np.ndarray:
-    """Evaluate usdbrdf_factored on the GPU for each pair (one pixel each); returns (N, 3)."""
-    n = len(wi)
-    height = n // width
-    fragment = (
-        "#version 330 core\n"
-        + shader.glsl_source()
-        + "\nuniform sampler2D wiTex;\nuniform sampler2D woTex;\nout vec4 color;\n"
-        "void main() {\n"
-        "    ivec2 p = ivec2(gl_FragCoord.xy);\n"
-        "    vec3 wi = texelFetch(wiTex, p, 0).xyz;\n"
-        "    vec3 wo = texelFetch(woTex, p, 0).xyz;\n"
-        "    color = vec4(usdbrdf_factored(wi, wo), 1.0);\n"
-        "}\n"
-    )
-    prog = ctx.program(vertex_shader=_VERTEX, fragment_shader=fragment)
-    params = shader.glsl_uniforms(fac)
-    textures = []
-    import moderngl
-
-    for slot, name in enumerate(shader.texture_slots(fac.layout)):
-        data = np.ascontiguousarray(fac.textures[name], dtype="f4")  # row 0 = t = 0 = GL's first row
-        r = data.shape[0]
-        tex = ctx.texture((r, r), 3, data.tobytes(), dtype="f4")
-        tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-        tex.repeat_x = tex.repeat_y = False  # CLAMP_TO_EDGE
-        tex.use(slot)
-        prog[f"usdbrdf_tex{slot}"] = slot
-        textures.append(tex)
-    for k, name in enumerate(("wiTex", "woTex")):
-        dirs = np.ascontiguousarray((wi, wo)[k][: width * height].reshape(height, width, 3), dtype="f4")
-        tex = ctx.texture((width, height), 3, dirs.tobytes(), dtype="f4")
-        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        tex.use(4 + k)
-        prog[name] = 4 + k
-        textures.append(tex)
-    for name, value in params.items():
-        if name in prog:
-            prog[name].value = value
-    fbo = ctx.framebuffer(color_attachments=[ctx.texture((width, height), 4, dtype="f4")])
-    fbo.use()
-    quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4").tobytes())
-    vao = ctx.vertex_array(prog, [(quad, "2f", "pos")])
-    vao.render(mode=moderngl.TRIANGLE_STRIP)
-    out = np.frombuffer(fbo.read(components=4, dtype="f4"), dtype="f4").reshape(height * width, 4)[:, :3]
-    for obj in textures + [fbo, quad, vao, prog]:
-        obj.release()
-    return out.astype(np.float64)
 
 
 def test_glsl_matches_cpu_evaluation_for_every_projection(gl):
