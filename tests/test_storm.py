@@ -186,3 +186,30 @@ def test_example_scene_in_storm_draws_what_the_verifier_draws(tmp_path):
     drawn = load_scene(tmp_path / "out" / "scene.usda").meshes
     assert any(m.name.endswith("Ground") for m in drawn)
     assert (tmp_path / "v" / "storm" / "scene.usda").read_text().count("def Mesh") == len(drawn)
+
+
+def test_storm_reads_a_steep_table_as_the_verifier_does(tmp_path):
+    """A table-only asset (flat factors, a residual table rising along u = sqrt(θ_h / (π/2)), steepest at the
+    highlight): Storm's sampler, read at level 0, drew it with blocks and streaks (FLIP 0.068 against
+    moderngl here); the Storm bindings' own four-tap fetch draws what moderngl draws (0.009)."""
+    if not STORM_PY.is_file():
+        pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
+    from usdbrdf.factor.table import table_shape
+    from usdbrdf.geometry import uniform_hemisphere
+    from usdbrdf.verify import verify
+
+    shape = table_shape("rusinkiewicz_table")
+    nu, nv, _ = shape.cells
+    j, i = np.meshgrid(np.arange(shape.resolution), np.arange(shape.resolution), indexing="ij")
+    u = ((i % nu) + 0.5) / nu
+    atlas = np.repeat((0.3 + 2.0 * u)[..., None], 3, axis=-1) * np.array([1.0, 0.8, 0.6])
+    fac = Factorization(get_layout("pgp+t", 2), {"p": np.ones((2, 2, 3)), "g": np.ones((2, 2, 3)), "t": atlas},
+                        np.full(3, 0.2), additive_scale={"t": np.full(3, 0.05)})
+    uu.write_material_asset(fac, tmp_path / "tab", "tab")
+    wi, wo = uniform_hemisphere(4000, 1), uniform_hemisphere(4000, 2)
+    np.savez(tmp_path / "tab.npz", wi=wi, wo=wo, f=fac.evaluate(wi, wo))
+    report = verify(tmp_path / "tab" / "tab.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
+                    source=tmp_path / "tab.npz", storm=True)
+    st = report["storm"]
+    print("storm vs moderngl", round(st["flip_factored_vs_moderngl"], 4))
+    assert st["flip_factored_vs_moderngl"] <= 0.02

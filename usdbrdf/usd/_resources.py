@@ -129,12 +129,30 @@ def _storm_bindings() -> str:
         "// reads 0), sampled at level 0 like our own context (the coordinates are functions",
         "// of direction, so screen-space derivatives would pick meaningless mip levels and",
         "// speckle), and node inputs through the HdGet_* accessors Storm generates.",
+        "// The four taps are fetched and weighted here (GL_LINEAR's arithmetic with CLAMP_TO_EDGE)",
+        "// rather than filtered by Storm's sampler: read through it (textureLod, or textureGrad",
+        "// with zero gradients) at level 0, Storm on llvmpipe drew blocks and streaks where the",
+        "// coordinates are steep (a table-only retro-reflector: FLIP 0.45 against our renderer;",
+        "// fetched, 0.005).",
+        "vec3 usdbrdf_texel_fetch(sampler2D s, vec2 st)",
+        "{",
+        "    ivec2 size = textureSize(s, 0);",
+        "    vec2 x = st * vec2(size) - 0.5;",
+        "    vec2 x0 = floor(x);",
+        "    vec2 f = x - x0;",
+        "    ivec2 a = clamp(ivec2(x0), ivec2(0), size - 1);",
+        "    ivec2 b = clamp(ivec2(x0) + 1, ivec2(0), size - 1);",
+        "    vec3 lo = mix(texelFetch(s, a, 0).xyz, texelFetch(s, ivec2(b.x, a.y), 0).xyz, f.x);",
+        "    vec3 hi = mix(texelFetch(s, ivec2(a.x, b.y), 0).xyz, texelFetch(s, b, 0).xyz, f.x);",
+        "    return mix(lo, hi, f.y);",
+        "}",
+        "",
         "vec3 usdbrdf_texel(int slot, vec2 st)",
         "{",
     ]
     for t in range(MAX_TEXTURES):
         lines += [f"#ifdef HD_HAS_COORD_tex{t}",
-                  f"    if (slot == {t}) return textureLod(HdGetSampler_tex{t}(), st, 0.0).xyz;",
+                  f"    if (slot == {t}) return usdbrdf_texel_fetch(HdGetSampler_tex{t}(), st);",
                   "#endif"]
     lines += ["    return vec3(0.0);", "}", "", "UsdBrdfParams usdbrdf_params()", "{"]
     lines += ["    UsdBrdfParams p;", "    p.scale = HdGet_scale().xyz;", "    p.termCount = HdGet_termCount();"]
