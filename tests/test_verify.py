@@ -395,3 +395,19 @@ def test_a_pass_that_cannot_draw_a_material_draws_it_with_its_fallback(tmp_path,
         register_pass(RenderPass("x", compile=None, can_draw=None, bind=None, fallback="nope", image=None, timing="x"))
     with pytest.raises(ValueError, match="already registered"):
         register_pass(PASSES["preview"])
+
+
+def test_light_counts_time_every_pass_and_leave_the_images_alone(ggx_asset, tmp_path):
+    from usdbrdf.verify import verify
+
+    plain = verify(ggx_asset, tmp_path / "a", size=32, frames=1, table_shape=None)
+    timed = verify(ggx_asset, tmp_path / "b", size=32, frames=1, table_shape=None, light_counts=(1, 4))
+    assert "by_lights" not in plain["timing"]
+    rows = timed["timing"]["by_lights"]
+    assert list(rows) == ["1", "4"]
+    for row in rows.values():
+        assert set(row) == {"factored_ms", "factored_unrolled_ms", "fallback_ms", "tabulated_ms"}
+        assert row["tabulated_ms"] is None and all(row[k] > 0 for k in ("factored_ms", "fallback_ms"))
+    assert timed["flip_factored"] == plain["flip_factored"]  # drawn with the scene's own lights
+    with pytest.raises(InputError, match="light counts"):
+        verify(ggx_asset, None, size=32, frames=1, table_shape=None, light_counts=(17,))

@@ -7,8 +7,8 @@ from pathlib import Path
 import typer
 
 from ..factor.layouts import MAX_RESOLUTION
-from .app import app, console, emit_json
 from ..progress import stage_progress
+from .app import app, console, emit_json
 
 __all__ = ["batch", "print_summary"]
 

@@ -8,8 +8,8 @@ import typer
 
 from ..errors import InputError, about_file
 from ..factor.layouts import MAX_RESOLUTION
-from .app import app, console, emit_json
 from ..progress import stage_progress
+from .app import app, console, emit_json
 
 
 def parse_lods(text: str | None) -> list[int] | None:

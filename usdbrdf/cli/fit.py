@@ -11,8 +11,8 @@ from ..convert import fit_report, largest_map_texels
 from ..errors import InputError, about_file
 from ..factor.layouts import MAX_RESOLUTION
 from ..memory import check_memory
-from .app import app, console, emit_json
 from ..progress import stage_progress
+from .app import app, console, emit_json
 
 
 def run_fit(brdf, layout: str, resolution: int, smoothness: float | None, refine: bool, loss: str,

@@ -9,8 +9,8 @@ import typer
 
 from ..errors import InputError
 from ..factor.layouts import MAX_RESOLUTION
-from .app import app, console, emit_json
 from ..progress import stage_progress
+from .app import app, console, emit_json
 
 __all__ = ["parse_bytes", "scene"]
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import typer
 
 from ..errors import InputError
-from .app import app, console, emit_json
 from ..progress import stage_progress
+from .app import app, console, emit_json
 
 
 #: Bounds of ``--table``: 4 × the default's cells (each cell costs an evaluation and 12 bytes of GPU texture).
@@ -37,6 +37,17 @@ def parse_table(text: str | None):
     return shape
 
 
+def parse_light_counts(text: str | None) -> tuple[int, ...]:
+    """``"1,4,16"`` → (1, 4, 16); None → () (no per-light-count timings)."""
+    if text is None or not text.strip():
+        return ()
+    try:
+        counts = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--light-counts {text!r}: expected comma-separated integers, e.g. 1,4,16") from None
+    return counts
+
+
 @app.command()
 def verify(
     scene: Path = typer.Argument(..., help="Material asset (layer or folder) or a scene layer."),
@@ -54,6 +65,8 @@ def verify(
     flip_mode: str = typer.Option("hdr", "--flip-mode", help="FLIP on linear radiance (hdr) or tone-mapped images (ldr)."),
     storm: bool = typer.Option(False, "--storm", help="Also render through Hydra Storm (.venv-storm from "
                                "`bash scripts/setup.sh --storm`; needs --out)."),
+    light_counts: str = typer.Option(None, "--light-counts", help="Also time every shader with the scene's lights "
+                                     "repeated to these counts, e.g. 1,4,16 (at most 16)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
     """Render every factored material on the GPU and measure it against its measurement (FLIP, PSNR, timings)."""
@@ -65,6 +78,7 @@ def verify(
         report = run_verify(
             scene, out_dir=out, size=size, lights=light_list, max_flip=max_flip, frames=frames,
             table_shape=parse_table(table), flip_mode=flip_mode, source=source, progress=progress, storm=storm,
+            light_counts=parse_light_counts(light_counts),
         )
     if as_json:
         emit_json(report)
@@ -84,6 +98,13 @@ def verify(
             console.print(
                 f"ms/frame at {report['size']}²: factored {t['factored_ms']:.1f} "
                 f"(unrolled {t['factored_unrolled_ms']:.1f}), fallback {t['fallback_ms']:.1f}{tab}",
+                highlight=False,
+            )
+        for n, row in (t.get("by_lights") or {}).items():
+            console.print(
+                f"  {n} light{'s' if n != '1' else ''}: factored {row['factored_ms']:.1f} (unrolled "
+                f"{row['factored_unrolled_ms']:.1f}), fallback {row['fallback_ms']:.1f}"
+                + (f", tabulated {row['tabulated_ms']:.1f} ms" if row.get("tabulated_ms") is not None else " ms"),
                 highlight=False,
             )
         if "storm" in report:

@@ -50,6 +50,7 @@ def verify(
     progress=None,
     write_images: bool = True,
     storm: bool = False,
+    light_counts=(),
 ) -> dict:
     """Verify every factored material of a layer (a material asset or a scene); returns the report.
 
@@ -70,8 +71,18 @@ def verify(
         storm: also render the scene through Hydra Storm (:mod:`usdbrdf.verify.storm`; needs ``out_dir``,
             where its stage and images go): the report gains ``storm`` with FLIP of Storm's factored and
             fallback renders against the reference and against the moderngl ones.
+        light_counts: with ``frames``, also time every pass with the scene's lights repeated to each of these
+            counts (1..:data:`usdbrdf.verify.gl.MAX_LIGHTS`): ``timing["by_lights"]["n"]`` holds the same
+            ``*_ms`` keys. The images are drawn with the scene's own lights.
     """
     import usdbrdf.usd as uu
+
+    from .gl import MAX_LIGHTS
+
+    light_counts = tuple(int(n) for n in light_counts or ())
+    bad = [n for n in light_counts if not 1 <= n <= MAX_LIGHTS]
+    if bad:
+        raise InputError(f"light counts must lie in 1..{MAX_LIGHTS}, got {bad}")
     from pxr import UsdShade
 
     progress = progress or (lambda stage, fraction: None)
@@ -150,6 +161,14 @@ def verify(
         if frames > 0:
             for rp in PASSES.values():
                 timing[rp.timing] = renderer.time(rp.name, frames) if rp in drawn else None
+            if light_counts:
+                # the scene's lights repeated to n: what a shader costs per light, same pixels, same run
+                timing["by_lights"] = {}
+                for n in light_counts:
+                    renderer.set_lights([scene.lights[k % len(scene.lights)] for k in range(n)])
+                    timing["by_lights"][str(n)] = {rp.timing: renderer.time(rp.name, frames) if rp in drawn else None
+                                                   for rp in PASSES.values()}
+                renderer.set_lights(scene.lights)
         timing["renderer"] = renderer.ctx.info.get("GL_RENDERER", "")
         progress("GPU passes", 1.0)
     finally:

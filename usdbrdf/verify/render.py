@@ -96,6 +96,12 @@ class Renderer:
         fmt = " ".join("3f" if a in attrs else "12x" for a in ("in_pos", "in_nrm", "in_tan"))
         return prog, [self.ctx.vertex_array(prog, [(buf, fmt, *attrs)]) for buf in self.buffers]
 
+    def set_lights(self, lights) -> None:
+        """Light every shading program with ``lights`` (the scene's own are set at construction)."""
+        for prog, _ in self.programs.values():
+            if "u_light_count" in prog:
+                _gl.set_lights(prog, lights, self.scene.camera.eye)
+
     # --- drawing ------------------------------------------------------------------------
 
     def _drawn_by(self, name: str, mat: MaterialGpu | None):
