@@ -411,3 +411,34 @@ def test_light_counts_time_every_pass_and_leave_the_images_alone(ggx_asset, tmp_
     assert timed["flip_factored"] == plain["flip_factored"]  # drawn with the scene's own lights
     with pytest.raises(InputError, match="light counts"):
         verify(ggx_asset, None, size=32, frames=1, table_shape=None, light_counts=(17,))
+
+
+def test_a_stage_camera_keeps_its_aperture_aspect(tmp_path):
+    """The verifier's image has the camera's aspect (not a forced square), and its projection does not
+    stretch: a sphere on the view axis covers as many pixels across as up."""
+    from pxr import Gf, Usd, UsdGeom
+
+    from usdbrdf.verify.render import MaterialGpu, Renderer
+    from usdbrdf.verify.reference import PreviewGgx
+    from usdbrdf.verify.scene import load_scene
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))
+    UsdGeom.Sphere.Define(stage, "/World/Ball")
+    cam = UsdGeom.Camera.Define(stage, "/World/Camera")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 20.0))  # the ball spans 5.7° of the 13.7° vertical view
+    cam.CreateHorizontalApertureAttr(24.0)
+    cam.CreateVerticalApertureAttr(12.0)
+    stage.GetRootLayer().Save()
+    scene = load_scene(tmp_path / "s.usda")
+    assert scene.camera.aspect == pytest.approx(2.0) and scene.camera.image_size(101) == (101, 50)
+    renderer = Renderer(scene, {m.material: MaterialGpu(None, PreviewGgx.from_inputs({}), None)
+                                for m in scene.meshes}, 160)
+    try:
+        covered = renderer.gbuffer().covered
+    finally:
+        renderer.release()
+        renderer.ctx.release()
+    assert covered.shape == (80, 160)
+    cols, rows = np.flatnonzero(covered.any(axis=0)), np.flatnonzero(covered.any(axis=1))
+    width, height = cols[-1] - cols[0] + 1, rows[-1] - rows[0] + 1
+    assert abs(width - height) <= 1 and 10 < height < 80

@@ -58,7 +58,8 @@ def verify(
         path: a USD layer or an asset folder. A layer without geometry gets the
             default sphere scene (:func:`usdbrdf.verify.scene.default_scene`).
         out_dir: where images, the contact sheet and report.json go (None: nothing written).
-        size: image width = height in pixels.
+        size: image width in pixels; the height follows the camera's aspect ratio
+            (:meth:`usdbrdf.verify.scene.Camera.image_size`; the default scene is square).
         lights: a list of :class:`~usdbrdf.verify.scene.Light` replacing the stage's.
         max_flip: fail (``report["passed"] = False``) when a material's mean
             factored FLIP exceeds it.
@@ -177,9 +178,9 @@ def verify(
 
     # --- CPU from the G-buffer --------------------------------------------------------------
     covered = gbuf.covered
-    reference = np.zeros((size, size, 3))
-    cpu_factored = np.zeros((size, size, 3))
-    cpu_fallback = np.zeros((size, size, 3))
+    reference = np.zeros(covered.shape + (3,))
+    cpu_factored = np.zeros(covered.shape + (3,))
+    cpu_fallback = np.zeros(covered.shape + (3,))
     order = list(gpu_mats)
     for k, mpath in enumerate(order):
         entry, fac, brdf, preview = info[mpath]
@@ -249,6 +250,7 @@ def verify(
         "scene": str(scene.layer),
         "default_scene": scene.default,
         "size": size,
+        "image_size": [int(covered.shape[1]), int(covered.shape[0])],
         "flip_mode": flip_mode,
         "max_flip": max_flip,
         "passed": passed,
@@ -299,7 +301,8 @@ def _storm_pass(tmp: Path, scene, size: int, python, reference, images, covered,
         exr = render_storm(stage, tmp / "storm" / f"{kind}.exr", size, glslfx=glslfx, python=python)
         img = read_exr(exr)
         if img.shape[:2] != reference.shape[:2]:
-            raise InputError(f"Storm rendered {img.shape[1]}×{img.shape[0]} pixels, expected {size}×{size}")
+            raise InputError(f"Storm rendered {img.shape[1]}×{img.shape[0]} pixels, expected "
+                             f"{reference.shape[1]}×{reference.shape[0]}")
         out[kind] = img
     entry = {"stage": "storm/scene.usda", "seconds": time.perf_counter() - t0}
     maps = {}
@@ -364,7 +367,7 @@ def _write_outputs(out: Path, reference, images, maps, covered, exposure, report
             panels.append((f"FLIP Storm {kind.removeprefix('storm_')}", error_map_rgb(np.where(covered, maps[kind], 0.0))))
     names = ", ".join(_material_name(m["path"]) for m in report["materials"] if m["factored"])
     title = (f"{names} — {report['flip_mode']}-FLIP on object pixels; GPU vs CPU max rel. diff "
-             f"{report['gpu_cpu_max_rel_diff']:.1e}; {report['size']}² px, {t.get('renderer', '')}")
+             f"{report['gpu_cpu_max_rel_diff']:.1e}; {report['image_size'][0]}×{report['image_size'][1]} px, {t.get('renderer', '')}")
     columns = (4 if "tabulated" in images else 3) + (2 if "storm" in report else 0)  # images above, FLIP below
     contact_sheet(out / "contact_sheet.png", panels, title, columns=columns)
     files["contact_sheet"] = "contact_sheet.png"

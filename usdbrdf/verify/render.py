@@ -47,7 +47,8 @@ class GBuffer:
 
 
 class Renderer:
-    """Draws a :class:`usdbrdf.verify.scene.Scene` headlessly at ``size`` × ``size``: the G-buffer and every
+    """Draws a :class:`usdbrdf.verify.scene.Scene` headlessly, ``size`` pixels wide and as high as the camera's
+    aspect makes it (:meth:`usdbrdf.verify.scene.Camera.image_size`): the G-buffer and every
     registered shading pass (:data:`usdbrdf.verify.passes.PASSES`)."""
 
     def __init__(self, scene, materials: dict, size: int, ctx=None):
@@ -56,6 +57,7 @@ class Renderer:
         self.ctx = ctx or _gl.create_context()
         self.scene = scene
         self.size = int(size)
+        self.width, self.height = scene.camera.image_size(self.size)
         self.materials = materials  # path -> MaterialGpu
         self.order = list(materials)  # material index = position in this list
         ctx = self.ctx
@@ -77,12 +79,12 @@ class Renderer:
                         self.programs[(rp.name, path)] = self._program(rp.compile(ctx, mat))
             else:
                 self.programs[(rp.name, None)] = self._program(rp.compile(ctx, None))
-        s = self.size
-        self.depth = ctx.depth_renderbuffer((s, s))
-        self.color = ctx.texture((s, s), 4, dtype="f4")
+        wh = (self.width, self.height)
+        self.depth = ctx.depth_renderbuffer(wh)
+        self.color = ctx.texture(wh, 4, dtype="f4")
         self.fbo = ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth)
-        self.gtex = [ctx.texture((s, s), 4, dtype="f4") for _ in range(3)]
-        self.gdepth = ctx.depth_renderbuffer((s, s))
+        self.gtex = [ctx.texture(wh, 4, dtype="f4") for _ in range(3)]
+        self.gdepth = ctx.depth_renderbuffer(wh)
         self.gfbo = ctx.framebuffer(color_attachments=self.gtex, depth_attachment=self.gdepth)
         self._moderngl = moderngl
 
@@ -138,9 +140,8 @@ class Renderer:
         return self.order.index(material) if material in self.materials else -1
 
     def _read(self, fbo, attachment: int = 0) -> np.ndarray:
-        s = self.size
         raw = fbo.read(components=4, dtype="f4", attachment=attachment)
-        return np.frombuffer(raw, dtype="f4").reshape(s, s, 4)[::-1].astype(np.float64)
+        return np.frombuffer(raw, dtype="f4").reshape(self.height, self.width, 4)[::-1].astype(np.float64)
 
     def render(self, kind: str) -> np.ndarray:
         """One frame of a registered pass (:data:`usdbrdf.verify.passes.PASSES`): linear radiance (H, W, 3)."""

@@ -30,7 +30,9 @@ both read the very same numbers:
   not), so one stage lights both renderers alike. Area lights become isotropic
   point lights here (their cosine emission is not modelled).
 * :class:`Camera` — ``UsdGeom.Camera`` through ``Gf.Camera`` (view and
-  projection matrices, square aspect), or a camera that frames the geometry.
+  projection matrices, the aperture's aspect ratio: the image is ``size`` wide
+  and ``int(size / aspect)`` high, as Storm's frame recorder makes it), or a
+  square camera that frames the geometry.
 
 A stage with no geometry (a material asset written by ``usdbrdf convert``)
 gets :func:`default_scene`: a unit UV sphere bound to the (first) factored
@@ -100,10 +102,17 @@ class Camera:
     projection: np.ndarray
     eye: np.ndarray
     name: str = ""
+    #: Image width over height (the aperture's, for a stage camera).
+    aspect: float = 1.0
 
     @property
     def view_projection(self) -> np.ndarray:
         return self.projection @ self.view
+
+    def image_size(self, width: int) -> tuple[int, int]:
+        """(width, height) in pixels of an image ``width`` wide: the height truncated, as UsdAppUtils'
+        FrameRecorder computes it, so the verifier's images and Storm's have the same pixels."""
+        return int(width), max(1, int(width / self.aspect))
 
 
 @dataclass
@@ -585,24 +594,13 @@ def _stage_camera(stage, time) -> Camera | None:
         if prim.IsA(UsdGeom.Camera):
             cam = UsdGeom.Camera(prim).GetCamera(time)
             frustum = cam.frustum
-            window = frustum.GetWindow()
-            size = window.GetSize()
-            if size[0] > 0 and size[1] > 0 and abs(size[0] / size[1] - 1.0) > 1e-9:
-                frustum.SetWindow(_square_window(window))
+            size = frustum.GetWindow().GetSize()
+            aspect = float(size[0] / size[1]) if size[0] > 0 and size[1] > 0 else 1.0
             view = _gf_to_np(frustum.ComputeViewMatrix())
             proj = _gf_to_np(frustum.ComputeProjectionMatrix())
             eye = np.array(frustum.position, dtype=np.float64)
-            return Camera(view, proj, eye, name=str(prim.GetPath()))
+            return Camera(view, proj, eye, name=str(prim.GetPath()), aspect=aspect)
     return None
-
-
-def _square_window(window):
-    """The window made square by its vertical extent (the image is square)."""
-    from pxr import Gf
-
-    mn, mx = window.GetMin(), window.GetMax()
-    cx, h = 0.5 * (mn[0] + mx[0]), 0.5 * (mx[1] - mn[1])
-    return Gf.Range2d(Gf.Vec2d(cx - h, mn[1]), Gf.Vec2d(cx + h, mx[1]))
 
 
 # --- loading --------------------------------------------------------------------------------

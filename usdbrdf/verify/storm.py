@@ -51,13 +51,15 @@ def storm_python() -> Path:
 
 
 def _camera_attrs(camera) -> dict:
-    """Focal length, square aperture and clipping range (mm, scene units) of a symmetric perspective matrix."""
+    """Focal length, apertures and clipping range (mm, scene units) of a symmetric perspective matrix."""
     p = np.asarray(camera.projection, dtype=np.float64)
     focal = 50.0
-    aperture = 2.0 * focal / p[1, 1]  # p[1,1] = 1 / tan(fov_y / 2)
+    vertical = 2.0 * focal / p[1, 1]  # p[1,1] = 1 / tan(fov_y / 2)
+    horizontal = 2.0 * focal / p[0, 0]  # p[0,0] = 1 / tan(fov_x / 2)
     near = p[2, 3] / (p[2, 2] - 1.0)
     far = p[2, 3] / (p[2, 2] + 1.0)
-    return {"focal": focal, "aperture": float(aperture), "near": float(near), "far": float(far)}
+    return {"focal": focal, "horizontal": float(horizontal), "vertical": float(vertical), "near": float(near),
+            "far": float(far)}
 
 
 def write_storm_stage(scene, path: Path) -> Path:
@@ -92,8 +94,8 @@ def write_storm_stage(scene, path: Path) -> Path:
     to_world = np.linalg.inv(np.asarray(scene.camera.view, dtype=np.float64))
     cam.AddTransformOp().Set(Gf.Matrix4d(to_world.T.tolist()))  # Gf matrices act on row vectors
     cam.CreateFocalLengthAttr(attrs["focal"])
-    cam.CreateHorizontalApertureAttr(attrs["aperture"])
-    cam.CreateVerticalApertureAttr(attrs["aperture"])
+    cam.CreateHorizontalApertureAttr(attrs["horizontal"])
+    cam.CreateVerticalApertureAttr(attrs["vertical"])
     cam.CreateClippingRangeAttr(Gf.Vec2f(attrs["near"], attrs["far"]))
     scale = max(1.0, float(np.linalg.norm(scene.camera.eye)))
     for k, light in enumerate(scene.lights):
