@@ -17,13 +17,8 @@ TABLE = (16, 16, 32)
 
 
 @pytest.fixture(scope="module")
-def gl_ok():
-    moderngl = pytest.importorskip("moderngl")
-    try:
-        ctx = moderngl.create_standalone_context(backend="egl")
-    except Exception as exc:  # no EGL on this machine
-        pytest.skip(f"no headless OpenGL context: {exc}")
-    ctx.release()
+def gl_ok(gl):
+    """A headless OpenGL context can be made here (else skip); the verifier makes its own."""
 
 
 def _write_npz(path, wi, wo, f):
