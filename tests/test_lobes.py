@@ -155,23 +155,21 @@ def test_radial_profile_is_rotation_invariant_and_keeps_radial_maps():
 
 
 def test_isotropic_fits_render_alike_whatever_the_tangent(sum_fits):
-    """An isotropic material's frame-dependent factor maps (p on wi and wo) come out rotationally symmetric,
-    so a renderer's choice of tangent does not change the asset's look."""
+    """The isotropic layouts look p up by θ alone (``wo_radial``, ``wi_radial``): no factor map depends on the
+    tangent, so turning both directions about the normal (another renderer's tangent) changes no value."""
     from usdbrdf.factor.lobes import frame_dependent_textures
 
     brdf, _, lobes, product = sum_fits
     assert brdf.isotropic
-    assert frame_dependent_textures(lobes.layout) == ["p"]
-    for fact in (lobes, product):
-        for theta, bound in ((20.0, 1.02), (45.0, 1.02), (70.0, 1.04)):  # 70°: bilinear on a 16² grid
-            assert _azimuthal_spread(fact.textures["p"], theta) < bound, (fact.layout.name, theta)
-    # the pair's value does not change when both directions turn about the normal
+    assert frame_dependent_textures(lobes.layout) == [] == frame_dependent_textures(product.layout)
+    assert frame_dependent_textures(get_layout("pqp")) == ["p", "q"]  # the paper's layout, for anisotropic data
     wi, wo = render_pairs(500, seed=5)[:2]
     turn = g.rotate_about_z
-    for angle in (0.4, 1.3):
-        a = lobes.evaluate(wi, wo)
-        b = lobes.evaluate(turn(wi, np.full(len(wi), angle)), turn(wo, np.full(len(wo), angle)))
-        assert np.median(np.abs(b / a - 1.0)) < 0.01
+    for fact in (lobes, product):
+        a = fact.evaluate(wi, wo)
+        for angle in (0.4, 1.3, 2.9):
+            b = fact.evaluate(turn(wi, np.full(len(wi), angle)), turn(wo, np.full(len(wo), angle)))
+            assert np.allclose(b, a, rtol=1e-9, atol=0.0), (fact.layout.name, angle)
 
 
 def test_refinement_never_raises_the_held_out_error(sum_fits):

@@ -25,7 +25,8 @@ name            model                                        use
 ==============  ===========================================  ======================================
 ``pqp``         p(wo) · q(h) · p(wi)                         the paper's choice, reciprocal, any data
 ``pq``          p(wi) · q(h)                                 cheapest, light-dependent factor only
-``pgp``         p(wo) · g(θ_h, θ_d) · p(wi)                  isotropic data: g on the MERL-spaced grid
+``pgp``         p(θ_o) · g(θ_h, θ_d) · p(θ_i)                isotropic data: g on the MERL-spaced grid,
+                                                             p by θ alone (``wo_radial``, ``wi_radial``)
 ``pqp+s``       pqp + s(h)                                   McCool's separately stored specular
 ``d+pqp``       d(θ_i, θ_o) + pqp                            diffuse body plus a factored lobe
 ``d+pgp``       d(θ_i, θ_o) + pgp                            the same, isotropic lobe (Fresnel in θ_d)
@@ -286,8 +287,12 @@ register_layout(Layout("pqp", (TextureSpec("p"), TextureSpec("q")),
                        (Term("p", "wo"), Term("q", "h"), Term("p", "wi"))))
 register_layout(Layout("pq", (TextureSpec("p"), TextureSpec("q")),
                        (Term("p", "wi"), Term("q", "h"))))
+# The isotropic layouts look p up by θ alone (wo_radial / wi_radial): p(w) of an isotropic material has no
+# azimuth, and a map looked up at the direction's azimuth renders differently under another renderer's
+# tangent (bilinear interpolation between ring-averaged texels depends on azimuth: Storm, which builds its
+# own tangent, against the verifier FLIP 0.027 on cc_ibiza_sunset).
 register_layout(Layout("pgp", (TextureSpec("p"), TextureSpec("g")),
-                       (Term("p", "wo"), Term("g", "theta_hd"), Term("p", "wi"))))
+                       (Term("p", "wo_radial"), Term("g", "theta_hd"), Term("p", "wi_radial"))))
 # McCool's product plus a separately stored specular s(h); the log solve leaves
 # s at zero and usdbrdf.factor.refine fits it jointly with the product.
 register_layout(replace(get_layout("pqp").with_additive("s", "h"), name="pqp+s"))
@@ -301,7 +306,8 @@ register_layout(replace(get_layout("pgp").with_additive("d", "theta_io", DIFFUSE
                         name="d+pgp"))
 register_layout(Layout("d+pgep", (TextureSpec("p"), TextureSpec("g"), TextureSpec("e"),
                                   TextureSpec("d", DIFFUSE_RESOLUTION, fixed=True)),
-                       (Term("p", "wo"), Term("g", "theta_hd"), Term("e", "theta_h_abs_phi_d"), Term("p", "wi")),
+                       (Term("p", "wo_radial"), Term("g", "theta_hd"), Term("e", "theta_h_abs_phi_d"),
+                        Term("p", "wi_radial")),
                        (Term("d", "theta_io"),)))
 register_layout(replace(get_layout("d+pgp").with_additive("g2", "theta_hd"), name="d+pgp+g"))
 

@@ -26,10 +26,10 @@ the whole sum jointly:
    weights; factors on :data:`SECOND_STAGE_PROJECTIONS` (e(θ_h, |φ_d|)) in a
    second solve on the quotient of the others (:func:`_staged_solve`).
    Without a diffuse term the product is fitted to f itself.
-4. **Frame-free factors** (isotropic data, :func:`isotropic_frame`): the
-   maps looked up by one direction in the shading frame (p on wi and wo, q on
-   h) are made rotationally symmetric, so that no renderer's tangent changes
-   the look.
+4. **Frame-free factors** (isotropic data): the isotropic layouts look p up
+   by θ alone (``wo_radial``, ``wi_radial``), so no renderer's tangent changes
+   the look; maps still looked up by one direction's azimuth (p on wi and wo,
+   q on h of ``pqp``) are made rotationally symmetric (:func:`isotropic_frame`).
    **Storable range**: each factor texture's texels are kept within
    :data:`LOG_RANGE` (natural-log units) of its largest, so that half-float
    storage neither flushes texels to zero nor overflows

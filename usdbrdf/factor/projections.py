@@ -174,6 +174,20 @@ def _st_wi(wi, wo):
     return _g.parabolic_st(wi)
 
 
+def _radial(w):
+    """``w`` turned about the normal onto the +x half-plane: (sinθ, 0, cosθ), the same θ, no azimuth."""
+    xp = _g.xp_of(w)
+    return xp.stack([xp.sqrt(w[..., 0] ** 2 + w[..., 1] ** 2), 0.0 * w[..., 2], w[..., 2]], axis=-1)
+
+
+def _st_wo_radial(wi, wo):
+    return _g.parabolic_st(_radial(wo))
+
+
+def _st_wi_radial(wi, wo):
+    return _g.parabolic_st(_radial(wi))
+
+
 def _st_h(wi, wo):
     return _g.parabolic_st(_g.half_vector(wi, wo))
 
@@ -217,6 +231,10 @@ register_projection("wo", _st_wo, "parabolic", "usdbrdf_st_wo", swap="wi",
                     description="parabolic map of the view direction")
 register_projection("wi", _st_wi, "parabolic", "usdbrdf_st_wi", swap="wo",
                     description="parabolic map of the light direction")
+register_projection("wo_radial", _st_wo_radial, "parabolic", "usdbrdf_st_wo_radial", swap="wi_radial", isotropic=True,
+                    description="parabolic map of the view direction turned to azimuth 0: theta_o alone")
+register_projection("wi_radial", _st_wi_radial, "parabolic", "usdbrdf_st_wi_radial", swap="wo_radial", isotropic=True,
+                    description="parabolic map of the light direction turned to azimuth 0: theta_i alone")
 register_projection("h", _st_h, "parabolic", "usdbrdf_st_h", swap="h",
                     description="parabolic map of the half vector normalize(wi + wo)")
 register_projection("d", _st_d, "parabolic", "usdbrdf_st_d", swap=None,

@@ -47,7 +47,8 @@ MAX_ADDITIVE = 2
 
 #: Projection name → integer code of the node's ``*Projection`` inputs and of the GLSL.
 PROJECTION_CODES = {"wo": 0, "wi": 1, "h": 2, "d": 3, "theta_hd": 4, "theta_io": 5, "theta_h_phi_d": 6,
-                    "theta_h_abs_phi_d": 7, "rusinkiewicz_table": 8, "rusinkiewicz_table_w": 9}
+                    "theta_h_abs_phi_d": 7, "rusinkiewicz_table": 8, "rusinkiewicz_table_w": 9,
+                    "wo_radial": 10, "wi_radial": 11}
 
 
 def projection_code(name: str) -> int:

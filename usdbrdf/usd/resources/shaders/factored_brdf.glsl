@@ -38,6 +38,8 @@
 #define USDBRDF_PROJ_THETA_H_ABS_PHI_D 7
 #define USDBRDF_PROJ_RUSINKIEWICZ_TABLE 8
 #define USDBRDF_PROJ_RUSINKIEWICZ_TABLE_W 9
+#define USDBRDF_PROJ_WO_RADIAL 10
+#define USDBRDF_PROJ_WI_RADIAL 11
 
 #define USDBRDF_HALF_PI 1.57079632679489662
 #define USDBRDF_PI 3.14159265358979324
@@ -85,6 +87,14 @@ vec3 usdbrdf_difference(vec3 wi, vec3 h)
 vec2 usdbrdf_st_wo(vec3 wi, vec3 wo) { return usdbrdf_parabolic_st(wo); }
 
 vec2 usdbrdf_st_wi(vec3 wi, vec3 wo) { return usdbrdf_parabolic_st(wi); }
+
+// A direction turned about the normal to azimuth 0: (sin theta, 0, cos theta). A factor looked up
+// there depends on theta alone, so an isotropic asset renders the same whatever tangent a renderer picks.
+vec3 usdbrdf_radial(vec3 w) { return vec3(length(w.xy), 0.0, w.z); }
+
+vec2 usdbrdf_st_wo_radial(vec3 wi, vec3 wo) { return usdbrdf_parabolic_st(usdbrdf_radial(wo)); }
+
+vec2 usdbrdf_st_wi_radial(vec3 wi, vec3 wo) { return usdbrdf_parabolic_st(usdbrdf_radial(wi)); }
 
 vec2 usdbrdf_st_h(vec3 wi, vec3 wo) { return usdbrdf_parabolic_st(normalize(wi + wo)); }
 
@@ -146,6 +156,8 @@ vec2 usdbrdf_project(int code, vec3 wi, vec3 wo)
 {
     if (code == USDBRDF_PROJ_WO) return usdbrdf_st_wo(wi, wo);
     if (code == USDBRDF_PROJ_WI) return usdbrdf_st_wi(wi, wo);
+    if (code == USDBRDF_PROJ_WO_RADIAL) return usdbrdf_st_wo_radial(wi, wo);
+    if (code == USDBRDF_PROJ_WI_RADIAL) return usdbrdf_st_wi_radial(wi, wo);
     if (code == USDBRDF_PROJ_H) return usdbrdf_st_h(wi, wo);
     if (code == USDBRDF_PROJ_D) return usdbrdf_st_d(wi, wo);
     if (code == USDBRDF_PROJ_THETA_IO) return usdbrdf_st_theta_io(wi, wo);
