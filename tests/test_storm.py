@@ -21,10 +21,11 @@ SCRIPT = REPO / "usdbrdf" / "verify" / "storm_render.py"
 ALBEDO = np.array([0.8, 0.5, 0.2])
 
 
-def _storm(*args) -> subprocess.CompletedProcess:
+def _storm(*args, env=None) -> subprocess.CompletedProcess:
     if not STORM_PY.is_file():
         pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
-    return subprocess.run([str(STORM_PY), str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=300)
+    return subprocess.run([str(STORM_PY), str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=300,
+                          env=env)
 
 
 def _read(path: Path) -> np.ndarray:
@@ -215,3 +216,30 @@ def test_storm_reads_a_steep_table_as_the_verifier_does(tmp_path):
     st = report["storm"]
     print("storm vs moderngl", round(st["flip_factored_vs_moderngl"], 4))
     assert st["flip_factored_vs_moderngl"] <= 0.02
+
+
+def test_storm_draws_the_factored_node_with_and_without_the_plugin(tmp_path):
+    """Never grey: a stock Storm (no plugin) and one with usdbrdf's schema and shader node registered
+    (``PXR_PLUGINPATH_NAME``, and Sdr's filesystem discovery of our glslfx) draw the asset's factored node
+    alike, and neither draws its grey default."""
+    import os
+
+    from usdbrdf.usd._plugin import RESOURCES_DIR
+
+    r = 8
+    fac = Factorization(get_layout("pgp", r), {"p": np.ones((r, r, 3)), "g": np.ones((r, r, 3))}, ALBEDO / np.pi)
+    uu.write_material_asset(fac, tmp_path / "lam", "lam")
+    layer = tmp_path / "lam" / "lam.usda"
+    plugin = dict(os.environ, PXR_PLUGINPATH_NAME=str(RESOURCES_DIR / "schemas"),
+                  PXR_SDR_FS_PLUGIN_SEARCH_PATHS=str(RESOURCES_DIR / "shaders"), PXR_SDR_FS_PLUGIN_ALLOWED_EXTS="glslfx")
+    images = {}
+    for name, env in (("stock", None), ("plugin", plugin)):
+        proc = _storm("--asset", layer, tmp_path / f"{name}.exr", "--size", "96", env=env)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "Failed to compile" not in proc.stderr and "Invalid info:id" not in proc.stderr, proc.stderr[-2000:]
+        images[name] = _read(tmp_path / f"{name}.exr")
+    lit = images["stock"].mean(axis=-1) > 0.05 * images["stock"].mean(axis=-1).max()
+    assert lit.mean() > 0.15
+    np.testing.assert_allclose(images["plugin"][lit], images["stock"][lit], rtol=2e-3)
+    mean = images["stock"][lit].mean(axis=0)  # the albedo's colour, not a grey default
+    np.testing.assert_allclose(mean / mean[0], ALBEDO / ALBEDO[0], rtol=0.02)
