@@ -243,3 +243,23 @@ def test_storm_draws_the_factored_node_with_and_without_the_plugin(tmp_path):
     np.testing.assert_allclose(images["plugin"][lit], images["stock"][lit], rtol=2e-3)
     mean = images["stock"][lit].mean(axis=0)  # the albedo's colour, not a grey default
     np.testing.assert_allclose(mean / mean[0], ALBEDO / ALBEDO[0], rtol=0.02)
+
+
+@pytest.mark.parametrize("name", ["paper_white", "acrylic_felt_green", "vch_golden_yellow", "cc_ibiza_sunset"])
+def test_converted_rgl_assets_render_in_storm_as_in_the_verifier(name, tmp_path, shared_data):
+    """The four RGL measurements converted with the defaults (paper_white is the README's example asset):
+    Storm's factored node against moderngl at 256² within the 0.02 asked (measured 0.006 / 0.010 / 0.009 /
+    0.009), and Storm against the measurement as close as moderngl is."""
+    if not STORM_PY.is_file():
+        pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
+    from usdbrdf.convert import convert_measurement
+    from usdbrdf.verify import verify
+
+    rep = convert_measurement(shared_data / "rgl" / f"{name}_rgb.bsdf", tmp_path / "a")
+    report = verify(tmp_path / "a" / rep["asset"]["layer"], tmp_path / "v", size=256, frames=0, table_shape=None,
+                    storm=True)
+    st = report["storm"]
+    print(name, rep["fit"]["layout"], round(st["flip_factored_vs_moderngl"], 4), round(st["flip_factored"], 4),
+          round(report["flip_factored"], 4))
+    assert st["flip_factored_vs_moderngl"] <= 0.02
+    assert st["flip_factored"] <= report["flip_factored"] + 0.005
