@@ -568,8 +568,9 @@ def with_residual_table(fact: Factorization, brdf: MeasuredBrdf, held: MeasuredB
     return out
 
 
-#: Texels per side of the flat factors that carry a table alone (:func:`flat_factors`): the smallest a texture may be.
-FLAT_RESOLUTION = 2
+#: The layout and texels per side of the flat factors that carry a table alone (:func:`flat_factors`): the
+#: smallest a texture may be.
+FLAT_LAYOUT, FLAT_RESOLUTION = "pgp", 2
 
 
 def flat_factors(like: Factorization, brdf: MeasuredBrdf) -> Factorization:
@@ -580,7 +581,7 @@ def flat_factors(like: Factorization, brdf: MeasuredBrdf) -> Factorization:
     keeps that structure; the flat base does not (probe FLIP on retro-gray-tape: the fitted ``d+pgp`` plus the
     ``+tw`` table 0.153, flat plus the same table 0.138). ``like`` gives channels, colour space and the
     render error's ε; its other diagnostics (the refinement's) are not this fit's and are left out."""
-    layout = get_layout("pgp", FLAT_RESOLUTION)
+    layout = get_layout(FLAT_LAYOUT, FLAT_RESOLUTION)
     c = like.num_channels
     values = np.asarray(brdf.values, dtype=np.float64).reshape(brdf.count, -1)[:, :c]
     good = brdf.valid & np.all(np.isfinite(values), axis=1)
@@ -728,15 +729,17 @@ def auto_material(
         from .layouts import TABLE_VARIANTS, with_table
 
         base, base_row, worth = best, best_row, judge is not None and score(best) > TABLE_ABOVE
-        bases = [(base, base_row["resolution"], base_row["refined"])]
+        bases = [(base.layout, base_row["resolution"], base_row["refined"], False)]
         if flat_table:
-            bases.append((flat_factors(base, brdf), FLAT_RESOLUTION, False))
-        for (under, resolution, refined), (suffix, projection) in itertools.product(bases, TABLE_VARIANTS.items()):
-            variant = with_table(under.layout, suffix)
+            bases.append((get_layout(FLAT_LAYOUT, FLAT_RESOLUTION), FLAT_RESOLUTION, False, True))
+        flat = None  # built once, and only where a table on it is tried
+        for (under_layout, resolution, refined, on_flat), (suffix, projection) in itertools.product(
+                bases, TABLE_VARIANTS.items()):
+            variant = with_table(under_layout, suffix)
             nbytes = candidate_texture_bytes(variant, None, brdf.num_channels)
             row = {"layout": variant.name, "resolution": resolution, "texture_bytes": int(nbytes),
                    "within_budget": bool(nbytes <= budget), "fitted": False, "refined": refined, "selected": False}
-            if under is not base:
+            if on_flat:
                 row["base"] = "flat"  # the table alone (flat_factors)
             rows.append(row)
             if not (row["within_budget"] and worth and row["layout"] in registered_layouts()):
@@ -745,8 +748,10 @@ def auto_material(
                                   f"factored score {score(base):.3g} <= {TABLE_ABOVE}" if not worth else
                                   "no table variant of this layout")
                 continue
-            report(f"residual table {suffix}{'' if under is base else ' on flat factors'}", 0.95)
-            tabled = with_residual_table(under, brdf, data[1], judge, projection=projection)
+            report(f"residual table {suffix}{' on flat factors' if on_flat else ''}", 0.95)
+            if on_flat and flat is None:
+                flat = flat_factors(base, brdf)
+            tabled = with_residual_table(flat if on_flat else base, brdf, data[1], judge, projection=projection)
             row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
                         "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
             if score(tabled) < min((1.0 - TABLE_MIN_GAIN) * score(base), score(best)):

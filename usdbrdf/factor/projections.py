@@ -33,6 +33,8 @@ name                  layout     (s, t)
 ====================  =========  ======================================================
 ``wo``                parabolic  parabolic_st(wo)
 ``wi``                parabolic  parabolic_st(wi)
+``wo_radial``         parabolic  parabolic_st((sinθ_o, 0, cosθ_o)): wo turned to azimuth 0  (isotropic)
+``wi_radial``         parabolic  parabolic_st((sinθ_i, 0, cosθ_i)): wi turned to azimuth 0  (isotropic)
 ``h``                 parabolic  parabolic_st(h),  h = normalize(wi + wo)
 ``d``                 parabolic  parabolic_st(d),  d = Rusinkiewicz difference vector
 ``theta_hd``          grid       (sqrt(θ_h / (π/2)), θ_d / (π/2))   (isotropic)
@@ -177,7 +179,7 @@ def _st_wi(wi, wo):
 def _radial(w):
     """``w`` turned about the normal onto the +x half-plane: (sinθ, 0, cosθ), the same θ, no azimuth."""
     xp = _g.xp_of(w)
-    return xp.stack([xp.sqrt(w[..., 0] ** 2 + w[..., 1] ** 2), 0.0 * w[..., 2], w[..., 2]], axis=-1)
+    return xp.stack([xp.sqrt(w[..., 0] ** 2 + w[..., 1] ** 2), xp.zeros_like(w[..., 2]), w[..., 2]], axis=-1)
 
 
 def _st_wo_radial(wi, wo):

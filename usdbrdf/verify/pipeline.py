@@ -76,6 +76,8 @@ def verify(
             counts (1..:data:`usdbrdf.verify.gl.MAX_LIGHTS`): ``timing["by_lights"]["n"]`` holds the same
             ``*_ms`` keys. The images are drawn with the scene's own lights.
     """
+    from pxr import UsdShade
+
     import usdbrdf.usd as uu
 
     from .gl import MAX_LIGHTS
@@ -84,7 +86,6 @@ def verify(
     bad = [n for n in light_counts if not 1 <= n <= MAX_LIGHTS]
     if bad:
         raise InputError(f"light counts must lie in 1..{MAX_LIGHTS}, got {bad}")
-    from pxr import UsdShade
 
     progress = progress or (lambda stage, fraction: None)
     flip_mode = flip_mode.upper()
@@ -160,15 +161,16 @@ def verify(
         progress("GPU passes", 0.5)
         timing = {"frames": int(frames)}
         if frames > 0:
-            for rp in PASSES.values():
-                timing[rp.timing] = renderer.time(rp.name, frames) if rp in drawn else None
+            def time_passes() -> dict:
+                return {rp.timing: renderer.time(rp.name, frames) if rp in drawn else None for rp in PASSES.values()}
+
+            timing.update(time_passes())
             if light_counts:
                 # the scene's lights repeated to n: what a shader costs per light, same pixels, same run
                 timing["by_lights"] = {}
                 for n in light_counts:
                     renderer.set_lights([scene.lights[k % len(scene.lights)] for k in range(n)])
-                    timing["by_lights"][str(n)] = {rp.timing: renderer.time(rp.name, frames) if rp in drawn else None
-                                                   for rp in PASSES.values()}
+                    timing["by_lights"][str(n)] = time_passes()
                 renderer.set_lights(scene.lights)
         timing["renderer"] = renderer.ctx.info.get("GL_RENDERER", "")
         progress("GPU passes", 1.0)
@@ -202,7 +204,7 @@ def verify(
     # --- comparison -------------------------------------------------------------------------
     progress("compare", 0.0)
     exposure = _exposure(reference, covered)
-    maps, report_images = {}, {}
+    maps = {}
     for kind, img in images.items():
         err, _ = compare.flip(reference, img, covered, flip_mode, exposure)
         maps[kind] = err

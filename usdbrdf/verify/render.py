@@ -106,15 +106,13 @@ class Renderer:
 
     # --- drawing ------------------------------------------------------------------------
 
-    def _drawn_by(self, name: str, mat: MaterialGpu | None):
-        """The pass that draws ``mat`` when ``name`` is asked for (following fallbacks) and its program's key."""
+    def _drawn_by(self, name: str, path: str | None):
+        """The pass that draws material ``path`` when ``name`` is asked for (following fallbacks) and its
+        program's key."""
         rp = get_pass(name)
-        while not rp.can_draw(mat):
+        while not rp.can_draw(self.materials.get(path)):
             rp = get_pass(rp.fallback)
-        return rp, (rp.name, self._path(mat) if rp.per_material else None)
-
-    def _path(self, mat) -> str | None:
-        return next(p for p, m in self.materials.items() if m is mat)
+        return rp, (rp.name, path if rp.per_material else None)
 
     def _draw(self, kind: str) -> None:
         ctx = self.ctx
@@ -130,10 +128,9 @@ class Renderer:
         self.fbo.use()
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         for k, mesh in enumerate(self.scene.meshes):
-            mat = self.materials.get(mesh.material)
-            rp, key = self._drawn_by(kind, mat)
+            rp, key = self._drawn_by(kind, mesh.material)
             prog, vaos = self.programs[key]
-            rp.bind(prog, mat)
+            rp.bind(prog, self.materials.get(mesh.material))
             vaos[k].render(self._moderngl.TRIANGLES)
 
     def _index(self, material) -> int:
