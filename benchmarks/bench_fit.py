@@ -19,6 +19,7 @@ Run from the repository root::
     .venv/bin/python benchmarks/bench_fit.py                 # both backends, 1/4, 1/2, 1
     .venv/bin/python benchmarks/bench_fit.py --backends scipy --fractions 1
     .venv/bin/python benchmarks/bench_fit.py --model ggx-schlick
+    .venv/bin/python benchmarks/bench_fit.py --backends scipy --layouts pqp,pgp --fractions 0.0686,0.2743,1
 
 Timings on a shared machine are noisy: the 1-minute load average is printed
 with every row, and "cpu s" is the process CPU time of the warm fit (for the
@@ -86,7 +87,7 @@ def _worker(args) -> dict:
     t_data = time.perf_counter() - t0
     from usdbrdf.factor import factorize
 
-    kwargs = dict(layout="pqp", resolution=args.resolution, backend=args.backend, preconditioner=args.preconditioner)
+    kwargs = dict(layout=args.layout, resolution=args.resolution, backend=args.backend, preconditioner=args.preconditioner)
     t0 = time.perf_counter()
     factorize(brdf, **kwargs)
     cold = time.perf_counter() - t0
@@ -95,6 +96,7 @@ def _worker(args) -> dict:
     warm, warm_cpu = time.perf_counter() - t0, time.process_time() - c0
     d = fact.diagnostics
     return {
+        "layout": args.layout,
         "backend": args.backend,
         "fraction": args.fraction,
         "samples": brdf.count,
@@ -117,6 +119,8 @@ def main(argv=None) -> int:
     ap.add_argument("--backends", default="scipy,jax")
     ap.add_argument("--fractions", default="0.25,0.5,1")
     ap.add_argument("--model", default="ggx", choices=sorted(MODELS))
+    ap.add_argument("--layouts", default="pqp", help="comma-separated layouts, each fitted in its own rows")
+    ap.add_argument("--layout", default="pqp", help=argparse.SUPPRESS)
     ap.add_argument("--resolution", type=int, default=64)
     ap.add_argument("--preconditioner", default="block")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -128,34 +132,31 @@ def main(argv=None) -> int:
         return 0
 
     rows = []
-    print(f"model {args.model}, layout pqp {args.resolution}², preconditioner {args.preconditioner}, "
-          f"{os.cpu_count()} CPUs")
-    head = (f"{'backend':8} {'samples':>9} {'valid':>9} {'cold s':>7} {'warm s':>7} {'cpu s':>6} {'iters':>5} {'residual':>9} "
+    print(f"model {args.model}, {args.resolution}², preconditioner {args.preconditioner}, {os.cpu_count()} CPUs")
+    head = (f"{'layout':6} {'backend':8} {'samples':>9} {'valid':>9} {'cold s':>7} {'warm s':>7} {'cpu s':>6} {'iters':>5} {'residual':>9} "
             f"{'cos_nrmse':>9} {'log_rmse':>9} {'RSS MB':>7} {'ns/sample':>9} {'load':>5}")
     print(head)
     print("-" * len(head))
-    for backend in args.backends.split(","):
-        for frac in [float(f) for f in args.fractions.split(",")]:
-            cmd = [sys.executable, __file__, "--worker", "--backend", backend, "--fraction", str(frac),
-                   "--model", args.model, "--resolution", str(args.resolution),
-                   "--preconditioner", args.preconditioner]
-            out = subprocess.run(cmd, capture_output=True, text=True)
-            if out.returncode != 0:
-                print(f"{backend:8} fraction {frac}: failed\n{out.stderr[-2000:]}")
-                continue
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            rows.append(r)
-            print(f"{r['backend']:8} {r['samples']:9d} {r['valid']:9d} {r['cold_s']:7.2f} {r['warm_s']:7.2f} {r['warm_cpu_s']:6.2f} "
-                  f"{r['iterations']:5d} {r['residual']:9.1e} {r['errors']['cos_nrmse']:9.4f} "
-                  f"{r['errors']['log_rmse']:9.5f} {r['max_rss_mb']:7.0f} {1e9 * r['warm_s'] / r['valid']:9.0f} "
-                  f"{r['load']:5.1f}", flush=True)
+    for layout, backend, frac in [(lay, b, float(f)) for lay in args.layouts.split(",")
+                                  for b in args.backends.split(",") for f in args.fractions.split(",")]:
+        cmd = [sys.executable, __file__, "--worker", "--backend", backend, "--fraction", str(frac),
+               "--model", args.model, "--resolution", str(args.resolution), "--layout", layout,
+               "--preconditioner", args.preconditioner]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode != 0:
+            print(f"{layout:6} {backend:8} fraction {frac}: failed\n{out.stderr[-2000:]}")
+            continue
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(r)
+        print(f"{r['layout']:6} {r['backend']:8} {r['samples']:9d} {r['valid']:9d} {r['cold_s']:7.2f} {r['warm_s']:7.2f} {r['warm_cpu_s']:6.2f} "
+              f"{r['iterations']:5d} {r['residual']:9.1e} {r['errors']['cos_nrmse']:9.4f} "
+              f"{r['errors']['log_rmse']:9.5f} {r['max_rss_mb']:7.0f} {1e9 * r['warm_s'] / r['valid']:9.0f} "
+              f"{r['load']:5.1f}", flush=True)
     if rows:
-        print("\nwarm stage seconds (largest input per backend):")
-        for backend in args.backends.split(","):
-            mine = [r for r in rows if r["backend"] == backend]
-            if mine:
-                r = max(mine, key=lambda r: r["samples"])
-                print(f"  {backend}: " + ", ".join(f"{k} {v:.2f}" for k, v in r["timings"].items()))
+        print("\nwarm stage seconds (largest input per layout and backend):")
+        for key in dict.fromkeys((r["layout"], r["backend"]) for r in rows):
+            r = max((r for r in rows if (r["layout"], r["backend"]) == key), key=lambda r: r["samples"])
+            print(f"  {key[0]} {key[1]}: " + ", ".join(f"{k} {v:.2f}" for k, v in r["timings"].items()))
         print("targets: warm <= 2 s, cold <= 10 s, RSS < 2 GB at 1,458,000 samples; cost linear in samples")
     return 0
 

@@ -53,9 +53,31 @@ def test_bench_command_writes_every_output(tmp_path, run_cli):
     # a Lambert material is exactly a product: every method fits it closely
     lam = [r for r in rows if r["material"] == "lambert"]
     assert all(float(r["test_log_rmse"]) < 1e-3 for r in lam)
-    assert "| method |" in (out / "report.md").read_text() or "method" in (out / "report.md").read_text()
+    md = (out / "report.md").read_text()
+    assert "| suite | method | layout | res | n |" in md  # the summary table's header
+    for r in homo:  # and every row in the table of all rows
+        assert md.count(f"| {r['material']} | homomorphic | pqp | {r['resolution']} |") == 1
     summary = json.loads((out / "results.json").read_text())
     assert len(summary["rows"]) == 6 and summary["machine"]["cpu_count"] >= 1
+
+
+def test_verified_rows_carry_their_write_and_verify_seconds(tmp_path, run_cli, gl):
+    import time
+
+    files = _tiny_files(tmp_path)[:1]
+    out = tmp_path / "bench"
+    t0 = time.perf_counter()
+    code, _, stderr = run_cli("bench", *files, "--out", out, "--resolutions", "8", "--methods", "homomorphic",
+                              "--verify-size", "32", "--frames", "1")
+    wall = time.perf_counter() - t0
+    assert code == 0, stderr
+    with open(out / "results.csv") as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["status"] == "ok" and float(row["flip"]) >= 0
+    # a verify of a 32² image and the asset write: each positive, both inside the command's own wall time
+    assert 0 < float(row["verify_seconds"]) and 0 < json.loads((out / "results.jsonl").read_text())["write_seconds"]
+    assert float(row["verify_seconds"]) + float(row["fit_seconds_cold"]) < wall
+    assert row["convert_seconds"] == ""  # only auto rows run what convert runs
 
 
 def test_pareto_front_hand_made():

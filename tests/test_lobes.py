@@ -238,4 +238,4 @@ def test_additive_layouts_verify_gpu_equals_cpu(layout, tmp_path):
     assert report["fit"]["layout"] == layout
     out = verify(tmp_path / "asset" / report["asset"]["layer"], None, size=64, frames=1, table_shape=None)
     assert out["gpu_cpu_max_rel_diff"] <= 1e-3
-    assert out["unrolled_max_rel_diff"] <= 1e-3
+    assert out["generic_max_rel_diff"] <= 1e-3

@@ -73,8 +73,8 @@ def test_ggx_asset_end_to_end(ggx_report):
     # the GPU draws exactly what Factorization.evaluate computes from the same G-buffer
     assert report["gpu_cpu_max_rel_diff"] <= 1e-3
     assert report["fallback_gpu_cpu_max_rel_diff"] <= 1e-3  # the GLSL fallback restates usdbrdf.preview_surface
-    # the layout-specialised shader computes the same image
-    assert report["unrolled_max_rel_diff"] <= 1e-6
+    # the node's generic GLSL (uniform loops) computes the image of the specialised shader the asset ships
+    assert report["generic_max_rel_diff"] <= 1e-5
     # a 32² pqp fit of a GGX lobe: visibly close to the measurement, and no worse than a coarse table
     assert report["flip_factored"] < 0.2
     assert report["psnr_factored"] > 25.0
@@ -84,7 +84,7 @@ def test_ggx_asset_end_to_end(ggx_report):
     assert 0 < report["texture_bytes"] < report["tabulated_bytes"]
     assert report["tabulated_bytes"] == 16 * 16 * 32 * 3 * 4
     t = report["timing"]
-    assert t["factored_ms"] > 0 and t["factored_unrolled_ms"] > 0 and t["fallback_ms"] > 0 and t["tabulated_ms"] > 0
+    assert t["factored_ms"] > 0 and t["fallback_ms"] > 0 and t["tabulated_ms"] > 0 and "factored_unrolled_ms" not in t
     assert m["source"]["sha256"] and "IDW" in m["source"]["evaluator"]
 
 
@@ -361,7 +361,7 @@ def test_example_scene_draws_its_ground():
 
 
 def test_a_pass_that_cannot_draw_a_material_draws_it_with_its_fallback(tmp_path, gl_ok):
-    """A plain material (no factorization, no table): the factored, unrolled and tabulated passes draw it as
+    """A plain material (no factorization, no table): the factored, generic and tabulated passes draw it as
     the preview pass does, pixel for pixel; the registry refuses an unknown fallback and a second name."""
     from pxr import Usd, UsdShade
 
@@ -376,15 +376,16 @@ def test_a_pass_that_cannot_draw_a_material_draws_it_with_its_fallback(tmp_path,
     plain = MaterialGpu(None, PreviewGgx.from_inputs({"diffuseColor": (0.5, 0.3, 0.2), "roughness": 0.4}), None)
     renderer = Renderer(scene, {p: plain for p in scene.materials}, 64)
     try:
-        assert {key[0] for key in renderer.programs} == {"gbuffer", "preview", "factored", "tabulated"}
+        # factored is compiled per material (its layout's code), so a plain material has none
+        assert {key[0] for key in renderer.programs} == {"gbuffer", "preview", "generic", "tabulated"}
         preview = renderer.render("preview")
         assert preview.max() > 0.01  # the sphere is lit
-        for name in ("factored", "unrolled", "tabulated"):
+        for name in ("factored", "generic", "tabulated"):
             assert np.array_equal(renderer.render(name), preview)
     finally:
         renderer.release()
         renderer.ctx.release()
-    assert PASSES["unrolled"].per_material and PASSES["preview"].applies([plain])
+    assert PASSES["factored"].per_material and PASSES["preview"].applies([plain])
     assert not PASSES["factored"].applies([plain]) and not PASSES["tabulated"].applies([plain])
     with pytest.raises(ValueError, match="unknown fallback"):
         register_pass(RenderPass("x", compile=None, can_draw=None, bind=None, fallback="nope", image=None, timing="x"))
@@ -401,7 +402,7 @@ def test_light_counts_time_every_pass_and_leave_the_images_alone(ggx_asset, tmp_
     rows = timed["timing"]["by_lights"]
     assert list(rows) == ["1", "4"]
     for row in rows.values():
-        assert set(row) == {"factored_ms", "factored_unrolled_ms", "fallback_ms", "tabulated_ms"}
+        assert set(row) == {"factored_ms", "fallback_ms", "tabulated_ms"}
         assert row["tabulated_ms"] is None and all(row[k] > 0 for k in ("factored_ms", "fallback_ms"))
     assert timed["flip_factored"] == plain["flip_factored"]  # drawn with the scene's own lights
     with pytest.raises(InputError, match="light counts"):

@@ -97,12 +97,14 @@ def factorization_table(rows: list[dict], materials: list[str]) -> str:
 
 def faithful_table(rows: list[dict], materials: list[str]) -> str:
     """Per material: rendered FLIP of the plain product, each sum of lobes, the ``convert`` default (with the
-    layout it chose) and the UsdPreviewSurface fallback (the GGX fit), with held-out render_rmse."""
+    layout it chose, its convert seconds and verify seconds) and the UsdPreviewSurface fallback (the GGX
+    fit), with held-out render_rmse."""
     from .runner import LOBE_LAYOUTS
 
     cols = [("homomorphic", "pqp", 64, "pqp 64")] + [("lobes", lay, 32, f"{lay} 32") for lay in LOBE_LAYOUTS] + [
         ("auto", "auto", 0, "convert default")]
-    header = ["material"] + [f"{c[3]} FLIP / render_rmse" for c in cols] + ["chosen by convert", "fallback FLIP"]
+    header = ["material"] + [f"{c[3]} FLIP / render_rmse" for c in cols] + [
+        "chosen by convert", "convert s / verify s", "fallback FLIP"]
     body = []
     for m in materials:
         line = [m]
@@ -112,8 +114,9 @@ def faithful_table(rows: list[dict], materials: list[str]) -> str:
             line.append("–" if r is None else f"{fmt(r.get('flip'), 3)} / {fmt(r.get('test_render_rmse'), 3)}")
         auto = _rows_for(rows, m, "auto")
         line.append("–" if auto is None else str(auto.get("chosen_layout", "–")))
+        line.append("–" if auto is None else f"{fmt(auto.get('convert_seconds'), 3)} / {fmt(auto.get('verify_seconds'), 3)}")
         line.append("–" if auto is None else fmt(auto.get("flip_fallback"), 3))
-        if any(c != "–" for c in line[1:-2]):
+        if any(c != "–" for c in line[1:-3]):
             body.append(line)
     return markdown_table(header, body)
 

@@ -26,7 +26,7 @@ CSV_COLUMNS = [
     "suite", "material", "group", "method", "layout", "resolution", "status", "train_samples", "test_samples",
     "fit_seconds_cold", "fit_seconds_warm", "texture_bytes",
     "test_log_rmse", "test_cos_nrmse", "test_rel_rmse", "train_log_rmse", "train_cos_nrmse", "train_rel_rmse",
-    "flip", "psnr", "render_ms", "render_ms_generic", "flip_fallback", "render_ms_fallback", "error",
+    "flip", "psnr", "render_ms", "flip_fallback", "render_ms_fallback", "convert_seconds", "verify_seconds", "error",
 ]
 
 
@@ -66,6 +66,8 @@ def summarize(rows: list[dict]) -> list[dict]:
             "texture_bytes": _median(r.get("texture_bytes") for r in rs),
             "median_flip": _median(r.get("flip") for r in rs),
             "median_render_ms": _median(r.get("render_ms") for r in rs),
+            "median_convert_seconds": _median(r.get("convert_seconds") for r in rs),
+            "median_verify_seconds": _median(r.get("verify_seconds") for r in rs),
         })
     return out
 
@@ -108,13 +110,15 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
 
 
 def summary_table(summary: list[dict]) -> str:
-    """The headline table: per suite, method and resolution, held-out errors, fit time, bytes, FLIP, render ms."""
+    """The headline table: per suite, method and resolution, held-out errors, fit, convert and verify seconds,
+    bytes, FLIP, render ms."""
     header = ["suite", "method", "layout", "res", "n", "log_rmse median", "log_rmse worst", "cos_nrmse median",
-              "cos_nrmse worst", "render_rmse median", "fit s (warm, median)", "fit s (cold)", "texture bytes",
-              "FLIP median", "render ms"]
+              "cos_nrmse worst", "render_rmse median", "fit s (warm, median)", "fit s (cold)", "convert s",
+              "verify s", "texture bytes", "FLIP median", "render ms"]
     body = [[s["suite"], s["method"], s["layout"], str(s["resolution"] or "–"), s["materials"], s["median_log_rmse"],
              s["worst_log_rmse"], s["median_cos_nrmse"], s["worst_cos_nrmse"], s.get("median_render_rmse"),
-             s["median_fit_seconds"], s["cold_fit_seconds"], s["texture_bytes"], s["median_flip"],
+             s["median_fit_seconds"], s["cold_fit_seconds"], s.get("median_convert_seconds"),
+             s.get("median_verify_seconds"), s["texture_bytes"], s["median_flip"],
              s["median_render_ms"]] for s in summary]
     return markdown_table(header, body)
 
@@ -122,15 +126,17 @@ def summary_table(summary: list[dict]) -> str:
 def rows_table(rows: list[dict]) -> str:
     """Every row (material × configuration)."""
     header = ["material", "method", "layout", "res", "log_rmse (held-out)", "cos_nrmse (held-out)", "log_rmse (train)",
-              "fit s", "bytes", "FLIP", "PSNR", "render ms"]
+              "fit s", "convert s", "verify s", "bytes", "FLIP", "PSNR", "render ms"]
     body = []
     for r in rows:
         if r.get("status") != "ok":
             body.append([r["material"], r["method"], r["layout"], str(r["resolution"]), "error: " + str(r.get("error", ""))[:60],
-                         "", "", "", "", "", "", ""])
+                         "", "", "", "", "", "", "", "", ""])
             continue
         body.append([r["material"], r["method"], r["layout"], str(r["resolution"] or "–"), r.get("test_log_rmse"),
-                     r.get("test_cos_nrmse"), r.get("train_log_rmse"), r.get("fit_seconds_warm"), r.get("texture_bytes"),
+                     r.get("test_cos_nrmse"), r.get("train_log_rmse"),
+                     r.get("fit_seconds_warm") if r.get("fit_seconds_warm") is not None else r.get("fit_seconds_cold"),
+                     r.get("convert_seconds"), r.get("verify_seconds"), r.get("texture_bytes"),
                      r.get("flip"), r.get("psnr"), r.get("render_ms")])
     return markdown_table(header, body)
 

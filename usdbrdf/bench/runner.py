@@ -25,7 +25,10 @@ time — texture bytes (half float), BRDF-space errors
 (:func:`usdbrdf.metrics.brdf_errors`) on the held-out samples (``test_*``) and on the training samples
 (``train_*``) — ``render_rmse`` with ε of the held-out truth — and for the textured methods with ``verify_size`` > 0 the verifier's FLIP, PSNR and ms per
 frame of the asset written from the benchmarked factorization by the writer `convert` uses
-(:func:`usdbrdf.usd.write_material_asset`), against the source measurement file.
+(:func:`usdbrdf.usd.write_material_asset`), against the source measurement file, with
+``write_seconds`` (that asset) and ``verify_seconds`` (the whole :func:`usdbrdf.verify.verify` call at
+``verify_size``²); ``auto`` rows add ``convert_seconds``: their fit, the material's UsdPreviewSurface fit
+and the asset write, the stages of ``usdbrdf convert`` after reading the file.
 
 Resume: rows already in ``results.jsonl`` (same key) are skipped; a row is written (and flushed, fsynced)
 only when complete, so an interruption loses at most the row in progress.
@@ -150,6 +153,7 @@ class _Fitter:
         self.nmf_iterations = int(nmf_iterations)
         self.seen: set = set()
         self.ggx: dict = {}
+        self.ggx_seconds: dict = {}
 
     def _fit_once(self, cfg: Config, mat: BenchMaterial):
         if cfg.method in ("homomorphic", "homomorphic-lowfloor", "refined"):
@@ -180,8 +184,9 @@ class _Fitter:
             else:
                 approx = nmf_factorize(mat.train_with_evaluator(), cfg.resolution, terms, iterations=self.nmf_iterations)
             return approx, approx.texture_bytes("half")
+        t0 = time.perf_counter()
         fit = fit_ggx(mat.train)
-        self.ggx[mat.name] = fit
+        self.ggx[mat.name], self.ggx_seconds[mat.name] = fit, time.perf_counter() - t0
         return fit, 0
 
     def fit(self, cfg: Config, mat: BenchMaterial):
@@ -204,8 +209,11 @@ class _Fitter:
         return model, nbytes, cold, warm
 
     def preview(self, mat: BenchMaterial):
+        """The material's UsdPreviewSurface fit (once per material; its seconds in ``ggx_seconds``)."""
         if mat.name not in self.ggx:
+            t0 = time.perf_counter()
             self.ggx[mat.name] = fit_ggx(mat.train)
+            self.ggx_seconds[mat.name] = time.perf_counter() - t0
         return self.ggx[mat.name]
 
 
@@ -222,16 +230,19 @@ def _verify(fac, mat: BenchMaterial, cfg: Config, fitter: _Fitter, work: Path, s
     preview["errors"] = dict(ggx.errors)
     asset = work / "assets" / f"{mat.name}_{cfg.method}_{cfg.layout}_{cfg.resolution}"
     try:
+        t0 = time.perf_counter()
         written = write_material_asset(fac, asset, "bench_material", preview=preview, source_path=src)
+        write_seconds = time.perf_counter() - t0
         rep = verify(asset / written["layer"], None, size=size, frames=frames, table_shape=None)
     finally:
         shutil.rmtree(asset, ignore_errors=True)
     t = rep.get("timing", {})
     return {
+        "write_seconds": write_seconds,
+        "verify_seconds": rep.get("seconds"),
         "flip": rep.get("flip_factored"),
         "psnr": rep.get("psnr_factored"),
-        "render_ms": t.get("factored_unrolled_ms") or t.get("factored_ms"),
-        "render_ms_generic": t.get("factored_ms"),
+        "render_ms": t.get("factored_ms"),
         "flip_fallback": rep.get("flip_fallback"),
         "psnr_fallback": rep.get("psnr_fallback"),
         "render_ms_fallback": t.get("fallback_ms"),
@@ -286,6 +297,9 @@ def run_bench(
                     row["chosen_layout"] = f"{model.layout.name} {model.layout.resolution}"
                 if cfg.method in VERIFIED_METHODS and verify_size:
                     row.update(_verify(model, mat, cfg, fitter, work, int(verify_size), frames))
+                    if cfg.method == "auto":  # convert's stages as run here: fit, preview fit, asset
+                        row["convert_seconds"] = ((cold if cold is not None else warm)
+                                                  + fitter.ggx_seconds[mat.name] + row["write_seconds"])
                 row["status"] = "ok"
             except Exception as exc:  # a failing configuration is a result, not the end of the run
                 row.update(status="error", error=f"{type(exc).__name__}: {exc}")

@@ -96,14 +96,13 @@ def verify(
         if t.get("factored_ms") is not None:
             tab = f", tabulated {t['tabulated_ms']:.1f} ms" if t.get("tabulated_ms") is not None else ""
             console.print(
-                f"ms/frame at {report['size']}²: factored {t['factored_ms']:.1f} "
-                f"(unrolled {t['factored_unrolled_ms']:.1f}), fallback {t['fallback_ms']:.1f}{tab}",
+                f"ms/frame at {report['size']}²: factored {t['factored_ms']:.1f}, fallback {t['fallback_ms']:.1f}{tab}",
                 highlight=False,
             )
         for n, row in (t.get("by_lights") or {}).items():
             console.print(
-                f"  {n} light{'s' if n != '1' else ''}: factored {row['factored_ms']:.1f} (unrolled "
-                f"{row['factored_unrolled_ms']:.1f}), fallback {row['fallback_ms']:.1f}"
+                f"  {n} light{'s' if n != '1' else ''}: factored {row['factored_ms']:.1f}, "
+                f"fallback {row['fallback_ms']:.1f}"
                 + (f", tabulated {row['tabulated_ms']:.1f} ms" if row.get("tabulated_ms") is not None else " ms"),
                 highlight=False,
             )

@@ -19,7 +19,10 @@ module is the registry of those maps. Each :class:`Projection` records
   ``"wo"``, itself for symmetric ones, None when the swap is no registered
   projection). Layouts use it to decide whether a product is reciprocal;
 * ``isotropic`` — whether the coordinates are invariant under a common
-  rotation of wi and wo about the normal.
+  rotation of wi and wo about the normal;
+* ``view_only`` — whether the coordinates depend on wo alone: a shader looks
+  such a factor up once per pixel, not once per light
+  (:func:`usdbrdf.usd.shader.specialised_source`).
 
 Every ``fn`` takes numpy or jax arrays (..., 3) and returns (..., 2) of the
 same kind (the formulas come from :mod:`usdbrdf.geometry`, the one place the
@@ -106,6 +109,7 @@ class Projection:
     swap: str | None = None
     isotropic: bool = False
     description: str = ""
+    view_only: bool = False
 
     def __call__(self, wi, wo):
         return self.fn(wi, wo)
@@ -128,6 +132,7 @@ def register_projection(
     swap: str | None = None,
     isotropic: bool = False,
     description: str = "",
+    view_only: bool = False,
     replace: bool = False,
 ) -> Projection:
     """Add a projection to the registry and return it.
@@ -145,7 +150,7 @@ def register_projection(
     if name in _REGISTRY and not replace:
         raise InputError(f"projection {name!r} is already registered (pass replace=True to override)")
     proj = Projection(name=name, fn=fn, layout=layout, glsl=glsl, swap=swap, isotropic=isotropic,
-                      description=description)
+                      description=description, view_only=view_only)
     _REGISTRY[name] = proj
     return proj
 
@@ -229,11 +234,12 @@ def _st_theta_h_phi_d(wi, wo):
     return xp.stack([s, t], axis=-1)
 
 
-register_projection("wo", _st_wo, "parabolic", "usdbrdf_st_wo", swap="wi",
+register_projection("wo", _st_wo, "parabolic", "usdbrdf_st_wo", swap="wi", view_only=True,
                     description="parabolic map of the view direction")
 register_projection("wi", _st_wi, "parabolic", "usdbrdf_st_wi", swap="wo",
                     description="parabolic map of the light direction")
 register_projection("wo_radial", _st_wo_radial, "parabolic", "usdbrdf_st_wo_radial", swap="wi_radial", isotropic=True,
+                    view_only=True,
                     description="parabolic map of the view direction turned to azimuth 0: theta_o alone")
 register_projection("wi_radial", _st_wi_radial, "parabolic", "usdbrdf_st_wi_radial", swap="wo_radial", isotropic=True,
                     description="parabolic map of the light direction turned to azimuth 0: theta_i alone")

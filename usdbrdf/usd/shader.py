@@ -126,30 +126,36 @@ def glsl_source() -> str:
     return GLSL_PATH.read_text(encoding="utf-8")
 
 
-def specialised_source(layout, name: str = "usdbrdf_factored", scale: str = "usdbrdf_scale",
-                       add_scale: str = "usdbrdf_add_scale[{a}]") -> str:
-    """GLSL of ``vec3 name(vec3 wi, vec3 wo)``: the node's evaluation for one layout, straight-line.
+def specialised_source(layout, scale: str = "usdbrdf_scale", add_scale: str = "usdbrdf_add_scale[{a}]") -> str:
+    """GLSL of the node's evaluation for one layout, straight-line: ``usdbrdf_factored_view(wo)`` and
+    ``usdbrdf_factored_light(view, wi, wo)`` (the two halves declared in factored_brdf.glsl).
 
-    The same product and sum as ``usdbrdf_factored_params`` in the same order,
-    with the texture slots and projection codes as constants: no loops, no
-    dynamic indexing, no projection switch left after constant folding. (In
-    Storm on llvmpipe the generic loop read a wrong texture in about one pixel
-    in seven along triangle edges; the straight-line form reads the right one.)
-    ``scale`` and ``add_scale`` are the GLSL expressions of the node's scales
-    (``{a}`` is the additive term's index).
+    The same product and sum as the generic ``usdbrdf_factored_params``, with the texture slots and the
+    projections' own GLSL functions as constants: no loops, no dynamic indexing, no projection switch.
+    (In Storm on llvmpipe the generic loop read a wrong texture in about one pixel in seven along
+    triangle edges; the straight-line form reads the right one.) The factors whose projection depends on
+    wo alone (:attr:`usdbrdf.factor.projections.Projection.view_only`) go into the view half, which a
+    lighting loop evaluates once per pixel. ``scale`` and ``add_scale`` are the GLSL expressions of the
+    node's scales (``{a}`` is the additive term's index). Include it after factored_brdf.glsl compiled
+    with ``USDBRDF_SPECIALISED`` defined.
     """
     from ..factor.projections import get_projection
 
     names = texture_slots(layout)
 
-    def lookup(term):
-        slot = names.index(term.texture)
-        if get_projection(term.projection).is_table:
-            return f"usdbrdf_table({slot}, {PROJECTION_CODES[term.projection]}, wi, wo)"
-        return f"usdbrdf_texel({slot}, usdbrdf_project({PROJECTION_CODES[term.projection]}, wi, wo))"
+    def lookup(term, wi="wi"):
+        slot, proj = names.index(term.texture), get_projection(term.projection)
+        if proj.is_table:
+            return f"usdbrdf_table({slot}, {PROJECTION_CODES[term.projection]}, {wi}, wo)"
+        return f"usdbrdf_texel({slot}, {proj.glsl}({wi}, wo))"
 
-    lines = [f"vec3 {name}(vec3 wi, vec3 wo)", "{", f"    vec3 product = {scale};"]
-    lines += [f"    product *= {lookup(t)};" for t in layout.terms]
+    view_terms = [t for t in layout.terms if get_projection(t.projection).view_only]
+    light_terms = [t for t in layout.terms if not get_projection(t.projection).view_only]
+    lines = [f"// layout {layout.name}", "vec3 usdbrdf_factored_view(vec3 wo)", "{", f"    vec3 view = {scale};"]
+    lines += [f"    view *= {lookup(t, wi='wo')};" for t in view_terms]
+    lines += ["    return view;", "}", "", "vec3 usdbrdf_factored_light(vec3 view, vec3 wi, vec3 wo)", "{",
+              "    vec3 product = view;"]
+    lines += [f"    product *= {lookup(t)};" for t in light_terms]
     lines.append("    vec3 sum = product;")
     for a, t in enumerate(layout.additive):
         if get_projection(t.projection).is_table:
@@ -173,7 +179,7 @@ def storm_glslfx(layout) -> str:
     source.insert(source.index("UsdBrdf.Surface"), "UsdBrdf.Specialised")
     glsl = "-- glsl " + glsl
     glsl = glsl.replace("#define USDBRDF_EXTERNAL_BINDINGS\n", "#define USDBRDF_EXTERNAL_BINDINGS\n#define USDBRDF_SPECIALISED\n", 1)
-    section = ("-- glsl UsdBrdf.Specialised\n\n// layout " + layout.name + "\n"
+    section = ("-- glsl UsdBrdf.Specialised\n\n"
                + specialised_source(layout, scale="HdGet_scale().xyz", add_scale="HdGet_add{a}Scale().xyz") + "\n")
     glsl = glsl.replace("-- glsl UsdBrdf.Surface\n", section + "-- glsl UsdBrdf.Surface\n", 1)
     return head + "-- configuration\n" + json.dumps(config, indent=4) + "\n\n" + glsl

@@ -6,19 +6,20 @@ with the same interpolated values):
 * ``gbuffer`` — writes the raw interpolated world position (w = material
   index + 1), normal and tangent into three RGBA32F attachments. The CPU
   paths build their shading frames from exactly these numbers.
-* ``factored`` — the shared definition ``usdbrdf.usd.glsl_source()``
-  (shaders/factored_brdf.glsl), with its own bindings; uniforms from
-  ``usdbrdf.usd.glsl_uniforms``.
+* ``factored`` (:func:`factored_program`, one per layout) — the shader the
+  asset ships: the shared definition ``usdbrdf.usd.glsl_source()``
+  (shaders/factored_brdf.glsl) with the layout's straight-line evaluation
+  (:func:`usdbrdf.usd.shader.specialised_source`, the same generated code as
+  the asset's Storm glslfx), on our own bindings; uniforms from
+  ``usdbrdf.usd.glsl_uniforms``. The factors of wo alone are looked up once
+  per pixel, before the light loop.
+* ``generic`` — the same GLSL through the node's uniform loops (any layout,
+  one program): the interpreter a renderer without per-material code
+  generation runs. Same values as ``factored`` (the report checks).
 * ``preview`` — the UsdPreviewSurface fallback as Hydra Storm shades it
   (:mod:`usdbrdf.preview_surface`, the one formula, restated here in GLSL);
   0 when either direction is below the horizon.
-* ``unrolled`` (:func:`unrolled_program`, one per layout) — the same shared
-  GLSL functions (``usdbrdf_texel``, ``usdbrdf_project``) called with the
-  layout's slots and projection codes as constants instead of through the
-  node's uniform loops, so the compiler can fold the branches: what a
-  renderer that specialises the node per material pays. Same values as
-  ``factored`` (the report checks).
-* ``tabulated`` — the measurement resampled into a 3D RGB32F table over
+* ``tabulated`` — the measurement resampled into a 3D RGBA32F table over
   Rusinkiewicz (√(θ_h/(π/2)), θ_d/(π/2), |φ_d|/π), trilinear filtering,
   clamped on every axis: what a renderer that ships the raw table does.
   φ_d is folded by the mirror symmetry φ_d → −φ_d of isotropic BRDFs
@@ -44,7 +45,7 @@ __all__ = [
     "VERTEX_SHADER",
     "program",
     "PROGRAMS",
-    "unrolled_program",
+    "factored_program",
     "upload_factor_textures",
     "upload_table",
     "set_lights",
@@ -93,7 +94,10 @@ vec3 verify_light(int l, vec3 p, out vec3 e)
     return -lp.xyz;
 }
 
-vec3 verify_brdf(vec3 wi, vec3 wo);
+// Each program defines verify_view (what depends on wo alone, once per pixel) and verify_brdf
+// (f(wi, wo) per light, given it).
+vec3 verify_view(vec3 wo);
+vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo);
 
 void main()
 {
@@ -102,20 +106,26 @@ void main()
     vec3 b = cross(n, t);
     vec3 vw = normalize(u_eye - v_pos);
     vec3 wo = vec3(dot(vw, t), dot(vw, b), dot(vw, n));
+    vec3 view = verify_view(wo);
     vec3 sum = vec3(0.0);
     for (int l = 0; l < VERIFY_MAX_LIGHTS; ++l) {
         if (l >= u_light_count) break;
         vec3 e;
         vec3 lw = verify_light(l, v_pos, e);
         vec3 wi = vec3(dot(lw, t), dot(lw, b), dot(lw, n));
-        sum += verify_brdf(wi, wo) * max(0.0, wi.z) * e;
+        sum += verify_brdf(view, wi, wo) * max(0.0, wi.z) * e;
     }
     frag_color = vec4(sum, 1.0);
 }
 """ % MAX_LIGHTS
 
 _FACTORED = """
-vec3 verify_brdf(vec3 wi, vec3 wo) { return usdbrdf_factored(wi, wo); }
+vec3 verify_view(vec3 wo) { return usdbrdf_factored_view(wo); }
+vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo) { return usdbrdf_factored_light(view, wi, wo); }
+"""
+
+_NO_VIEW = """
+vec3 verify_view(vec3 wo) { return vec3(0.0); }
 """
 
 _PREVIEW = """
@@ -125,7 +135,7 @@ uniform vec3 u_f0;
 uniform vec3 u_f90;
 uniform float u_alpha;
 
-vec3 verify_brdf(vec3 wi, vec3 wo)
+vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo)
 {
     if (wi.z <= 0.0 || wo.z <= 0.0) return vec3(0.0);
     vec3 h = normalize(wi + wo);
@@ -146,7 +156,7 @@ vec3 verify_brdf(vec3 wi, vec3 wo)
 
 _TABULATED = """
 uniform sampler3D u_table;
-vec3 verify_brdf(vec3 wi, vec3 wo)
+vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo)
 {
     if (wi.z <= 0.0 || wo.z <= 0.0) return vec3(0.0);
     vec3 h = normalize(wi + wo);
@@ -183,31 +193,27 @@ def _fragment(kind: str) -> str:
     if kind == "gbuffer":
         return _GBUFFER
     head = "#version 330 core\n" + glsl_source() + _LIGHTING
-    if kind == "factored":
+    if kind == "generic":
         return head + _FACTORED
     if kind == "preview":
-        return head + _PREVIEW
+        return head + _NO_VIEW + _PREVIEW
     if kind == "tabulated":
-        return head + _TABULATED
+        return head + _NO_VIEW + _TABULATED
     raise ValueError(f"unknown program {kind!r}")
 
 
 #: The programs :func:`program` builds.
-PROGRAMS = ("gbuffer", "factored", "preview", "tabulated")
+PROGRAMS = ("gbuffer", "generic", "preview", "tabulated")
 
 
-def _unrolled_source(fac) -> str:
-    """verify_brdf for one layout: :func:`usdbrdf.usd.shader.specialised_source` on our uniforms."""
+def factored_program(ctx, fac):
+    """The shader ``fac``'s asset ships (``factored``, see the module notes): factored_brdf.glsl with
+    :func:`usdbrdf.usd.shader.specialised_source` of its layout, on our uniforms."""
+    from ..usd import glsl_source
     from ..usd.shader import specialised_source
 
-    return specialised_source(fac.layout, name="verify_brdf")
-
-
-def unrolled_program(ctx, fac):
-    """The ``unrolled`` program of ``fac``'s layout (see the module notes)."""
-    from ..usd import glsl_source
-
-    fragment = "#version 330 core\n" + glsl_source() + _LIGHTING + _unrolled_source(fac)
+    fragment = ("#version 330 core\n#define USDBRDF_SPECIALISED\n" + glsl_source()
+                + specialised_source(fac.layout) + _LIGHTING + _FACTORED)
     return ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=fragment)
 
 
@@ -235,8 +241,19 @@ def program(ctx, kind: str):
     return ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=_fragment(kind))
 
 
-def upload_factor_textures(ctx, fac, first_unit: int = 0) -> list:
-    """The factor textures of ``fac`` as RGB32F, GL_LINEAR, CLAMP_TO_EDGE, no mipmaps, in node slot order.
+def _rgba(data) -> np.ndarray:
+    """(..., C) texels as contiguous float32 RGBA (grey repeated, alpha 1). Four channels rather than
+    three: llvmpipe filters RGBA32F texels about twice as fast as RGB32F ones (benchmarks/bench_speed.py)."""
+    data = np.asarray(data, dtype=np.float64)
+    if data.shape[-1] == 1:
+        data = np.repeat(data, 3, axis=-1)
+    out = np.ones(data.shape[:-1] + (4,), dtype="f4")
+    out[..., :3] = data[..., :3]
+    return out
+
+
+def upload_factor_textures(ctx, fac) -> list:
+    """The factor textures of ``fac`` as RGBA32F, GL_LINEAR, CLAMP_TO_EDGE, no mipmaps, in node slot order.
 
     Row 0 of a factor array is t = 0, which is also GL's first row, so the
     texels go up as they are (the asset reader already undid the file's row flip).
@@ -247,12 +264,9 @@ def upload_factor_textures(ctx, fac, first_unit: int = 0) -> list:
 
     out = []
     for name in texture_slots(fac.layout):
-        data = np.asarray(fac.textures[name], dtype=np.float64)
-        if data.shape[-1] == 1:
-            data = np.repeat(data, 3, axis=-1)
-        data = np.ascontiguousarray(data[..., :3], dtype="f4")
+        data = _rgba(fac.textures[name])
         r = data.shape[0]
-        tex = ctx.texture((r, r), 3, data.tobytes(), dtype="f4")
+        tex = ctx.texture((r, r), 4, data.tobytes(), dtype="f4")
         tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
         tex.repeat_x = tex.repeat_y = False
         out.append(tex)
@@ -260,12 +274,12 @@ def upload_factor_textures(ctx, fac, first_unit: int = 0) -> list:
 
 
 def upload_table(ctx, table: np.ndarray):
-    """A (n_phi_d, n_theta_d, n_theta_h, 3) table as an RGB32F 3D texture (x = θ_h, y = θ_d, z = φ_d)."""
+    """A (n_phi_d, n_theta_d, n_theta_h, 3) table as an RGBA32F 3D texture (x = θ_h, y = θ_d, z = φ_d)."""
     import moderngl
 
-    table = np.ascontiguousarray(table, dtype="f4")
+    table = _rgba(table)
     nz, ny, nx = table.shape[:3]
-    tex = ctx.texture3d((nx, ny, nz), 3, table.tobytes(), dtype="f4")
+    tex = ctx.texture3d((nx, ny, nz), 4, table.tobytes(), dtype="f4")
     tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
     tex.repeat_x = tex.repeat_y = tex.repeat_z = False
     return tex

@@ -10,9 +10,11 @@ iterating :data:`PASSES`, so a new pass is one :func:`register_pass` here.
 ============  ===================  ===================  ============================================
 pass          image in the report  timing key          what it draws
 ============  ===================  ===================  ============================================
-``factored``  ``factored``         ``factored_ms``      the node's shared GLSL with its uniform loops
-``unrolled``  (checked against     ``factored_``        the same GLSL specialised to the layout
-              ``factored``)        ``unrolled_ms``      (:func:`usdbrdf.usd.shader.specialised_source`)
+``factored``  ``factored``         ``factored_ms``      the shader the asset ships: the node's GLSL
+                                                        specialised to the layout
+                                                        (:func:`usdbrdf.usd.shader.specialised_source`)
+``generic``   (checked against     (not timed)          the same GLSL through the node's uniform
+              ``factored``)                             loops, one program for every layout
 ``preview``   ``fallback``         ``fallback_ms``      UsdPreviewSurface as Storm shades it
 ``tabulated`` ``tabulated``        ``tabulated_ms``     the measurement resampled into a 3D table
 ============  ===================  ===================  ============================================
@@ -36,7 +38,7 @@ class RenderPass:
     ``per_material``); ``can_draw(material)`` says whether this pass draws the material itself;
     ``bind(program, material)`` sets its uniforms and texture units; ``fallback`` names the pass drawn
     otherwise. ``image`` is the key of its image in the report (None: not reported as an image) and
-    ``timing`` the key of its milliseconds per frame.
+    ``timing`` the key of its milliseconds per frame (None: not timed).
     """
 
     name: str
@@ -45,7 +47,7 @@ class RenderPass:
     bind: Callable
     fallback: str | None
     image: str | None
-    timing: str
+    timing: str | None
     per_material: bool = False
 
     def applies(self, materials) -> bool:
@@ -116,11 +118,11 @@ def _factored(mat) -> bool:
 
 register_pass(RenderPass("preview", compile=lambda ctx, mat: _gl.program(ctx, "preview"), can_draw=lambda mat: True,
                          bind=_bind_preview, fallback=None, image="fallback", timing="fallback_ms"))
-register_pass(RenderPass("factored", compile=lambda ctx, mat: _gl.program(ctx, "factored"), can_draw=_factored,
-                         bind=_bind_factored, fallback="preview", image="factored", timing="factored_ms"))
-register_pass(RenderPass("unrolled", compile=lambda ctx, mat: _gl.unrolled_program(ctx, mat.factorization),
-                         can_draw=_factored, bind=_bind_factored, fallback="preview", image=None,
-                         timing="factored_unrolled_ms", per_material=True))
+register_pass(RenderPass("factored", compile=lambda ctx, mat: _gl.factored_program(ctx, mat.factorization),
+                         can_draw=_factored, bind=_bind_factored, fallback="preview", image="factored",
+                         timing="factored_ms", per_material=True))
+register_pass(RenderPass("generic", compile=lambda ctx, mat: _gl.program(ctx, "generic"), can_draw=_factored,
+                         bind=_bind_factored, fallback="preview", image=None, timing=None))
 register_pass(RenderPass("tabulated", compile=lambda ctx, mat: _gl.program(ctx, "tabulated"),
                          can_draw=lambda mat: mat is not None and mat.table is not None, bind=_bind_table,
                          fallback="preview", image="tabulated", timing="tabulated_ms"))

@@ -4,9 +4,11 @@ Steps, for a scene with materials M (each a factored material, or any other
 material drawn with its UsdPreviewSurface in every image):
 
 1. G-buffer pass (GPU): raw world position, normal, tangent, material index.
-2. Real-time pass: the factored GLSL (and, for timing, the same GLSL
-   specialised per layout: ``unrolled``); fallback pass: the UsdPreviewSurface
-   GGX; tabulated pass: the measurement resampled into a Rusinkiewicz 3D table.
+2. Real-time pass: the shader the asset ships (the factored GLSL specialised
+   to the layout; the generic GLSL through the node's uniform loops is drawn
+   too and must give the same image: ``generic_max_rel_diff``); fallback pass:
+   the UsdPreviewSurface GGX; tabulated pass: the measurement resampled into a
+   Rusinkiewicz 3D table.
 3. CPU from the same G-buffer: the original measurement (the reference), the
    factorization (must equal the GPU image: ``gpu_cpu_max_rel_diff``).
 4. FLIP and PSNR of factored, fallback and tabulated against the reference,
@@ -157,12 +159,14 @@ def verify(
         drawn = [rp for rp in PASSES.values() if rp.applies(gpu_mats.values())]
         frames_of = {rp.name: renderer.render(rp.name) for rp in drawn}
         images = {rp.image: frames_of[rp.name] for rp in drawn if rp.image is not None}
-        unrolled = frames_of["unrolled"]
+        generic = frames_of["generic"]
         progress("GPU passes", 0.5)
         timing = {"frames": int(frames)}
         if frames > 0:
             def time_passes() -> dict:
-                return {rp.timing: renderer.time(rp.name, frames) if rp in drawn else None for rp in PASSES.values()}
+                timed = [rp for rp in drawn if rp.timing is not None]
+                ms = renderer.time([rp.name for rp in timed], frames)
+                return {rp.timing: ms.get(rp.name) for rp in PASSES.values() if rp.timing is not None}
 
             timing.update(time_passes())
             if light_counts:
@@ -220,7 +224,7 @@ def verify(
             entry[f"psnr_{kind}"] = compare.psnr(reference, images[kind], mask)
         entry["gpu_cpu_max_rel_diff"] = compare.max_rel_diff(images["factored"], cpu_factored, mask)
         entry["fallback_gpu_cpu_max_rel_diff"] = compare.max_rel_diff(images["fallback"], cpu_fallback, mask)
-        entry["unrolled_max_rel_diff"] = compare.max_rel_diff(unrolled, images["factored"], mask)
+        entry["generic_max_rel_diff"] = compare.max_rel_diff(generic, images["factored"], mask)
         entry["passed"] = max_flip is None or entry["flip_factored"] <= max_flip
     fmask = np.isin(gbuf.material, [order.index(p) for p in factored])
     tmask = np.isin(gbuf.material, [order.index(p) for p in factored if "table" in info[p][0]])
@@ -238,7 +242,7 @@ def verify(
         "gpu_cpu_max_rel_diff": max(e["gpu_cpu_max_rel_diff"] for e in verified),
         "fallback_gpu_cpu_max_rel_diff": max(e["fallback_gpu_cpu_max_rel_diff"] for e in verified),
         "gpu_cpu_rel_floor": compare.REL_DIFF_FLOOR,
-        "unrolled_max_rel_diff": max(e["unrolled_max_rel_diff"] for e in verified),
+        "generic_max_rel_diff": max(e["generic_max_rel_diff"] for e in verified),
         "texture_bytes": int(sum(e["texture_bytes"] for e in verified)),
         "tabulated_bytes": int(sum(e["table"]["bytes"] for e in verified if "table" in e)) or None,
     }
@@ -346,7 +350,7 @@ def _write_outputs(out: Path, reference, images, maps, covered, exposure, report
     kb = report["texture_bytes"] / 1024
     panels = [("reference (measurement, CPU)", compare.tone_map(reference, exposure))]
     panels.append((f"factored (GPU)  FLIP {report['flip_factored']:.4f}\nPSNR {report['psnr_factored']:.1f} dB, "
-                   f"{ms('factored_ms')} ({ms('factored_unrolled_ms')} unrolled), {kb:.0f} KiB",
+                   f"{ms('factored_ms')}, {kb:.0f} KiB",
                    compare.tone_map(images["factored"], exposure)))
     panels.append((f"UsdPreviewSurface fallback  FLIP {report['flip_fallback']:.4f}\nPSNR {report['psnr_fallback']:.1f} dB, "
                    f"{ms('fallback_ms')}", compare.tone_map(images["fallback"], exposure)))

@@ -152,16 +152,21 @@ class Renderer:
         material = np.rint(pos[..., 3]).astype(np.int64) - 1
         return GBuffer(pos[..., :3], nrm[..., :3], tan[..., :3], material)
 
-    def time(self, kind: str, frames: int = 10, warmup: int = 2) -> float:
-        """Median milliseconds per frame of ``kind`` (draw + finish, no readback), same context, same run."""
-        times = []
+    def time(self, kinds, frames: int = 10, warmup: int = 2) -> dict:
+        """Median milliseconds per frame of each pass in ``kinds`` (draw + finish, no readback), same context.
+
+        The passes take turns frame by frame, so a machine that slows down during the run slows them alike
+        and their ratios stay fair.
+        """
+        times = {kind: [] for kind in kinds}
         for k in range(warmup + frames):
-            t0 = time.perf_counter()
-            self._draw(kind)
-            self.ctx.finish()
-            if k >= warmup:
-                times.append(1e3 * (time.perf_counter() - t0))
-        return float(np.median(times))
+            for kind in kinds:
+                t0 = time.perf_counter()
+                self._draw(kind)
+                self.ctx.finish()
+                if k >= warmup:
+                    times[kind].append(1e3 * (time.perf_counter() - t0))
+        return {kind: float(np.median(t)) for kind, t in times.items()}
 
     def release(self) -> None:
         """Free the GL objects (the context too when this renderer made it)."""

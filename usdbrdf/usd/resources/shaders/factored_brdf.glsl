@@ -264,10 +264,19 @@ UsdBrdfParams usdbrdf_params()
 
 // --- the factored evaluation ---------------------------------------------------------
 
-// f(wi, wo) in 1/sr, without the cosine.
-vec3 usdbrdf_factored_params(UsdBrdfParams p, vec3 wi, vec3 wo)
+// f(wi, wo) in 1/sr, without the cosine, in two parts, so that a lighting loop looks up the factors of
+// wo alone once per pixel rather than once per light:
+//   view = usdbrdf_factored_view(wo)             before the loop (the scale times the factors of wo alone)
+//   f    = usdbrdf_factored_light(view, wi, wo)  per light (the other factors and the additive terms)
+// The generic evaluation below hoists nothing (view = scale); a shader specialised to one layout
+// defines USDBRDF_SPECIALISED and both functions itself (usdbrdf.usd.shader.specialised_source:
+// straight-line lookups with constant slots and projections, no loops or dynamic indexing).
+vec3 usdbrdf_factored_view(vec3 wo);
+vec3 usdbrdf_factored_light(vec3 view, vec3 wi, vec3 wo);
+
+// The node's terms through its parameters, the product starting at `product`.
+vec3 usdbrdf_factored_params(UsdBrdfParams p, vec3 product, vec3 wi, vec3 wo)
 {
-    vec3 product = p.scale;
     for (int k = 0; k < USDBRDF_MAX_TERMS; ++k) {
         if (k >= p.termCount) break;
         product *= usdbrdf_lookup(p.termTexture[k], p.termProjection[k], wi, wo);
@@ -285,17 +294,22 @@ vec3 usdbrdf_factored_params(UsdBrdfParams p, vec3 wi, vec3 wo)
     return max(sum, vec3(0.0));
 }
 
-// A shader specialised to one layout defines USDBRDF_SPECIALISED and its own
-// usdbrdf_factored (usdbrdf.usd.shader.specialised_source: straight-line lookups
-// with constant slots and projection codes, no loops or dynamic indexing).
-vec3 usdbrdf_factored(vec3 wi, vec3 wo);
-
 #ifndef USDBRDF_SPECIALISED
-vec3 usdbrdf_factored(vec3 wi, vec3 wo)
+vec3 usdbrdf_factored_view(vec3 wo)
 {
-    return usdbrdf_factored_params(usdbrdf_params(), wi, wo);
+    return usdbrdf_params().scale;
+}
+
+vec3 usdbrdf_factored_light(vec3 view, vec3 wi, vec3 wo)
+{
+    return usdbrdf_factored_params(usdbrdf_params(), view, wi, wo);
 }
 #endif
+
+vec3 usdbrdf_factored(vec3 wi, vec3 wo)
+{
+    return usdbrdf_factored_light(usdbrdf_factored_view(wo), wi, wo);
+}
 
 // Reflected radiance of one light of radiance-scale `light` from direction wi.
 vec3 usdbrdf_shade(vec3 wi, vec3 wo, vec3 light)
