@@ -181,3 +181,27 @@ def test_auto_backend_is_jaxs_own_answer_and_needs_no_jax_import_without_an_acce
     out = subprocess.run([sys.executable, "-c", "from usdbrdf.factor.solve import _accelerator_installed as a; "
                           "print(a())"], capture_output=True, text=True, check=True, env=env).stdout
     assert out.strip() == "True"
+
+
+@pytest.mark.parametrize("layout", ["pqp", "pgp"])
+def test_the_assembled_normal_matrix_is_the_matrix_free_product_and_solves_alike(layout, monkeypatch):
+    from usdbrdf.factor import _cg_scipy
+
+    model = an.make_model("ggx", alpha=0.3, f0=1.0, masking="separable")
+    wi, wo = an.sample_pairs(20000, "uniform", seed=4)
+    system = build_system(wi, wo, model(wi, wo), np.ones(len(wi)), get_layout(layout, 16), smoothness=1e-8)
+    k = system.normal_matrix()
+    assert k.nnz <= system.normal_matrix_bound()
+    x = np.random.default_rng(0).normal(size=(system.n_unknowns, system.num_channels))
+    want = normal_matvec(system, x)
+    np.testing.assert_allclose(k @ x, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    results = {}
+    for limit in (0, 10**12):  # never assembled, always assembled
+        monkeypatch.setattr(_cg_scipy, "ASSEMBLE_MAX_NNZ", limit)
+        results[limit] = solve(system, "scipy")
+        assert results[limit].converged and results[limit].assembled == (limit > 0)
+    ta, sa = apply_gauge(system, results[0].x)
+    tb, sb = apply_gauge(system, results[10**12].x)
+    np.testing.assert_allclose(sa, sb, rtol=1e-6)
+    for name in ta:
+        np.testing.assert_allclose(ta[name], tb[name], rtol=1e-6)

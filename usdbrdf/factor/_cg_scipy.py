@@ -1,4 +1,12 @@
-"""The scipy backend of :func:`usdbrdf.factor.solve.solve`: CSR products and ``scipy.sparse.linalg.cg``."""
+"""The scipy backend of :func:`usdbrdf.factor.solve.solve`: CSR products and ``scipy.sparse.linalg.cg``.
+
+K X = Aᵀ(Ŵ(A X)) + Reg X is applied matrix-free (two passes over the N samples per iteration) unless K
+is known to be sparse: where :meth:`~usdbrdf.factor.system.LogSystem.normal_matrix_bound` is at most
+:data:`ASSEMBLE_MAX_NNZ`, K is assembled once and each iteration is one product with it. On a MERL-size
+input (1.1 M valid samples) at 64², pgp's K has 0.28 M non-zeros: assembled in about 1.4 s, a product
+costs 3 ms against 200 ms matrix-free; pqp's has 12 M, whose assembly (7 s) costs more than its 23
+iterations save, and its bound (about 60 M) keeps it matrix-free.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +18,10 @@ import scipy.sparse.linalg as spla
 from .precondition import Preconditioner
 from .system import LogSystem
 
-__all__ = ["cg_scipy"]
+__all__ = ["cg_scipy", "ASSEMBLE_MAX_NNZ"]
+
+#: K is assembled when the bound on its non-zeros is at most this (about 35 ms a product at the bound).
+ASSEMBLE_MAX_NNZ = 4_000_000
 
 
 def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, progress):
@@ -23,13 +34,20 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
     n, c = system.n_unknowns, system.num_channels
     shape = (n, c)
 
-    def kx(v):
-        x = v.reshape(shape)
-        y = a @ x
-        y *= sw
-        out = at @ y
-        out += reg @ x
-        return out.reshape(-1)
+    assembled = system.normal_matrix_bound() <= ASSEMBLE_MAX_NNZ
+    if assembled:
+        k = system.normal_matrix()
+
+        def kx(v):
+            return (k @ v.reshape(shape)).reshape(-1)
+    else:
+        def kx(v):
+            x = v.reshape(shape)
+            y = a @ x
+            y *= sw
+            out = at @ y
+            out += reg @ x
+            return out.reshape(-1)
 
     def mx(v):
         return pre.apply(v.reshape(shape)).reshape(-1)
@@ -47,8 +65,9 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
             progress(count[0])
 
     if bnorm == 0.0:
-        return np.zeros(shape), 0, True, 0.0, {"setup": t1 - t0, "iterate": 0.0}
+        return np.zeros(shape), 0, True, 0.0, {"setup": t1 - t0, "iterate": 0.0, "assembled": assembled}
     x, info = spla.cg(op, rhs, rtol=rtol, atol=0.0, maxiter=maxiter, M=mop, callback=callback)
     t2 = time.perf_counter()
     residual = float(np.linalg.norm(rhs - kx(x))) / bnorm
-    return x.reshape(shape), count[0], info == 0, residual, {"setup": t1 - t0, "iterate": t2 - t1}
+    return x.reshape(shape), count[0], info == 0, residual, {"setup": t1 - t0, "iterate": t2 - t1,
+                                                             "assembled": assembled}

@@ -216,6 +216,7 @@ def factorize(
         "converged": result.converged,
         "backend": result.backend,
         "preconditioner": result.preconditioner,
+        "assembled": result.assembled,
         "samples_total": brdf.count,
         "samples_used": system.num_samples,
         "unknowns": system.n_unknowns,

@@ -62,7 +62,8 @@ class SolveResult:
     ``residual`` is the true relative residual ‖B' − K X‖_F / ‖B'‖_F, recomputed
     by the backend with one more product after the loop (not the recursively
     updated one); ``converged`` whether the loop met ``rtol`` within
-    ``maxiter``; ``timings`` seconds per stage.
+    ``maxiter``; ``timings`` seconds per stage; ``assembled`` whether K was
+    assembled once (scipy backend, :mod:`usdbrdf.factor._cg_scipy`) rather than applied matrix-free.
     """
 
     x: np.ndarray
@@ -73,6 +74,7 @@ class SolveResult:
     preconditioner: str
     rtol: float
     timings: dict = field(default_factory=dict)
+    assembled: bool = False
 
 
 def _accelerator_installed() -> bool:
@@ -140,6 +142,7 @@ def solve(
     else:
         from ._cg_jax import cg_jax as run
     x, iterations, converged, residual, timings = run(system, pre, float(rtol), int(maxiter), progress)
+    assembled = bool(timings.pop("assembled", False))
     timings = {"precondition": t_pre, **timings}
     return SolveResult(x=np.asarray(x), iterations=int(iterations), residual=float(residual), converged=bool(converged),
-                       backend=name, preconditioner=pre.kind, rtol=float(rtol), timings=timings)
+                       backend=name, preconditioner=pre.kind, rtol=float(rtol), timings=timings, assembled=assembled)

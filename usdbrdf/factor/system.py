@@ -237,6 +237,25 @@ class LogSystem:
                               (self.idx[:, cols] - off).reshape(-1), np.arange(0, 4 * n + 1, 4)),
                              shape=(n, r * r), copy=False)
 
+    def normal_matrix_bound(self) -> int:
+        """An upper bound on the non-zeros of K = Aᵀ Ŵ A + Reg, from how many texels each term's taps touch:
+        a term couples a texel with its 3×3 neighbours in its own lookups and with every texel another term
+        touches. Cheap (one bincount per term), so the solver can decide whether to assemble K."""
+        touched = np.array([np.count_nonzero(np.bincount(self.idx[:, cols].ravel(), minlength=self.n_unknowns))
+                            for _, cols in self.term_columns()], dtype=np.int64)
+        return int(9 * touched.sum() + touched.sum() ** 2 - (touched ** 2).sum() + self.regularizer.nnz)
+
+    def normal_matrix(self) -> sp.csr_matrix:
+        """K = Aᵀ Ŵ A + Reg assembled (unknowns × unknowns, CSR): one product K X per CG iteration instead of
+        two passes over the samples, worth it where K is sparse (:meth:`normal_matrix_bound`)."""
+        n, t = self.idx.shape
+        rows = sp.csr_matrix(((self.w * np.sqrt(self.sw)[:, None]).reshape(-1), self.idx.reshape(-1),
+                              np.arange(0, n * t + 1, t, dtype=np.int64 if n * t > 2**31 - 1 else np.int32)),
+                             shape=(n, self.n_unknowns))
+        k = (rows.T @ rows).tocsr() + self.regularizer
+        k.sum_duplicates()
+        return k
+
     def design_matrix(self) -> sp.csr_matrix:
         """A as scipy CSR (N × unknowns) sharing ``idx``/``w`` memory (duplicates allowed, unsorted)."""
         n, t = self.idx.shape
