@@ -318,3 +318,21 @@ def test_an_interrupted_run_leaves_dir_as_it_was(tmp_path, paper, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         sc.convert_scene(scene, out, resolution=8, refine=False)  # a new conversion, then the layer write stops
     assert {k: v for k, v in _tree(out).items() if not k.startswith(".cache")} == before
+
+
+def test_a_material_without_a_resolution_gets_what_convert_gives_its_file(tmp_path):
+    """Neither the material, nor the call, nor a budget names a resolution: the scene converts the file as
+    `convert` would (a sparse RGL file: 32², not a scene default of its own)."""
+    from usdbrdf import read
+
+    assert read(FELT).valid_count < 100_000  # sparse: convert's rule gives 32² (64² from 100,000 samples)
+    shutil.copyfile(FELT, tmp_path / "felt.bsdf")
+    stage = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))
+    UsdGeom.Xform.Define(stage, "/W")
+    stage.SetDefaultPrim(stage.GetPrimAtPath("/W"))
+    felt = _material(stage, "/W/Felt", "felt.bsdf", layout="pgp")
+    _sphere(stage, "/W/Ball", felt)
+    stage.GetRootLayer().Save()
+    report = sc.convert_scene(tmp_path / "s.usda", tmp_path / "out", refine=False)
+    (row,) = report["materials"]
+    assert row["status"] == "converted" and row["layout"] == "pgp" and row["resolution"] == 32

@@ -33,7 +33,9 @@ re-activates them.
 with ``budget``, the largest power of two R in [4, 512] such that the texel
 bytes of all needed distinct conversions — each texture R×R RGB half floats
 (6·R² bytes), no mip chain; pinned materials at their own resolution — fit in
-the budget (:func:`allocate_budget`); else 64. Layout: the material's
+the budget (:func:`allocate_budget`); else what ``convert`` picks
+(:func:`usdbrdf.convert.recommended_resolution`: 64 for dense data, 32 for
+sparse), so a file gets the same asset here as from ``convert``. Layout: the material's
 ``usdbrdf:measurement:layout``, else ``auto`` (as ``convert``: sums of lobes
 judged by a probe render; without a resolution from the material, the CLI or
 the budget, its candidates at their own resolution within 100 KB). Each distinct (measurement
@@ -87,7 +89,6 @@ from ..factor.layouts import MAX_RESOLUTION
 
 __all__ = [
     "MEASURED_SCHEMA",
-    "DEFAULT_RESOLUTION",
     "BUDGET_RESOLUTIONS",
     "mark_measured",
     "MaterialUse",
@@ -99,8 +100,6 @@ __all__ = [
 
 #: The applied API schema that marks a Material as measured (schema.usda).
 MEASURED_SCHEMA = "UsdBrdfMeasuredMaterialAPI"
-#: Resolution when neither the material, nor ``resolution``, nor ``budget`` gives one.
-DEFAULT_RESOLUTION = 64
 #: Resolutions the budget allocation chooses from.
 BUDGET_RESOLUTIONS = (4, 8, 16, 32, 64, 128, 256, 512)
 _DEFAULT_LAYOUT = "auto"
@@ -631,9 +630,8 @@ def convert_scene(
         for j in jobs:
             if not j.pinned:
                 j.resolution = r
-    for j in jobs:
-        if j.resolution is None and j.layout != "auto":  # auto without a resolution: its own candidates
-            j.resolution = DEFAULT_RESOLUTION
+    # No resolution from the material, the caller or the budget: None, and convert decides from the data
+    # (usdbrdf.convert.recommended_resolution for a named layout; auto's candidates at their own).
 
     # Distinct conversions: (content, settings); the name comes from the first material (path order).
     groups: dict[tuple, list[_Job]] = {}
