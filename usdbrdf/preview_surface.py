@@ -19,8 +19,10 @@ look: on a near-mirror (α² ≪ 0.001) the first one sets the peak's height.
 
 :func:`preview_geometry` is what a pair contributes whatever the parameters
 (a fit computes it once), :func:`preview_from_geometry` the rest; both take
-numpy or JAX arrays. The verifier's GLSL fallback pass
-(:mod:`usdbrdf.verify.gl`) restates the same lines.
+numpy or JAX arrays. :data:`PREVIEW_GLSL` is the same lines in GLSL, kept here
+beside them (its constants formatted from this module's), for the verifier's
+fallback pass (:mod:`usdbrdf.verify.gl`), which checks on every render that
+the two agree (``fallback_gpu_cpu_max_rel_diff``).
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ import numpy as np
 
 from .geometry import xp_of
 
-__all__ = ["preview_geometry", "preview_from_geometry", "preview_brdf", "workflow_colors", "STORM_EPSILON"]
+__all__ = ["preview_geometry", "preview_from_geometry", "preview_brdf", "workflow_colors", "STORM_EPSILON",
+           "PREVIEW_GLSL"]
 
 #: The constant Storm adds to D's numerator and to the specular denominator.
 STORM_EPSILON = 1e-3
@@ -60,6 +63,29 @@ def preview_from_geometry(geometry: tuple, kd, f0, f90, alpha):
     spec = f * (g * d / (4.0 * n_l * n_e + STORM_EPSILON))[:, None]
     lit = ((n_l > 0.0) & (n_e > 0.0))[:, None]
     return xp.where(lit, kd * (1.0 / math.pi) * (1.0 - f) + spec, 0.0)
+
+
+#: ``vec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)``: the lines of
+#: :func:`preview_geometry` and :func:`preview_from_geometry` in GLSL, in the same order.
+PREVIEW_GLSL = """
+vec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)
+{{
+    if (wi.z <= 0.0 || wo.z <= 0.0) return vec3(0.0);
+    vec3 h = normalize(wi + wo);
+    float n_l = wi.z;
+    float n_e = wo.z;
+    float n_h = max(h.z, 0.0);
+    float w = 1.0 - clamp(dot(wo, h), 0.0, 1.0);
+    float fresnel = w * w * w * w * w;
+    float a2 = alpha * alpha;
+    float q = n_h * n_h * (a2 - 1.0) + 1.0;
+    float d = (a2 + {eps}) / ({pi} * q * q);
+    float k = 0.5 * alpha;
+    float g = n_e / (n_e * (1.0 - k) + k) * n_l / (n_l * (1.0 - k) + k);
+    vec3 f = mix(f0, f90, fresnel);
+    return kd / {pi} * (1.0 - f) + f * (g * d / (4.0 * n_l * n_e + {eps}));
+}}
+""".format(eps=repr(STORM_EPSILON), pi=repr(math.pi))
 
 
 def preview_brdf(wi, wo, kd, f0, f90, alpha):

@@ -17,8 +17,8 @@ with the same interpolated values):
   one program): the interpreter a renderer without per-material code
   generation runs. Same values as ``factored`` (the report checks).
 * ``preview`` — the UsdPreviewSurface fallback as Hydra Storm shades it
-  (:mod:`usdbrdf.preview_surface`, the one formula, restated here in GLSL);
-  0 when either direction is below the horizon.
+  (:data:`usdbrdf.preview_surface.PREVIEW_GLSL`, kept beside the numpy
+  definition); 0 when either direction is below the horizon.
 * ``tabulated`` — the measurement resampled into a 3D RGBA32F table over
   Rusinkiewicz (√(θ_h/(π/2)), θ_d/(π/2), |φ_d|/π), trilinear filtering,
   clamped on every axis: what a renderer that ships the raw table does.
@@ -129,29 +129,12 @@ vec3 verify_view(vec3 wo) { return vec3(0.0); }
 """
 
 _PREVIEW = """
-#define VERIFY_PI 3.14159265358979324
 uniform vec3 u_diffuse;
 uniform vec3 u_f0;
 uniform vec3 u_f90;
 uniform float u_alpha;
 
-vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo)
-{
-    if (wi.z <= 0.0 || wo.z <= 0.0) return vec3(0.0);
-    vec3 h = normalize(wi + wo);
-    float n_l = wi.z;
-    float n_e = wo.z;
-    float n_h = max(h.z, 0.0);
-    float w = 1.0 - clamp(dot(wo, h), 0.0, 1.0);
-    float fres = w * w * w * w * w;
-    float a2 = u_alpha * u_alpha;
-    float q = n_h * n_h * (a2 - 1.0) + 1.0;
-    float d = (a2 + 0.001) / (VERIFY_PI * q * q);
-    float k = 0.5 * u_alpha;
-    float g = n_e / (n_e * (1.0 - k) + k) * n_l / (n_l * (1.0 - k) + k);
-    vec3 f = mix(u_f0, u_f90, fres);
-    return u_diffuse / VERIFY_PI * (1.0 - f) + f * (g * d / (4.0 * n_l * n_e + 0.001));
-}
+vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo) { return usdbrdf_preview_brdf(wi, wo, u_diffuse, u_f0, u_f90, u_alpha); }
 """
 
 _TABULATED = """
@@ -196,7 +179,9 @@ def _fragment(kind: str) -> str:
     if kind == "generic":
         return head + _FACTORED
     if kind == "preview":
-        return head + _NO_VIEW + _PREVIEW
+        from ..preview_surface import PREVIEW_GLSL
+
+        return head + _NO_VIEW + PREVIEW_GLSL + _PREVIEW
     if kind == "tabulated":
         return head + _NO_VIEW + _TABULATED
     raise ValueError(f"unknown program {kind!r}")
