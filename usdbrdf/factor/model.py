@@ -34,7 +34,6 @@ through :func:`usdbrdf.atomic.atomic_path`, so a failure leaves no partial file.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping

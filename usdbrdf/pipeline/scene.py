@@ -522,6 +522,117 @@ def _write_report(out_dir: Path, report: dict, t0: float) -> None:
         tmp.write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
 
 
+def _plan_jobs(stage, uses: dict[str, MaterialUse], resolution: int | None) -> tuple[dict[str, dict], list[_Job]]:
+    """Plan: a report row per used material (skipped, failed or to convert) and a job per material to convert."""
+    rows: dict[str, dict] = {}
+    jobs: list[_Job] = []
+    for path, use in sorted(uses.items()):
+        row = {"path": path, "status": None}
+        rows[path] = row
+        prim = stage.GetPrimAtPath(path)
+        reason = use.skip_reason()
+        renderable = use.renderable
+        if renderable:
+            row["bound_prims"] = renderable[:_PRIM_LIST_LIMIT]
+        if reason is None and prim.IsInstanceProxy():
+            reason = "inside an instance: an instance proxy cannot be overridden (make it uninstanced or bind a material outside)"
+        if reason is not None:
+            row.update(status="skipped", reason=reason)
+            if use.uses:
+                row["bound_to"] = [{"prim": p, "status": s} for p, s in use.uses[:_PRIM_LIST_LIMIT]]
+            continue
+        row["bound_prim_count"] = len(renderable)
+        try:
+            job = _plan(prim, resolution)
+        except InputError as exc:
+            row.update(status="failed", reason=str(exc))
+            continue
+        row["measurement"] = {"authored": job.authored, "resolved": str(job.source), "sha256": job.sha256}
+        job.row = row
+        jobs.append(job)
+    return rows, jobs
+
+
+def _allocate_resolutions(jobs: list[_Job], resolution: int | None, budget: int | None) -> dict:
+    """Set each job's resolution (pinned > ``resolution`` > ``budget`` > None: convert decides) and return the
+    report's ``allocation``."""
+    allocation = {"mode": "resolution" if resolution is not None else "default"}
+    if budget is not None:
+        pinned = {(j.sha256, j.layout, j.resolution) for j in jobs if j.pinned}
+        free = sorted({(j.sha256, j.layout) for j in jobs if not j.pinned})
+        pinned_bytes = sum(texture_bytes_for(lay, r) for _, lay, r in pinned)
+        r, total = allocate_budget([lay for _, lay in free], pinned_bytes, budget) if jobs else (None, 0)
+        allocation = {"mode": "budget", "budget": budget, "resolution": r, "texel_bytes": total, "pinned_bytes": pinned_bytes}
+        for j in jobs:
+            if not j.pinned:
+                j.resolution = r
+    # No resolution from the material, the caller or the budget: None, and convert decides from the data
+    # (usdbrdf.convert.recommended_resolution for a named layout; auto's candidates at their own).
+    return allocation
+
+
+def _write_root_layer(out_layer_path: Path, stage, out_dir: Path, scene: Path, converted: list) -> str:
+    """Author the root layer (a sublayer of the scene and one override per converted material), compose it,
+    re-author what the scene still overrides, and rename it into place; returns its text."""
+    from pxr import Sdf, Usd
+
+    with atomic_path(out_layer_path) as tmp:
+        layer = Sdf.Layer.CreateNew(str(tmp), args={"format": "usda"})
+        _author_root(layer, stage.GetRootLayer(), out_dir, scene)
+        asset_stages = {}
+        for j, entry, asset in converted:
+            if asset["layer_path"] not in asset_stages:
+                asset_stages[asset["layer_path"]] = Usd.Stage.Open(asset["layer_path"])
+            blocked = _author_override(layer, j.path, _rel(asset["layer_path"], out_dir), asset["material"],
+                                       asset_stages[asset["layer_path"]], stage)
+            if blocked:
+                j.row["blocked_outputs"] = blocked
+        layer.Save()
+        out_stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
+        for round_ in range(2):
+            fixes = {}
+            for j, entry, asset in converted:
+                fixed = _fix_collisions(layer, out_stage, j.path, asset_stages[asset["layer_path"]], asset["material"], out_dir)
+                if fixed:
+                    fixes[j.path] = fixed
+            if not fixes:
+                break
+            if round_ == 1:
+                raise UsdBrdfError(f"factored networks still overridden by the scene after re-authoring: {fixes}")
+            for j, entry, asset in converted:
+                if j.path in fixes:
+                    j.row["reauthored"] = fixes[j.path]
+            layer.Save()
+        del out_stage, asset_stages
+        text = layer.ExportToString()
+        del layer
+    return text
+
+
+def _conversion_tasks(jobs: list[_Job], refine: bool, cache_root: Path) -> tuple[list[dict], list[list[_Job]]]:
+    """One conversion task (:func:`usdbrdf.pipeline.batch.execute`) per distinct (measurement content, settings),
+    and the jobs each serves; names each job's asset and cache key."""
+    from ..convert import asset_name_for
+    from .cache import ConvertSettings, cache_key
+
+    # the name comes from the first material (path order)
+    groups: dict[tuple, list[_Job]] = {}
+    for j in jobs:
+        groups.setdefault((j.sha256, j.layout, j.resolution), []).append(j)
+    tasks, task_groups = [], []
+    for (sha, layout, res), members in groups.items():
+        name = asset_name_for(members[0].source)
+        # auto at a resolution the budget chose may take what its largest candidate needs there
+        auto_budget = texture_bytes_for("auto", res) if layout == "auto" and res is not None else None
+        settings = ConvertSettings(name=name, layout=layout, resolution=res, refine=refine, budget=auto_budget)
+        key = cache_key(sha, settings)
+        for j in members:
+            j.name, j.key = name, key
+        tasks.append({"source": str(members[0].source), "settings": settings.to_dict(), "cache": str(cache_root), "sha256": sha})
+        task_groups.append(members)
+    return tasks, task_groups
+
+
 def convert_scene(
     scene: str | Path,
     out_dir: str | Path,
@@ -557,12 +668,10 @@ def convert_scene(
         is then left as it was).
     """
     import usdbrdf.usd  # noqa: F401  (registers the schemas before the stage is opened)
-    from pxr import Sdf, Usd
 
     from .. import __version__
-    from ..convert import asset_name_for
     from .batch import execute
-    from .cache import ConvertSettings, _forget_layer, cache_key, materialize
+    from .cache import _forget_layer, materialize
 
     t0 = time.perf_counter()
     progress = progress or (lambda stage, fraction: None)
@@ -592,62 +701,11 @@ def convert_scene(
     uses = scan_scene(stage)
     progress("scan scene", 1.0)
 
-    rows: dict[str, dict] = {}
-    jobs: list[_Job] = []
-    for path, use in sorted(uses.items()):
-        row = {"path": path, "status": None}
-        rows[path] = row
-        prim = stage.GetPrimAtPath(path)
-        reason = use.skip_reason()
-        renderable = use.renderable
-        if renderable:
-            row["bound_prims"] = renderable[:_PRIM_LIST_LIMIT]
-        if reason is None and prim.IsInstanceProxy():
-            reason = "inside an instance: an instance proxy cannot be overridden (make it uninstanced or bind a material outside)"
-        if reason is not None:
-            row.update(status="skipped", reason=reason)
-            if use.uses:
-                row["bound_to"] = [{"prim": p, "status": s} for p, s in use.uses[:_PRIM_LIST_LIMIT]]
-            continue
-        row["bound_prim_count"] = len(renderable)
-        try:
-            job = _plan(prim, resolution)
-        except InputError as exc:
-            row.update(status="failed", reason=str(exc))
-            continue
-        row["measurement"] = {"authored": job.authored, "resolved": str(job.source), "sha256": job.sha256}
-        job.row = row
-        jobs.append(job)
+    rows, jobs = _plan_jobs(stage, uses, resolution)
 
-    # Resolutions: pinned > --resolution > --budget > default.
-    allocation = {"mode": "resolution" if resolution is not None else "default"}
-    if budget is not None:
-        pinned = {(j.sha256, j.layout, j.resolution) for j in jobs if j.pinned}
-        free = sorted({(j.sha256, j.layout) for j in jobs if not j.pinned})
-        pinned_bytes = sum(texture_bytes_for(lay, r) for _, lay, r in pinned)
-        r, total = allocate_budget([lay for _, lay in free], pinned_bytes, budget) if jobs else (None, 0)
-        allocation = {"mode": "budget", "budget": budget, "resolution": r, "texel_bytes": total, "pinned_bytes": pinned_bytes}
-        for j in jobs:
-            if not j.pinned:
-                j.resolution = r
-    # No resolution from the material, the caller or the budget: None, and convert decides from the data
-    # (usdbrdf.convert.recommended_resolution for a named layout; auto's candidates at their own).
+    allocation = _allocate_resolutions(jobs, resolution, budget)
 
-    # Distinct conversions: (content, settings); the name comes from the first material (path order).
-    groups: dict[tuple, list[_Job]] = {}
-    for j in jobs:
-        groups.setdefault((j.sha256, j.layout, j.resolution), []).append(j)
-    tasks, task_groups = [], []
-    for (sha, layout, res), members in groups.items():
-        name = asset_name_for(members[0].source)
-        # auto at a resolution the budget chose may take what its largest candidate needs there
-        auto_budget = texture_bytes_for("auto", res) if layout == "auto" and res is not None else None
-        settings = ConvertSettings(name=name, layout=layout, resolution=res, refine=refine, budget=auto_budget)
-        key = cache_key(sha, settings)
-        for j in members:
-            j.name, j.key = name, key
-        tasks.append({"source": str(members[0].source), "settings": settings.to_dict(), "cache": str(cache_root), "sha256": sha})
-        task_groups.append(members)
+    tasks, task_groups = _conversion_tasks(jobs, refine, cache_root)
     finished = 0
 
     def on_done(i, result):
@@ -700,36 +758,7 @@ def convert_scene(
         # The root layer: written beside its final place, composed, checked, renamed into place.
         progress("write layer", 0.0)
         out_dir.mkdir(parents=True, exist_ok=True)
-        with atomic_path(out_layer_path) as tmp:
-            layer = Sdf.Layer.CreateNew(str(tmp), args={"format": "usda"})
-            _author_root(layer, stage.GetRootLayer(), out_dir, scene)
-            asset_stages = {}
-            for j, entry, asset in converted:
-                if asset["layer_path"] not in asset_stages:
-                    asset_stages[asset["layer_path"]] = Usd.Stage.Open(asset["layer_path"])
-                blocked = _author_override(layer, j.path, _rel(asset["layer_path"], out_dir), asset["material"],
-                                           asset_stages[asset["layer_path"]], stage)
-                if blocked:
-                    j.row["blocked_outputs"] = blocked
-            layer.Save()
-            out_stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
-            for round_ in range(2):
-                fixes = {}
-                for j, entry, asset in converted:
-                    fixed = _fix_collisions(layer, out_stage, j.path, asset_stages[asset["layer_path"]], asset["material"], out_dir)
-                    if fixed:
-                        fixes[j.path] = fixed
-                if not fixes:
-                    break
-                if round_ == 1:
-                    raise UsdBrdfError(f"factored networks still overridden by the scene after re-authoring: {fixes}")
-                for j, entry, asset in converted:
-                    if j.path in fixes:
-                        j.row["reauthored"] = fixes[j.path]
-                layer.Save()
-            del out_stage, asset_stages
-            text = layer.ExportToString()
-            del layer
+        text = _write_root_layer(out_layer_path, stage, out_dir, scene, converted)
         _forget_layer(out_layer_path)
     except BaseException:
         # Leave out_dir as it was: the old layer still references only the old folders.
