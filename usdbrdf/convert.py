@@ -168,19 +168,19 @@ def convert_measurement(
     source: str | Path,
     out_dir: str | Path,
     name: str | None = None,
-    layout: str = "auto",
+    layout: str | None = None,
     resolution: int | None = None,
     smoothness: float | None = None,
-    refine: bool = True,
-    loss: str = "log",
+    refine: bool | None = None,
+    loss: str | None = None,
     lods: list[int] | None = None,
-    color_space: str = "lin_rec709",
-    file_format: str = "usda",
+    color_space: str | None = None,
+    file_format: str | None = None,
     usdz: bool = False,
     budget: int | None = None,
     backend: str = "auto",
     format: str | None = None,
-    judge: str = "probe",
+    judge: str | None = None,
     progress=None,
 ) -> dict:
     """Convert one measurement file into a material asset folder; returns the JSON report.
@@ -195,7 +195,8 @@ def convert_measurement(
     default) is the HDR-FLIP of a small CPU render of the verifier's default
     scene (:func:`usdbrdf.verify.probe.probe_judge`), ``"held-out"`` the
     held-out ``render_rmse``. ``loss`` is kept for compatibility: the fit's
-    refinement minimises the render-weighted error.
+    refinement minimises the render-weighted error. A setting left None takes its default from
+    :class:`usdbrdf.settings.ConvertSettings` (``auto``, refined, ``lin_rec709``, ``usda``, ``probe``).
     """
     from . import read
     from .analytic_fit import fit_ggx
@@ -204,6 +205,13 @@ def convert_measurement(
     from .usd import write_material_asset, write_usdz
     from .usd.material import check_identifier
 
+    from .settings import convert_settings
+
+    settings = convert_settings(name=name, layout=layout, resolution=resolution, refine=refine, smoothness=smoothness,
+                                loss=loss, color_space=color_space, file_format=file_format, format=format,
+                                budget=budget, judge=judge)
+    layout, refine, loss, judge = settings.layout, settings.refine, settings.loss, settings.judge
+    color_space, file_format = settings.color_space, settings.file_format
     if judge not in JUDGES:
         raise InputError(f"judge must be one of {', '.join(JUDGES)}, got {judge!r}")
     progress = progress or (lambda stage, fraction: None)

@@ -41,10 +41,10 @@ def batch(
     output: Path = typer.Option(..., "-o", "--output", help="Output folder: one asset folder per input, and .cache/."),
     workers: int = typer.Option(None, "--workers", min=1, help="Local worker processes (default: one per core; 1: in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address, e.g. tcp://host:8786 (needs usdbrdf[dask])."),
-    resolution: int = typer.Option(None, "--resolution", min=2, max=MAX_RESOLUTION, help="Texels per side (default: the layout's; manifest entries may override)."),
-    layout: str = typer.Option("auto", "--layout", help="Factor layout as in convert: auto (sums of lobes within --budget, judged by a probe render), a registered layout, or recommended (manifest entries may override)."),
+    resolution: int = typer.Option(None, "--resolution", min=2, max=MAX_RESOLUTION, help="Texels per side (default: as convert, from the data; manifest entries may override)."),
+    layout: str = typer.Option(None, "--layout", help="Factor layout as in convert: auto (the default: sums of lobes within --budget, judged by a probe render), a registered layout, or recommended (manifest entries may override)."),
     budget: int = typer.Option(None, "--budget", min=1, help="Texture budget in bytes per asset for --layout auto (default 100000)."),
-    refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
+    refine: bool = typer.Option(None, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Conversion cache (default DIR/.cache)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
 ) -> None:

@@ -31,27 +31,32 @@ def convert(
     output: Path = typer.Option(..., "-o", "--output", help="Asset folder to write (replaced whole, atomically)."),
     name: str = typer.Option(None, "--name", help="Asset and material name (default: from the file name)."),
     resolution: int = typer.Option(None, "--resolution", min=2, max=MAX_RESOLUTION,
-                                   help="Texels per side of each factor map (default: 32; auto tries its candidates at it)."),
-    layout: str = typer.Option("auto", "--layout",
+                                   help="Texels per side of each factor map (default: 64 for dense data, 32 for "
+                                        "sparse; auto tries its candidates at it, else at their own)."),
+    layout: str = typer.Option(None, "--layout",
                                help="Factor layout: auto (candidates within --budget, chosen by held-out render "
-                                    "error), d+pgep, d+pgp+g, d+pgp, d+pqp, pgp, pqp, pq, pqp+s, or recommended."),
+                                    "error; the default), d+pgep, d+pgp+g, d+pgp, d+pqp, pgp, pqp, pq, pqp+s, or "
+                                    "recommended."),
     lods: str = typer.Option(None, "--lods", help="Resolution variants, e.g. 32,64,128."),
     usdz: bool = typer.Option(False, "--usdz", help="Also package the asset as DIR.usdz."),
-    color_space: str = typer.Option("lin_rec709", "--color-space", help="Working colour space: lin_rec709 or acescg."),
-    refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
+    color_space: str = typer.Option(None, "--color-space", help="Working colour space: lin_rec709 (default) or acescg."),
+    refine: bool = typer.Option(None, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
     smoothness: float = typer.Option(None, "--smoothness", help="Laplacian smoothness strength λ."),
-    usd_format: str = typer.Option("usda", "--usd-format", help="Layer format: usda or usdc."),
+    usd_format: str = typer.Option(None, "--usd-format", help="Layer format: usda (default) or usdc."),
     budget: int = typer.Option(None, "--budget", min=1, help="Texture budget in bytes for --layout auto (default 100000)."),
     format: str = typer.Option(None, "--format", help="Force the input format by name."),
-    judge: str = typer.Option("probe", "--judge",
+    judge: str = typer.Option(None, "--judge",
                               help="What picks the auto layout and keeps a refinement: probe (FLIP of a small "
-                                   "render of the default scene) or held-out (render_rmse on held-out samples)."),
+                                   "render of the default scene; the default) or held-out (render_rmse on "
+                                   "held-out samples)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
-    """Factorize FILE and write DIR/NAME.usda with DIR/textures/ (and optionally DIR.usdz)."""
+    """Factorize FILE and write DIR/NAME.usda with DIR/textures/ (and optionally DIR.usdz).
+
+    Options left out take the defaults of usdbrdf.settings.ConvertSettings."""
     from ..convert import convert_measurement
 
-    if usd_format not in ("usda", "usdc"):
+    if usd_format is not None and usd_format not in ("usda", "usdc"):
         raise InputError(f"--usd-format must be usda or usdc, got {usd_format!r}")
     with about_file(file), stage_progress(enabled=not as_json) as progress:
         report = convert_measurement(

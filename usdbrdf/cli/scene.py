@@ -61,7 +61,7 @@ def scene(
     budget: str = typer.Option(None, "--budget", help="Texel bytes for all materials (e.g. 1500000, 512K, 4M): largest power-of-two resolution that fits."),
     resolution: int = typer.Option(None, "--resolution", min=2, max=MAX_RESOLUTION, help="Texels per side (materials may pin their own)."),
     verify: bool = typer.Option(False, "--verify", help="Render the result with the verifier into DIR/verify."),
-    refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
+    refine: bool = typer.Option(None, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Conversion cache (default DIR/.cache)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Conversion processes (1: in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address for the conversions."),

@@ -10,7 +10,8 @@
 from __future__ import annotations
 
 from .batch import BatchInput, collect_inputs, execute, run_batch
-from .cache import Cache, ConvertSettings, cache_key, materialize
+from ..settings import ConvertSettings
+from .cache import Cache, cache_key, materialize
 from .scene import MEASURED_SCHEMA, allocate_budget, convert_scene, mark_measured, scan_scene, texture_bytes_for
 
 __all__ = [

@@ -10,7 +10,7 @@ manifests:
   or an object ``{"defaults": {...}, "inputs": [...]}``.
 
 Relative paths in a manifest are relative to the manifest's folder. Settings
-are the fields of :class:`~usdbrdf.pipeline.cache.ConvertSettings`.
+are the fields of :class:`~usdbrdf.settings.ConvertSettings`.
 
 Every input becomes ``DIR/<name>/`` (``<name>`` from the file name, made
 unique with ``_2``, ``_3``… in input order). Conversions go through the cache
@@ -39,7 +39,8 @@ from typing import Callable, Iterable, Sequence
 
 from ..errors import InputError, UsdBrdfError
 from ..factor.layouts import MAX_RESOLUTION
-from .cache import Cache, ConvertSettings, materialize
+from ..settings import ConvertSettings
+from .cache import Cache, materialize
 
 __all__ = [
     "BatchInput",
@@ -319,7 +320,8 @@ def run_batch(
         items = collect_inputs(inputs)  # type: ignore[arg-type]
     if not items:
         raise InputError("no inputs")
-    base = {k: parse_setting(k, v, "defaults") for k, v in (defaults or {}).items()}
+    # a default left None is no setting: the ConvertSettings field's own default applies
+    base = {k: parse_setting(k, v, "defaults") for k, v in (defaults or {}).items() if v is not None}
     names = _unique_names(items)
     rows: list[dict] = []
     tasks, task_rows = [], []

@@ -32,41 +32,16 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from ..atomic import atomic_dir, publish_modes
 from ..errors import InputError
+from ..settings import ConvertSettings
 
 __all__ = ["CACHE_FORMAT", "ConvertSettings", "Cache", "cache_key", "materialize", "trees_equal"]
 
 #: Version of the entry layout; part of every key.
 CACHE_FORMAT = 1
-
-
-@dataclass(frozen=True)
-class ConvertSettings:
-    """The :func:`~usdbrdf.convert.convert_measurement` arguments that change an asset's bytes."""
-
-    name: str
-    layout: str = "auto"
-    resolution: int | None = None
-    refine: bool = True
-    smoothness: float | None = None
-    loss: str = "log"
-    color_space: str = "lin_rec709"
-    file_format: str = "usda"
-    format: str | None = None
-    budget: int | None = None
-    judge: str = "probe"
-
-    def to_dict(self) -> dict:
-        """Plain dict (JSON-serialisable, stable key order)."""
-        return asdict(self)
-
-    def with_(self, **changes) -> "ConvertSettings":
-        """A copy with some fields changed."""
-        return replace(self, **changes)
 
 
 def cache_key(measurement_sha256: str, settings: ConvertSettings) -> str:

@@ -609,11 +609,12 @@ def _write_root_layer(out_layer_path: Path, stage, out_dir: Path, scene: Path, c
     return text
 
 
-def _conversion_tasks(jobs: list[_Job], refine: bool, cache_root: Path) -> tuple[list[dict], list[list[_Job]]]:
+def _conversion_tasks(jobs: list[_Job], refine: bool | None, cache_root: Path) -> tuple[list[dict], list[list[_Job]]]:
     """One conversion task (:func:`usdbrdf.pipeline.batch.execute`) per distinct (measurement content, settings),
     and the jobs each serves; names each job's asset and cache key."""
     from ..convert import asset_name_for
-    from .cache import ConvertSettings, cache_key
+    from ..settings import convert_settings
+    from .cache import cache_key
 
     # the name comes from the first material (path order)
     groups: dict[tuple, list[_Job]] = {}
@@ -624,7 +625,7 @@ def _conversion_tasks(jobs: list[_Job], refine: bool, cache_root: Path) -> tuple
         name = asset_name_for(members[0].source)
         # auto at a resolution the budget chose may take what its largest candidate needs there
         auto_budget = texture_bytes_for("auto", res) if layout == "auto" and res is not None else None
-        settings = ConvertSettings(name=name, layout=layout, resolution=res, refine=refine, budget=auto_budget)
+        settings = convert_settings(name=name, layout=layout, resolution=res, refine=refine, budget=auto_budget)
         key = cache_key(sha, settings)
         for j in members:
             j.name, j.key = name, key
@@ -638,7 +639,7 @@ def convert_scene(
     out_dir: str | Path,
     budget: int | None = None,
     resolution: int | None = None,
-    refine: bool = True,
+    refine: bool | None = None,
     verify: bool = False,
     cache_dir: str | Path | None = None,
     workers: int = 1,
@@ -655,7 +656,8 @@ def convert_scene(
         budget: total texel bytes for the materials whose resolution is not
             pinned (:func:`allocate_budget`); exclusive with ``resolution``.
         resolution: texels per side for the materials whose resolution is not pinned.
-        refine: refine the factorization (``convert_measurement(refine=...)``).
+        refine: refine the factorization (``convert_measurement(refine=...)``; None: the
+            :class:`usdbrdf.settings.ConvertSettings` default, on).
         verify: render the result with :func:`usdbrdf.verify.verify` into ``out_dir/verify``.
         cache_dir: conversion cache (default ``out_dir/.cache``).
         workers, scheduler: how conversions run (:func:`usdbrdf.pipeline.batch.execute`).
@@ -670,6 +672,7 @@ def convert_scene(
     import usdbrdf.usd  # noqa: F401  (registers the schemas before the stage is opened)
 
     from .. import __version__
+    from ..settings import convert_settings
     from .batch import execute
     from .cache import _forget_layer, materialize
 
@@ -785,7 +788,7 @@ def convert_scene(
         "output_dir": str(out_dir),
         "layer": str(out_layer_path),
         "cache_dir": str(cache_root),
-        "settings": {"refine": refine, "resolution": resolution, "budget": budget, "allocation": allocation},
+        "settings": {"refine": convert_settings(refine=refine).refine, "resolution": resolution, "budget": budget, "allocation": allocation},
         **counts,
         "texture_bytes": sum({a["dir"]: a["texture_bytes"] for _, _, a in converted}.values()),
         "materials": ordered,
