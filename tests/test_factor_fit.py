@@ -225,3 +225,23 @@ def test_single_channel_measurement():
     assert fact.textures["p"].shape == (16, 16, 1)
     assert fact.evaluate(wi, wo).shape == (3000, 1)
     assert fact.diagnostics["errors"]["rel_rmse"] < 0.02
+
+
+def test_the_fits_own_errors_are_measured_on_a_seeded_subset_of_large_inputs(monkeypatch):
+    from usdbrdf.factor import fit as fit_module
+
+    model = an.make_model("ggx", alpha=0.3, kd=(0.2, 0.2, 0.2))
+    wi, wo = an.sample_pairs(12000, "uniform", seed=8)
+    brdf = an.as_measurement(model, wi, wo)
+    full = factorize(brdf, "pgp", 16, backend="scipy")
+    assert full.diagnostics["error_samples"] == full.diagnostics["samples_used"] == 12000
+    # the same model evaluated on every sample gives the reported errors (the fit measured them all)
+    want = brdf_errors(full.evaluate(wi, wo), brdf.values, wi, brdf.weights, wo=wo)
+    for key, value in want.items():
+        assert full.diagnostics["errors"][key] == pytest.approx(value, rel=1e-6)
+    monkeypatch.setattr(fit_module, "ERROR_SAMPLES", 3000)
+    sub = factorize(brdf, "pgp", 16, backend="scipy")
+    assert sub.diagnostics["error_samples"] == 3000
+    np.testing.assert_array_equal(sub.textures["g"], full.textures["g"])  # the fit itself is the same
+    for key in ("log_rmse", "cos_nrmse", "render_rmse"):  # a quarter of the samples: the same errors, roughly
+        assert sub.diagnostics["errors"][key] == pytest.approx(full.diagnostics["errors"][key], rel=0.2)

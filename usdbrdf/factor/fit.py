@@ -61,6 +61,12 @@ Progress = Callable[[str, float], None]
 _STAGES = {"prepare": 0.0, "system": 0.05, "solve": 0.25, "evaluate": 0.9, "done": 1.0}
 
 
+#: The fit's own errors (``diagnostics["errors"]``) are measured on at most this many of the samples it
+#: fitted (a seeded subset, ``numpy.random.default_rng(0)``; ``diagnostics["error_samples"]`` says how
+#: many): on a MERL table (1,096,216 valid samples) measuring them all took 1.4 s of a 5.5 s pgp 64² fit.
+ERROR_SAMPLES = 250_000
+
+
 def rotate_pairs(wi: np.ndarray, wo: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Each pair (wi, wo) (N, 3) rotated about the normal by its own angle, uniform in [0, 2π).
 
@@ -119,7 +125,8 @@ def factorize(
 
     Additive terms of the layout are returned as zero textures (the log solve
     cannot fit a sum; a refinement can). ``diagnostics`` holds ``errors``
-    (log_rmse, cos_nrmse, rel_rmse on the valid samples), ``iterations``,
+    (log_rmse, cos_nrmse, rel_rmse, render_rmse on the valid samples, at most :data:`ERROR_SAMPLES` of
+    them), ``iterations``,
     ``residual``, ``converged``, ``timings`` (seconds per stage),
     ``fit_seconds`` and what the value policy did.
     """
@@ -203,14 +210,18 @@ def factorize(
     _report(progress, "evaluate")
     t = time.perf_counter()
     c = brdf.num_channels
-    lookups = [system.term_matrix(k) @ textures[term.texture].reshape(-1, c) for k, term in enumerate(lay.terms)]
+    rows = np.arange(system.num_samples)  # the kept samples, in the order of the system
+    if rows.size > ERROR_SAMPLES:
+        rows = np.sort(np.random.default_rng(0).choice(rows, size=ERROR_SAMPLES, replace=False))
+    lookups = [system.term_matrix(k)[rows] @ textures[term.texture].reshape(-1, c) for k, term in enumerate(lay.terms)]
     f_hat = combine_terms(lay, scale, lookups)  # additive textures are still zero
-    errors = brdf_errors(f_hat, values, wi, weights, wo=wo)  # the kept samples, in the order of the system
+    errors = brdf_errors(f_hat, values[rows], wi[rows], weights[rows], wo=wo[rows])
     timings["evaluate"] = time.perf_counter() - t
 
     fit_seconds = time.perf_counter() - t_start
     fact.diagnostics = {
         "errors": errors,
+        "error_samples": int(rows.size),
         "iterations": result.iterations,
         "residual": result.residual,
         "converged": result.converged,
