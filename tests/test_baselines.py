@@ -178,7 +178,7 @@ def ggx_samples():
 
 
 def test_ggx_jax_mirrors_analytic_model():
-    from usdbrdf.analytic_fit import ggx_jax
+    from usdbrdf.ggx_fit import ggx_jax
 
     model = Microfacet(alpha_x=0.3, f0=(0.8, 0.5, 0.2), kd=(0.1, 0.3, 0.2))
     wi, wo = sample_pairs(3000, "uniform", 2)
@@ -189,7 +189,7 @@ def test_ggx_jax_mirrors_analytic_model():
 
 @pytest.mark.parametrize("loss", ["log", "cos"])
 def test_ggx_fit_recovers_known_parameters(ggx_samples, loss):
-    from usdbrdf.analytic_fit import fit_ggx
+    from usdbrdf.ggx_fit import fit_ggx
 
     fit = fit_ggx(ggx_samples, loss=loss)
     assert fit.alpha == pytest.approx(TRUE_GGX["alpha"], rel=0.02)
@@ -201,7 +201,7 @@ def test_ggx_fit_recovers_known_parameters(ggx_samples, loss):
 
 
 def test_ggx_fit_preview_surface_parameters(ggx_samples):
-    from usdbrdf.analytic_fit import fit_ggx
+    from usdbrdf.ggx_fit import fit_ggx
 
     fit = fit_ggx(ggx_samples, loss="log", alpha_starts=(0.1,))
     inputs = fit.preview_surface_inputs()
@@ -248,7 +248,7 @@ def test_preview_surface_closed_forms_and_workflows():
 
 
 def test_preview_fit_recovers_a_preview_surface_and_jax_mirrors_numpy():
-    from usdbrdf.analytic_fit import _jax, fit_ggx
+    from usdbrdf.ggx_fit import _jax, fit_ggx
     from usdbrdf.preview_surface import preview_brdf
 
     truth = {"kd": np.array([0.3, 0.2, 0.1]), "f0": np.array([0.5, 0.4, 0.2]), "alpha": 0.2}

@@ -77,7 +77,7 @@ def test_a_corrupt_input_is_reported_and_the_others_finish(tmp_path, inputs, run
 
 def test_dask_cluster_converts_two_inputs(tmp_path, inputs):
     distributed = pytest.importorskip("dask.distributed")
-    import usdbrdf.analytic_fit  # noqa: F401  (jaxopt's import-time warning meets pytest's filter here, not in a worker thread)
+    import usdbrdf.ggx_fit  # noqa: F401  (jaxopt's import-time warning meets pytest's filter here, not in a worker thread)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         report = bt.run_batch(
             [inputs / "paper.bsdf", inputs / "sub" / "felt.bsdf"], tmp_path / "out",

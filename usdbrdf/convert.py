@@ -199,7 +199,7 @@ def convert_measurement(
     :class:`usdbrdf.settings.ConvertSettings` (``auto``, refined, ``lin_rec709``, ``usda``, ``probe``).
     """
     from . import read
-    from .analytic_fit import fit_ggx
+    from .ggx_fit import fit_ggx
     from .factor import DEFAULT_SMOOTHNESS
     from .factor.lobes import auto_material, default_material_candidates, fit_material
     from .usd import write_material_asset, write_usdz

@@ -10,7 +10,7 @@ A configuration is (method, layout, resolution):
   budget of ``pqp`` at that resolution (:func:`~usdbrdf.factor.baselines.terms_for_budget`: one term);
   their texel-pair matrix is built from the measurement's evaluator (as it would be from a MERL or RGL
   file), at resolutions ≤ :data:`SEPARABLE_MAX_RESOLUTION` (the matrix has n⁴ entries);
-* ``analytic`` — :func:`usdbrdf.analytic_fit.fit_ggx`, once per material, no textures;
+* ``analytic`` — :func:`usdbrdf.ggx_fit.fit_ggx`, once per material, no textures;
 * ``lobes`` — :func:`usdbrdf.factor.lobes.fit_material` per layout of :data:`LOBE_LAYOUTS` and
   resolution, fitted from render-distributed samples of the measurement's evaluator (raw samples
   without one), refinement kept by held-out render error;
@@ -46,7 +46,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from ..analytic_fit import fit_ggx
+from ..ggx_fit import fit_ggx
 from ..errors import InputError
 from ..factor import factorize
 from ..factor.baselines import nmf_factorize, svd_factorize, terms_for_budget

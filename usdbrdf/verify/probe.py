@@ -1,7 +1,7 @@
 """A small render of the verifier's default scene on the CPU, without OpenGL: the probe that judges fits.
 
 The verifier's judge is HDR-FLIP of a render against the measurement's
-reference render (:mod:`usdbrdf.verify.pipeline`). Ranked by a BRDF-space
+reference render (:mod:`usdbrdf.verify.run`). Ranked by a BRDF-space
 number, fits that render alike can swap places, so ``convert --layout auto``
 and the refinement's acceptance ask this probe instead: the default look-dev
 scene of :func:`usdbrdf.verify.scene.default_scene` — a unit sphere (Y up),

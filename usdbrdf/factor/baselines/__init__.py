@@ -4,7 +4,7 @@
   approximation, Σ_j g_j h_j with signed factors.
 * :func:`nmf_factorize` — the same sum with non-negative factors (NMF by HALS,
   Lawrence et al. 2004 style).
-* the fitted analytic GGX model lives in :mod:`usdbrdf.analytic_fit`.
+* the fitted analytic GGX model lives in :mod:`usdbrdf.ggx_fit`.
 
 Every result has ``evaluate(wi, wo) -> (N, C)``, ``texture_bytes(dtype="half")`` (as
 :meth:`usdbrdf.factor.Factorization.texture_bytes` counts) and a

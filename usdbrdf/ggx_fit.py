@@ -9,11 +9,11 @@ The model is :class:`usdbrdf.analytic.Microfacet` with ``distribution="ggx"``,
     F(c) = F0 + (1 − F0)(1 − c)⁵,  cosθ_d = √((1 + w_i·w_o)/2),
 
 with per-channel diffuse colour k_d and specular colour F0 and one roughness
-α. analytic.py evaluates it in numpy; the fit needs gradients, so
+α. :mod:`usdbrdf.analytic` evaluates it in numpy; the fit needs gradients, so
 :func:`ggx_jax` restates the same formula in JAX, term for term (and
 tests/test_baselines.py checks the two agree to rounding error). Everything
 after the fit (evaluation, the UsdPreviewSurface parameters) goes through
-analytic.py's model, the one definition.
+:mod:`usdbrdf.analytic`'s model, the one definition.
 
 Choices, and why:
 
