@@ -205,3 +205,19 @@ def test_the_assembled_normal_matrix_is_the_matrix_free_product_and_solves_alike
     np.testing.assert_allclose(sa, sb, rtol=1e-6)
     for name in ta:
         np.testing.assert_allclose(ta[name], tb[name], rtol=1e-6)
+
+
+def test_the_solver_assembles_k_for_pgp_and_stays_matrix_free_for_pqp_at_64():
+    """pgp looks p up by θ alone, so its p taps touch two texel rows and K stays sparse; pqp's p(wo) and
+    q(h) taps cover their disks, and K's p-q block would be nearly dense."""
+    model = an.make_model("ggx", alpha=0.3, f0=1.0, masking="separable")
+    wi, wo = an.sample_pairs(60000, "uniform", seed=6)
+    fitted = {}
+    for name in ("pgp", "pqp"):
+        system = build_system(wi, wo, model(wi, wo), np.ones(len(wi)), get_layout(name, 64), smoothness=1e-8)
+        fitted[name] = (system.normal_matrix_bound(), solve(system, "scipy"))
+    from usdbrdf.factor._cg_scipy import ASSEMBLE_MAX_NNZ
+
+    assert fitted["pgp"][0] <= ASSEMBLE_MAX_NNZ < fitted["pqp"][0]
+    assert fitted["pgp"][1].assembled and not fitted["pqp"][1].assembled
+    assert fitted["pgp"][1].converged and fitted["pqp"][1].converged
