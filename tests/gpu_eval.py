@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from usdbrdf.usd import shader
+from usdbrdf.verify.gl import upload_factor_textures
+from usdbrdf.verify.passes import bind_factored
 
 VERTEX = """#version 330 core
 in vec2 pos;
@@ -58,21 +60,8 @@ def render_factored(ctx, fac, wi, wo, width: int, specialised: bool = False) -> 
         "}\n"
     )
     prog = ctx.program(vertex_shader=VERTEX, fragment_shader=fragment)
-    textures = []
-    names = shader.texture_slots(fac.layout)
-    for slot in range(shader.MAX_TEXTURES):  # an unused slot gets texture 0, so no sampler reads an unbound unit
-        data = np.asarray(fac.textures[names[slot if slot < len(names) else 0]], dtype=np.float64)
-        if data.shape[-1] == 1:
-            data = np.repeat(data, 3, axis=-1)
-        data = np.ascontiguousarray(data[..., :3], dtype="f4")  # row 0 = t = 0 = GL's first row
-        r = data.shape[0]
-        tex = ctx.texture((r, r), 3, data.tobytes(), dtype="f4")
-        tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-        tex.repeat_x = tex.repeat_y = False  # CLAMP_TO_EDGE
-        tex.use(slot)
-        if f"usdbrdf_tex{slot}" in prog:
-            prog[f"usdbrdf_tex{slot}"] = slot
-        textures.append(tex)
+    textures = upload_factor_textures(ctx, fac)  # as the verifier uploads them
+    bind_factored(prog, fac, textures)
     for k, name in enumerate(("wiTex", "woTex")):
         dirs = np.ascontiguousarray((wi, wo)[k][: width * height].reshape(height, width, 3), dtype="f4")
         tex = ctx.texture((width, height), 3, dirs.tobytes(), dtype="f4")
@@ -81,13 +70,6 @@ def render_factored(ctx, fac, wi, wo, width: int, specialised: bool = False) -> 
         tex.use(unit)
         prog[name] = unit
         textures.append(tex)
-    for name, value in shader.glsl_uniforms(fac).items():
-        if name in prog:
-            uniform = prog[name]
-            if isinstance(value, list):  # a specialised program keeps only the array elements it reads
-                count = max(1, int(getattr(uniform, "array_length", len(value))))
-                value = value[:count] if count > 1 else value[0]
-            uniform.value = value
     fbo = ctx.framebuffer(color_attachments=[ctx.texture((width, height), 4, dtype="f4")])
     fbo.use()
     quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4").tobytes())

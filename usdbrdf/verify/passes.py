@@ -27,7 +27,7 @@ from typing import Callable
 
 from . import gl as _gl
 
-__all__ = ["RenderPass", "PASSES", "register_pass", "get_pass"]
+__all__ = ["RenderPass", "PASSES", "register_pass", "get_pass", "bind_factored"]
 
 
 @dataclass(frozen=True)
@@ -86,14 +86,16 @@ def _bind_preview(prog, mat) -> None:
     prog["u_alpha"].value = float(p.alpha)
 
 
-def _bind_factored(prog, mat) -> None:
+def bind_factored(prog, factorization, textures) -> None:
+    """Bind a factored program: ``textures`` (:func:`usdbrdf.verify.gl.upload_factor_textures`, node slot
+    order) on units 0.., every sampler slot, and the ``usdbrdf_*`` uniforms of ``factorization``."""
     from ..usd import MAX_TEXTURES, glsl_uniforms
 
     for slot in range(MAX_TEXTURES):  # unused slots get texture 0, so no sampler reads an unbound unit
-        mat._textures[slot if slot < len(mat._textures) else 0].use(slot)
+        textures[slot if slot < len(textures) else 0].use(slot)
         if f"usdbrdf_tex{slot}" in prog:
             prog[f"usdbrdf_tex{slot}"].value = slot
-    for name, value in glsl_uniforms(mat.factorization).items():
+    for name, value in glsl_uniforms(factorization).items():
         if name in prog:
             uniform = prog[name]
             if isinstance(value, list):
@@ -101,6 +103,10 @@ def _bind_factored(prog, mat) -> None:
                 n = max(1, int(getattr(uniform, "array_length", len(value))))
                 value = value[:n] if n > 1 else value[0]
             uniform.value = value
+
+
+def _bind_factored(prog, mat) -> None:
+    bind_factored(prog, mat.factorization, mat._textures)
 
 
 #: Texture unit of the tabulated pass's 3D table.
