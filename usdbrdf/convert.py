@@ -203,14 +203,13 @@ def convert_measurement(
     from .factor import DEFAULT_SMOOTHNESS
     from .factor.lobes import auto_material, default_material_candidates, fit_material
     from .usd import write_material_asset, write_usdz
-    from .usd.material import check_identifier
-
     from .settings import convert_settings
+    from .usd.material import check_identifier
 
     settings = convert_settings(name=name, layout=layout, resolution=resolution, refine=refine, smoothness=smoothness,
                                 loss=loss, color_space=color_space, file_format=file_format, format=format,
                                 budget=budget, judge=judge)
-    layout, refine, loss, judge = settings.layout, settings.refine, settings.loss, settings.judge
+    layout, refine, judge = settings.layout, settings.refine, settings.judge
     color_space, file_format = settings.color_space, settings.file_format
     if judge not in JUDGES:
         raise InputError(f"judge must be one of {', '.join(JUDGES)}, got {judge!r}")

@@ -248,10 +248,8 @@ class LogSystem:
     def normal_matrix(self) -> sp.csr_matrix:
         """K = Aᵀ Ŵ A + Reg assembled (unknowns × unknowns, CSR): one product K X per CG iteration instead of
         two passes over the samples, worth it where K is sparse (:meth:`normal_matrix_bound`)."""
-        n, t = self.idx.shape
-        rows = sp.csr_matrix(((self.w * np.sqrt(self.sw)[:, None]).reshape(-1), self.idx.reshape(-1),
-                              np.arange(0, n * t + 1, t, dtype=np.int64 if n * t > 2**31 - 1 else np.int32)),
-                             shape=(n, self.n_unknowns))
+        rows = self.design_matrix().copy()  # a copy: the design matrix shares the system's weights
+        rows.data *= np.repeat(np.sqrt(self.sw), self.idx.shape[1])  # Ŵ^½ A
         k = (rows.T @ rows).tocsr() + self.regularizer
         k.sum_duplicates()
         return k
