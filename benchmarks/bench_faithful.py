@@ -56,12 +56,12 @@ def main(argv: list[str]) -> int:
         t = time.perf_counter()
         rep = convert_measurement(path, out / safe)
         seconds = time.perf_counter() - t
-        v = verify(out / safe / rep["asset"]["layer"], out / f"{safe}_verify", size=256, frames=2)
-        fit = rep["fit"]
-        tab = v["flip_tabulated"]
-        print(f"| {label} | {fit['layout']} {fit['resolution']}² | {v['texture_bytes'] // 2} | {seconds:.1f} | "
-              f"{v['flip_factored']:.3f} | {v['flip_fallback']:.3f} | "
-              f"{'-' if tab is None else f'{tab:.3f}'} | {v['gpu_cpu_max_rel_diff']:.1e} |", flush=True)
+        v = verify(out / safe / rep.asset["layer"], out / f"{safe}_verify", size=256, frames=2)
+        fit = rep.fit
+        tab = v.flip_tabulated
+        print(f"| {label} | {fit.layout} {fit.resolution}² | {v.texture_bytes // 2} | {seconds:.1f} | "
+              f"{v.flip_factored:.3f} | {v.flip_fallback:.3f} | "
+              f"{'-' if tab is None else f'{tab:.3f}'} | {v.gpu_cpu_max_rel_diff:.1e} |", flush=True)
     return 0
 
 

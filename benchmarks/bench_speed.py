@@ -41,10 +41,10 @@ def shader_rows(size: int, frames: int, layouts) -> list[dict]:
         for layout in layouts:
             out = Path(tmp) / (layout or "default")
             rep = convert_measurement(EXAMPLE, out, **({"layout": layout} if layout else {}))
-            v = verify(out / rep["asset"]["layer"], None, size=size, frames=frames, light_counts=(1, 4, 16))
-            for n, t in v["timing"]["by_lights"].items():
-                rows.append({"layout": rep["fit"]["layout"], "resolution": rep["fit"]["resolution"],
-                             "lights": int(n), **t, "renderer": v["timing"]["renderer"]})
+            v = verify(out / rep.asset["layer"], None, size=size, frames=frames, light_counts=(1, 4, 16))
+            for n, t in v.timing["by_lights"].items():
+                rows.append({"layout": rep.fit.layout, "resolution": rep.fit.resolution,
+                             "lights": int(n), **t, "renderer": v.timing["renderer"]})
     return rows
 
 

@@ -32,23 +32,23 @@ def rgl_asset(tmp_path_factory, shared_data):
 
 def test_real_rgl_asset_validates_and_depends_on_exactly_its_textures(rgl_asset):
     src, out, report = rgl_asset
-    layer = out / report["asset"]["layer"]
-    assert report["fit"]["layout"] == "d+pgp"  # a sum of lobes: the additive diffuse body is authored too
+    layer = out / report.asset["layer"]
+    assert report.fit.layout == "d+pgp"  # a sum of lobes: the additive diffuse body is authored too
     assert uu.validate_asset(layer).errors == []
     layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(layer)))
-    written = sorted(str((out / t).resolve()) for t in report["asset"]["textures"])
+    written = sorted(str((out / t).resolve()) for t in report.asset["textures"])
     assert sorted(str(Path(a).resolve()) for a in assets) == written and not unresolved
     # every texture of both resolutions is on disk, nothing else but the output marker
-    assert set(_tree(out)) == {report["asset"]["layer"], *report["asset"]["textures"], ".usdbrdf-output"}
+    assert set(_tree(out)) == {report.asset["layer"], *report.asset["textures"], ".usdbrdf-output"}
 
 
 def test_surface_sources_and_read_back_agree_with_measurement_fit(rgl_asset):
     src, out, report = rgl_asset
-    stage = Usd.Stage.Open(str(out / report["asset"]["layer"]))
-    material = UsdShade.Material(stage.GetPrimAtPath(report["asset"]["material"]))
+    stage = Usd.Stage.Open(str(out / report.asset["layer"]))
+    material = UsdShade.Material(stage.GetPrimAtPath(report.asset["material"]))
     assert material.ComputeSurfaceSource("usdbrdf")[0].GetIdAttr().Get() == "UsdBrdfFactoredSurface"
     assert material.ComputeSurfaceSource()[0].GetIdAttr().Get() == "UsdPreviewSurface"
-    fac = uu.read_material_asset(out / report["asset"]["layer"])
+    fac = uu.read_material_asset(out / report.asset["layer"])
     # the same fit in memory (fit_material is deterministic): the asset holds it to half-float precision
     from usdbrdf.factor.lobes import fit_material
 
@@ -62,7 +62,7 @@ def test_surface_sources_and_read_back_agree_with_measurement_fit(rgl_asset):
 
 def test_usdz_resolves_its_textures(rgl_asset):
     _, out, report = rgl_asset
-    usdz = Path(report["usdz"])
+    usdz = Path(report.usdz)
     assert usdz.is_file() and uu.validate_asset(usdz).errors == []
     fac = uu.read_material_asset(usdz)
     assert set(fac.textures) == {"p", "g", "d"}
@@ -75,8 +75,8 @@ def test_analytic_asset_is_deterministic_and_matches_the_model(tmp_path, run_cli
     a = convert_measurement(src, tmp_path / "a", resolution=16, refine=False)
     b = convert_measurement(src, tmp_path / "b", resolution=16, refine=False)
     assert _tree(tmp_path / "a") == _tree(tmp_path / "b")  # byte-identical
-    assert a["fit"]["layout"] == "pgp"  # the NPZ records that the GGX model is isotropic
-    fac = uu.read_material_asset(tmp_path / "a" / a["asset"]["layer"])
+    assert a.fit.layout == "pgp"  # the NPZ records that the GGX model is isotropic
+    fac = uu.read_material_asset(tmp_path / "a" / a.asset["layer"])
     from usdbrdf.analytic import make_model
 
     model = make_model("ggx", alpha=0.4, kd=0.3)
@@ -92,8 +92,13 @@ def test_cli_convert_json_report_and_bad_input(tmp_path, run_cli, shared_data):
     assert code == 0, err
     report = json.loads(out)
     assert report["asset"]["resolution"] == 8 and report["preview"]["model"] == "preview"  # as Storm shades it
-    for key in ("log_rmse", "cos_nrmse", "rel_rmse", "fit_seconds", "samples", "valid_samples", "layout", "resolution"):
-        assert key in report["fit"]
+    # the keys the README's command reference documents
+    assert set(report) == {"asset", "fit", "preview", "color_space", "seconds"}  # no usdz without --usdz
+    assert {"source", "layout", "resolution", "samples", "valid_samples", "log_rmse", "cos_nrmse", "rel_rmse",
+            "render_rmse", "fit_seconds", "wall_seconds", "iterations", "converged", "texture_bytes",
+            "holdout_errors", "fit_samples", "judge", "selected_by", "candidates"} == set(report["fit"])
+    assert {"model", "inputs", "alpha", "log_rmse", "cos_nrmse", "rel_rmse"} <= set(report["preview"])
+    assert "output" not in report["fit"]  # `usdbrdf fit` only
     bad = tmp_path / "bad.bsdf"
     bad.write_bytes(b"tensor_file\0garbage")
     code, _, err = run_cli("convert", bad, "-o", tmp_path / "x")
@@ -124,6 +129,6 @@ def test_asset_name_and_recommended_layout():
 def test_acescg_working_space_is_authored(tmp_path, shared_data):
     rep = convert_measurement(shared_data / "rgl" / "paper_white_rgb.bsdf", tmp_path / "aces",
                               resolution=8, refine=False, color_space="acescg")
-    stage = Usd.Stage.Open(str(tmp_path / "aces" / rep["asset"]["layer"]))
-    mat = stage.GetPrimAtPath(rep["asset"]["material"])
+    stage = Usd.Stage.Open(str(tmp_path / "aces" / rep.asset["layer"]))
+    mat = stage.GetPrimAtPath(rep.asset["material"])
     assert mat.GetAttribute("usdbrdf:scaleColorSpace").Get() == "acescg"

@@ -235,7 +235,7 @@ def test_additive_layouts_verify_gpu_equals_cpu(layout, tmp_path):
     model = _sum_model()
     np.savez(tmp_path / "m.npz", wi=wi, wo=wo, f=model(wi, wo))
     report = convert_measurement(tmp_path / "m.npz", tmp_path / "asset", layout=layout, resolution=8, refine=False)
-    assert report["fit"]["layout"] == layout
-    out = verify(tmp_path / "asset" / report["asset"]["layer"], None, size=64, frames=1, table_shape=None)
-    assert out["gpu_cpu_max_rel_diff"] <= 1e-3
-    assert out["generic_max_rel_diff"] <= 1e-3
+    assert report.fit.layout == layout
+    out = verify(tmp_path / "asset" / report.asset["layer"], None, size=64, frames=1, table_shape=None)
+    assert out.gpu_cpu_max_rel_diff <= 1e-3
+    assert out.generic_max_rel_diff <= 1e-3

@@ -132,15 +132,15 @@ def test_verify_storm_pass_reports_storm_beside_moderngl(tmp_path):
     np.savez(src, wi=wi, wo=wo, f=fac.evaluate(wi, wo))
     report = verify(tmp_path / "lam" / "lam.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
                     source=src, storm=True)
-    st = report["storm"]
-    print("storm", {k: round(v, 4) for k, v in st.items() if k.startswith("flip")}, "moderngl",
-          round(report["flip_factored"], 4))
-    assert st["flip_factored_vs_moderngl"] < 0.03 and st["flip_fallback_vs_moderngl"] < 0.03  # 0.011, 0.018
-    assert abs(st["flip_factored"] - report["flip_factored"]) < 0.05
-    assert report["flip_storm_factored"] == st["flip_factored"]
+    st = report.storm
+    print("storm", {k: round(v, 4) for k, v in st.to_dict().items() if k.startswith("flip")}, "moderngl",
+          round(report.flip_factored, 4))
+    assert st.flip_factored_vs_moderngl < 0.03 and st.flip_fallback_vs_moderngl < 0.03  # 0.011, 0.018
+    assert abs(st.flip_factored - report.flip_factored) < 0.05
+    assert report.flip_storm_factored == st.flip_factored
     for name in ("storm/scene.usda", "storm/storm_factored.exr", "storm/storm_fallback.exr", "contact_sheet.png"):
         assert (tmp_path / "v" / name).is_file(), name
-    assert report["outputs"]["storm_factored"]["exr"] == "storm_factored.exr"
+    assert report.outputs["storm_factored"]["exr"] == "storm_factored.exr"
 
 
 def test_storm_draws_the_fallback_as_the_verifier_shades_it(tmp_path):
@@ -160,8 +160,8 @@ def test_storm_draws_the_fallback_as_the_verifier_shades_it(tmp_path):
     np.savez(tmp_path / "m.npz", wi=wi, wo=wo, f=fac.evaluate(wi, wo))
     report = verify(tmp_path / "gloss" / "gloss.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
                     source=tmp_path / "m.npz", storm=True)
-    print("fallback: Storm vs moderngl", round(report["storm"]["flip_fallback_vs_moderngl"], 4))
-    assert report["storm"]["flip_fallback_vs_moderngl"] < 0.03
+    print("fallback: Storm vs moderngl", round(report.storm.flip_fallback_vs_moderngl, 4))
+    assert report.storm.flip_fallback_vs_moderngl < 0.03
 
 
 def test_example_scene_in_storm_draws_what_the_verifier_draws(tmp_path):
@@ -176,13 +176,13 @@ def test_example_scene_in_storm_draws_what_the_verifier_draws(tmp_path):
     result = convert_scene(scene, tmp_path / "out", resolution=16, refine=False)
     report = verify(tmp_path / "out" / "scene.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
                     storm=True)
-    st = report["storm"]
+    st = report.storm
     # the camera's aperture, 20.955 × 15.2908 mm: 128 px wide, as high as Storm's frame recorder makes it
-    assert report["image_size"] == [128, int(128 / (20.955 / 15.2908))] == [128, 93]
-    print("examples/scene: Storm vs moderngl", round(st["flip_factored_vs_moderngl"], 4),
-          round(st["flip_fallback_vs_moderngl"], 4), [m["status"] for m in result.get("materials", [])])
+    assert report.image_size == [128, int(128 / (20.955 / 15.2908))] == [128, 93]
+    print("examples/scene: Storm vs moderngl", round(st.flip_factored_vs_moderngl, 4),
+          round(st.flip_fallback_vs_moderngl, 4), [m["status"] for m in result.get("materials", [])])
     # measured at 128²: fallback 0.023, factored 0.058 (at 256²: 0.013, 0.031; the silhouette weighs more here)
-    assert st["flip_fallback_vs_moderngl"] < 0.05 and st["flip_factored_vs_moderngl"] < 0.08
+    assert st.flip_fallback_vs_moderngl < 0.05 and st.flip_factored_vs_moderngl < 0.08
     # Storm was given every mesh the verifier drew, the Cube ground included
     from usdbrdf.verify.scene import load_scene
 
@@ -213,9 +213,9 @@ def test_storm_reads_a_steep_table_as_the_verifier_does(tmp_path):
     np.savez(tmp_path / "tab.npz", wi=wi, wo=wo, f=fac.evaluate(wi, wo))
     report = verify(tmp_path / "tab" / "tab.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
                     source=tmp_path / "tab.npz", storm=True)
-    st = report["storm"]
-    print("storm vs moderngl", round(st["flip_factored_vs_moderngl"], 4))
-    assert st["flip_factored_vs_moderngl"] <= 0.02
+    st = report.storm
+    print("storm vs moderngl", round(st.flip_factored_vs_moderngl, 4))
+    assert st.flip_factored_vs_moderngl <= 0.02
 
 
 def test_storm_draws_the_factored_node_with_and_without_the_plugin(tmp_path):
@@ -256,10 +256,10 @@ def test_converted_rgl_assets_render_in_storm_as_in_the_verifier(name, tmp_path,
     from usdbrdf.verify import verify
 
     rep = convert_measurement(shared_data / "rgl" / f"{name}_rgb.bsdf", tmp_path / "a")
-    report = verify(tmp_path / "a" / rep["asset"]["layer"], tmp_path / "v", size=256, frames=0, table_shape=None,
+    report = verify(tmp_path / "a" / rep.asset["layer"], tmp_path / "v", size=256, frames=0, table_shape=None,
                     storm=True)
-    st = report["storm"]
-    print(name, rep["fit"]["layout"], round(st["flip_factored_vs_moderngl"], 4), round(st["flip_factored"], 4),
-          round(report["flip_factored"], 4))
-    assert st["flip_factored_vs_moderngl"] <= 0.02
-    assert st["flip_factored"] <= report["flip_factored"] + 0.005
+    st = report.storm
+    print(name, rep.fit.layout, round(st.flip_factored_vs_moderngl, 4), round(st.flip_factored, 4),
+          round(report.flip_factored, 4))
+    assert st.flip_factored_vs_moderngl <= 0.02
+    assert st.flip_factored <= report.flip_factored + 0.005

@@ -30,7 +30,7 @@ def _convert(src, out):
     from usdbrdf.convert import convert_measurement
 
     report = convert_measurement(src, out, resolution=32, refine=False)
-    return out / report["asset"]["layer"]
+    return out / report.asset["layer"]
 
 
 @pytest.fixture(scope="module")
@@ -67,25 +67,25 @@ def ggx_report(ggx_asset, tmp_path_factory):
 
 def test_ggx_asset_end_to_end(ggx_report):
     report, out = ggx_report
-    assert report["default_scene"] and report["passed"]
-    (m,) = report["materials"]
-    assert m["factored"] and m["pixels"] > 0.3 * SIZE * SIZE
+    assert report.default_scene and report.passed
+    (m,) = report.materials
+    assert m.factored and m.pixels > 0.3 * SIZE * SIZE
     # the GPU draws exactly what Factorization.evaluate computes from the same G-buffer
-    assert report["gpu_cpu_max_rel_diff"] <= 1e-3
-    assert report["fallback_gpu_cpu_max_rel_diff"] <= 1e-3  # the GLSL fallback restates usdbrdf.preview_surface
+    assert report.gpu_cpu_max_rel_diff <= 1e-3
+    assert report.fallback_gpu_cpu_max_rel_diff <= 1e-3  # the GLSL fallback restates usdbrdf.preview_surface
     # the node's generic GLSL (uniform loops) computes the image of the specialised shader the asset ships
-    assert report["generic_max_rel_diff"] <= 1e-5
+    assert report.generic_max_rel_diff <= 1e-5
     # a 32² pqp fit of a GGX lobe: visibly close to the measurement, and no worse than a coarse table
-    assert report["flip_factored"] < 0.2
-    assert report["psnr_factored"] > 25.0
+    assert report.flip_factored < 0.2
+    assert report.psnr_factored > 25.0
     # the fitted UsdPreviewSurface of a GGX measurement, as Storm shades it (usdbrdf.preview_surface: its
     # separable G, diffuse × (1 − F) and 0.001 in D differ from height-correlated GGX; 0.22 measured)
-    assert report["flip_fallback"] < 0.3
-    assert 0 < report["texture_bytes"] < report["tabulated_bytes"]
-    assert report["tabulated_bytes"] == 16 * 16 * 32 * 3 * 4
-    t = report["timing"]
+    assert report.flip_fallback < 0.3
+    assert 0 < report.texture_bytes < report.tabulated_bytes
+    assert report.tabulated_bytes == 16 * 16 * 32 * 3 * 4
+    t = report.timing
     assert t["factored_ms"] > 0 and t["fallback_ms"] > 0 and t["tabulated_ms"] > 0 and "factored_unrolled_ms" not in t
-    assert m["source"]["sha256"] and "IDW" in m["source"]["evaluator"]
+    assert m.source["sha256"] and "IDW" in m.source["evaluator"]
 
 
 def test_outputs_written(ggx_report):
@@ -93,7 +93,7 @@ def test_outputs_written(ggx_report):
 
     report, out = ggx_report
     on_disk = json.loads((out / "report.json").read_text())
-    assert on_disk["flip_factored"] == pytest.approx(report["flip_factored"])
+    assert on_disk["flip_factored"] == pytest.approx(report.flip_factored)
     for name in ("reference", "factored", "fallback", "tabulated"):
         assert (out / f"{name}.png").stat().st_size > 0
         buf = oiio.ImageBuf(str(out / f"{name}.exr"))
@@ -103,6 +103,28 @@ def test_outputs_written(ggx_report):
     # the sphere's lit top is at the top of the image (rows are written top first)
     ref = oiio.ImageBuf(str(out / "reference.exr")).get_pixels(oiio.FLOAT)
     assert ref[SIZE // 8:SIZE // 4].mean() > ref[-SIZE // 4:-SIZE // 8].mean()
+
+
+#: report.json's keys as the README's command reference documents them (typed reports keep the JSON).
+REPORT_KEYS = {"scene", "default_scene", "size", "image_size", "flip_mode", "max_flip", "passed", "flip_factored",
+               "flip_fallback", "flip_tabulated", "psnr_factored", "psnr_fallback", "psnr_tabulated",
+               "gpu_cpu_max_rel_diff", "fallback_gpu_cpu_max_rel_diff", "gpu_cpu_rel_floor", "generic_max_rel_diff",
+               "texture_bytes", "tabulated_bytes", "timing", "materials", "lights", "camera", "triangles",
+               "coverage", "notes", "exposure", "outputs", "seconds"}
+MATERIAL_KEYS = {"path", "factored", "preview", "layout", "resolution", "texture_bytes", "texture_bytes_half",
+                 "source", "table", "pixels", "flip_factored", "psnr_factored", "flip_fallback", "psnr_fallback",
+                 "flip_tabulated", "psnr_tabulated", "gpu_cpu_max_rel_diff", "fallback_gpu_cpu_max_rel_diff",
+                 "generic_max_rel_diff", "passed"}
+
+
+def test_report_json_keeps_its_keys(ggx_report):
+    report, out = ggx_report
+    on_disk = json.loads((out / "report.json").read_text())
+    assert set(on_disk) == REPORT_KEYS  # no storm keys without --storm
+    (m,) = on_disk["materials"]
+    assert set(m) == MATERIAL_KEYS
+    assert m["flip_factored"] == pytest.approx(report.materials[0].flip["factored"])
+    assert on_disk["passed"] is True and on_disk["outputs"]["report"] == "report.json"
 
 
 def test_lambert_centre_pixel_has_the_closed_form(lambert_asset, tmp_path):
@@ -122,8 +144,8 @@ def test_lambert_centre_pixel_has_the_closed_form(lambert_asset, tmp_path):
     images = {k: oiio.ImageBuf(str(tmp_path / f"{k}.exr")).get_pixels(oiio.FLOAT)[c, c] for k in ("reference", "factored", "fallback")}
     np.testing.assert_allclose(images["reference"], expected, rtol=1e-4)
     np.testing.assert_allclose(images["factored"], expected, rtol=5e-3)
-    assert report["gpu_cpu_max_rel_diff"] <= 1e-3
-    assert "tabulated" not in report["outputs"] and report["timing"]["frames"] == 0
+    assert report.gpu_cpu_max_rel_diff <= 1e-3
+    assert "tabulated" not in report.outputs and report.timing["frames"] == 0
 
 
 def test_scene_with_meshes_lights_camera_and_bindings(ggx_asset, tmp_path):
@@ -191,11 +213,11 @@ def test_scene_with_meshes_lights_camera_and_bindings(ggx_asset, tmp_path):
     np.testing.assert_allclose(distant.intensity, 0.5 * 2 * math.pi * (1 - math.cos(math.radians(0.53) / 2)), rtol=1e-6)
 
     report = verify(path, None, size=96, frames=0, table_shape=None)
-    m, unbound = report["materials"]
-    assert m["factored"] and m["pixels"] > 1000
-    assert not unbound["factored"] and unbound["pixels"] > 1000
-    assert report["gpu_cpu_max_rel_diff"] <= 1e-3
-    assert report["flip_factored"] < 0.3
+    m, unbound = report.materials
+    assert m.factored and m.pixels > 1000
+    assert not unbound.factored and unbound.pixels > 1000
+    assert report.gpu_cpu_max_rel_diff <= 1e-3
+    assert report.flip_factored < 0.3
 
 
 def test_changed_measurement_is_refused(ggx_asset, tmp_path):
@@ -398,13 +420,13 @@ def test_light_counts_time_every_pass_and_leave_the_images_alone(ggx_asset, tmp_
 
     plain = verify(ggx_asset, tmp_path / "a", size=32, frames=1, table_shape=None)
     timed = verify(ggx_asset, tmp_path / "b", size=32, frames=1, table_shape=None, light_counts=(1, 4))
-    assert "by_lights" not in plain["timing"]
-    rows = timed["timing"]["by_lights"]
+    assert "by_lights" not in plain.timing
+    rows = timed.timing["by_lights"]
     assert list(rows) == ["1", "4"]
     for row in rows.values():
         assert set(row) == {"factored_ms", "fallback_ms", "tabulated_ms"}
         assert row["tabulated_ms"] is None and all(row[k] > 0 for k in ("factored_ms", "fallback_ms"))
-    assert timed["flip_factored"] == plain["flip_factored"]  # drawn with the scene's own lights
+    assert timed.flip_factored == plain.flip_factored  # drawn with the scene's own lights
     with pytest.raises(InputError, match="light counts"):
         verify(ggx_asset, None, size=32, frames=1, table_shape=None, light_counts=(17,))
 

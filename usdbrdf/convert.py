@@ -15,6 +15,7 @@ from pathlib import Path
 from .color import in_working_space
 from .errors import InputError
 from .memory import check_memory
+from .reports import ConvertReport, FitReport, PreviewReport
 from .samples import MeasuredBrdf, seeded_subset
 
 __all__ = [
@@ -24,7 +25,6 @@ __all__ = [
     "recommended_resolution",
     "PREVIEW_FIT_SAMPLES",
     "PREVIEW_FIT_TOL",
-    "fit_report",
     "DENSE_SAMPLES",
     "RECOMMENDED_LAYOUTS",
 ]
@@ -92,52 +92,6 @@ def asset_name_for(path: str | Path) -> str:
     return f"m_{name}" if name[0].isdigit() else name
 
 
-def fit_report(brdf, fac, wall_seconds: float) -> dict:
-    """The report keys of `usdbrdf fit --json` (README command reference)."""
-    diag = fac.diagnostics
-    resolution = fac.layout.resolution
-    errors = diag.get("errors", {})
-    report = {
-        "source": brdf.source.path,
-        "layout": fac.layout.name,
-        "resolution": resolution,
-        "samples": brdf.count,
-        "valid_samples": brdf.valid_count,
-        "log_rmse": errors.get("log_rmse"),
-        "cos_nrmse": errors.get("cos_nrmse"),
-        "rel_rmse": errors.get("rel_rmse"),
-        "render_rmse": errors.get("render_rmse"),
-        "fit_seconds": diag.get("fit_seconds"),
-        "wall_seconds": wall_seconds,
-        "iterations": diag.get("iterations"),
-        "converged": diag.get("converged"),
-        "texture_bytes": fac.texture_bytes(),
-    }
-    if "holdout_errors" in diag:
-        report["holdout_errors"] = diag["holdout_errors"]
-        report["fit_samples"] = diag.get("samples_method")
-    if diag.get("refine"):
-        ref = diag["refine"]
-        report["refine"] = {
-            "loss": ref.get("loss"),
-            "errors_before": ref.get("errors_before"),
-            "errors_after": ref.get("errors_after"),
-            "seconds": ref.get("seconds"),
-            "accepted": ref.get("accepted"),
-        }
-        for key in ("measured_on", "accepted_by", "judge_before", "judge_after"):  # usdbrdf.factor.lobes
-            if key in ref:
-                report["refine"][key] = ref[key]
-    if diag.get("judge") is not None:
-        report["judge"] = diag["judge"]
-    if "auto" in diag:
-        auto = diag["auto"]
-        report["candidates"] = auto.get("candidates", auto) if isinstance(auto, dict) else auto
-        if isinstance(auto, dict) and "error" in auto:
-            report["selected_by"] = auto["error"]
-    return report
-
-
 def usdz_path_for(out_dir: Path) -> Path:
     """``DIR.usdz`` beside the asset folder: the folder's whole name plus ``.usdz`` (``o_v1.2`` → ``o_v1.2.usdz``)."""
     return out_dir.parent / f"{out_dir.name}.usdz"
@@ -182,8 +136,8 @@ def convert_measurement(
     format: str | None = None,
     judge: str | None = None,
     progress=None,
-) -> dict:
-    """Convert one measurement file into a material asset folder; returns the JSON report.
+) -> ConvertReport:
+    """Convert one measurement file into a material asset folder; returns its report (``to_dict()``: the JSON).
 
     ``layout="auto"`` (the default) fits the candidates of
     :func:`usdbrdf.factor.lobes.default_material_candidates` (at ``resolution``
@@ -264,19 +218,15 @@ def convert_measurement(
         color_space=color_space, file_format=file_format,
     )
     progress("write asset", 1.0)
-    report = {
-        "asset": written,
-        "fit": fit_report(brdf, fac, time.perf_counter() - t0),
-        "preview": {
-            "model": ggx.model_name,
-            "inputs": ggx.preview_surface_inputs(),
-            "alpha": ggx.alpha,
-            **{k: v for k, v in ggx.errors.items()},
-        },
-        "color_space": color_space,
-    }
+    report = ConvertReport(
+        asset=written,
+        fit=FitReport.of(brdf, fac, time.perf_counter() - t0),
+        preview=PreviewReport(model=ggx.model_name, inputs=ggx.preview_surface_inputs(), alpha=ggx.alpha,
+                              errors=dict(ggx.errors)),
+        color_space=color_space,
+    )
     if usdz:
         layer = out_dir / written["layer"]
-        report["usdz"] = str(write_usdz(layer, usdz_path_for(out_dir)))
-    report["seconds"] = time.perf_counter() - t0
+        report.usdz = str(write_usdz(layer, usdz_path_for(out_dir)))
+    report.seconds = time.perf_counter() - t0
     return report

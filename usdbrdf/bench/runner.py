@@ -236,15 +236,15 @@ def _verify(fac, mat: BenchMaterial, cfg: Config, fitter: _Fitter, work: Path, s
         rep = verify(asset / written["layer"], None, size=size, frames=frames, table_shape=None)
     finally:
         shutil.rmtree(asset, ignore_errors=True)
-    t = rep.get("timing", {})
+    t = rep.timing
     return {
         "write_seconds": write_seconds,
-        "verify_seconds": rep.get("seconds"),
-        "flip": rep.get("flip_factored"),
-        "psnr": rep.get("psnr_factored"),
+        "verify_seconds": rep.seconds,
+        "flip": rep.flip_factored,
+        "psnr": rep.psnr_factored,
         "render_ms": t.get("factored_ms"),
-        "flip_fallback": rep.get("flip_fallback"),
-        "psnr_fallback": rep.get("psnr_fallback"),
+        "flip_fallback": rep.flip_fallback,
+        "psnr_fallback": rep.psnr_fallback,
         "render_ms_fallback": t.get("fallback_ms"),
         "renderer": t.get("renderer"),
     }

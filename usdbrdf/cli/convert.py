@@ -65,15 +65,15 @@ def convert(
             usdz=usdz, budget=budget, format=format, judge=judge, progress=progress,
         )
     if as_json:
-        emit_json(report)
+        emit_json(report.to_dict())
         return
-    fit = report["fit"]
-    layer = Path(output) / report["asset"]["layer"]
+    fit = report.fit
+    layer = Path(output) / report.asset["layer"]
     console.print(
-        f"wrote {layer} ({report['asset']['texture_bytes']} texture bytes); "
-        f"factored {fit['layout']} {fit['resolution']}² render_rmse {fit['render_rmse']:.4g} "
-        f"(held out {fit.get('holdout_errors', {}).get('render_rmse', float('nan')):.4g}); "
-        f"fallback UsdPreviewSurface log_rmse {report['preview']['log_rmse']:.4g}"
+        f"wrote {layer} ({report.asset['texture_bytes']} texture bytes); "
+        f"factored {fit.layout} {fit.resolution}² render_rmse {fit.render_rmse:.4g} "
+        f"(held out {(fit.holdout_errors or {}).get('render_rmse', float('nan')):.4g}); "
+        f"fallback UsdPreviewSurface log_rmse {report.preview.errors['log_rmse']:.4g}"
     )
-    if "usdz" in report:
-        console.print(f"packaged {report['usdz']}")
+    if report.usdz is not None:
+        console.print(f"packaged {report.usdz}")

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import typer
 
-from ..convert import fit_report, largest_map_texels
+from ..convert import largest_map_texels
+from ..reports import FitReport
 from ..errors import InputError, about_file
 from ..factor.layouts import MAX_RESOLUTION
 from ..memory import check_memory
@@ -71,12 +72,12 @@ def fit(
         brdf = read(file, format=format)
         fac = run_fit(brdf, layout, resolution, smoothness, refine, loss, backend, budget, progress)
     fac.save(output)
-    report = fit_report(brdf, fac, time.perf_counter() - t0)
-    report["output"] = str(output)
+    report = FitReport.of(brdf, fac, time.perf_counter() - t0)
+    report.output = str(output)
     if as_json:
-        emit_json(report)
+        emit_json(report.to_dict())
     else:
         console.print(
-            f"{report['layout']} {report['resolution']}²: log_rmse {report['log_rmse']:.4g}, cos_nrmse {report['cos_nrmse']:.4g}, "
-            f"rel_rmse {report['rel_rmse']:.4g} in {report['fit_seconds']:.2f} s → {output}"
+            f"{report.layout} {report.resolution}²: log_rmse {report.log_rmse:.4g}, cos_nrmse {report.cos_nrmse:.4g}, "
+            f"rel_rmse {report.rel_rmse:.4g} in {report.fit_seconds:.2f} s → {output}"
         )

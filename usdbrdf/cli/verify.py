@@ -81,22 +81,22 @@ def verify(
             light_counts=parse_light_counts(light_counts),
         )
     if as_json:
-        emit_json(report)
+        emit_json(report.to_dict())
     else:
-        t = report["timing"]
-        for m in report["materials"]:
-            if not m.get("factored") or not m.get("pixels"):
+        t = report.timing
+        for m in report.materials:
+            if not m.verified:
                 continue
             console.print(
-                f"{m['path']}: FLIP factored {m['flip_factored']:.4f}, fallback {m['flip_fallback']:.4f}"
-                + (f", tabulated {m['flip_tabulated']:.4f}" if "flip_tabulated" in m else "")
-                + f"; PSNR {m['psnr_factored']:.2f} dB; GPU vs CPU {m['gpu_cpu_max_rel_diff']:.2e}",
+                f"{m.path}: FLIP factored {m.flip['factored']:.4f}, fallback {m.flip['fallback']:.4f}"
+                + (f", tabulated {m.flip['tabulated']:.4f}" if "tabulated" in m.flip else "")
+                + f"; PSNR {m.psnr['factored']:.2f} dB; GPU vs CPU {m.gpu_cpu_max_rel_diff:.2e}",
                 highlight=False, soft_wrap=True,
             )
         if t.get("factored_ms") is not None:
             tab = f", tabulated {t['tabulated_ms']:.1f} ms" if t.get("tabulated_ms") is not None else ""
             console.print(
-                f"ms/frame at {report['size']}²: factored {t['factored_ms']:.1f}, fallback {t['fallback_ms']:.1f}{tab}",
+                f"ms/frame at {report.size}²: factored {t['factored_ms']:.1f}, fallback {t['fallback_ms']:.1f}{tab}",
                 highlight=False,
             )
         for n, row in (t.get("by_lights") or {}).items():
@@ -106,16 +106,16 @@ def verify(
                 + (f", tabulated {row['tabulated_ms']:.1f} ms" if row.get("tabulated_ms") is not None else " ms"),
                 highlight=False,
             )
-        if "storm" in report:
-            st = report["storm"]
+        if report.storm is not None:
+            st = report.storm
             console.print(
-                f"Hydra Storm: FLIP factored {st['flip_factored']:.4f}, fallback {st['flip_fallback']:.4f}; "
-                f"against moderngl {st['flip_factored_vs_moderngl']:.4f} / {st['flip_fallback_vs_moderngl']:.4f} "
-                f"({st['seconds']:.1f} s)", highlight=False, soft_wrap=True,
+                f"Hydra Storm: FLIP factored {st.flip_factored:.4f}, fallback {st.flip_fallback:.4f}; "
+                f"against moderngl {st.flip_factored_vs_moderngl:.4f} / {st.flip_fallback_vs_moderngl:.4f} "
+                f"({st.seconds:.1f} s)", highlight=False, soft_wrap=True,
             )
         if out is not None:
             console.print(f"wrote {Path(out) / 'report.json'} and {Path(out) / 'contact_sheet.png'}", highlight=False)
-        if not report["passed"]:
+        if not report.passed:
             console.print(f"[bold red]FLIP above --max-flip {max_flip}[/]", highlight=False)
-    if not report["passed"]:
+    if not report.passed:
         raise typer.Exit(1)

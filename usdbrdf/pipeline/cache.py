@@ -111,7 +111,7 @@ class Cache:
                 loss=settings.loss, color_space=settings.color_space, file_format=settings.file_format,
                 format=settings.format, budget=settings.budget, judge=settings.judge, progress=progress,
             )
-            asset = report["asset"]
+            asset, fit = report.asset, report.fit.to_dict()
             entry = {
                 "key": key,
                 "cache_format": CACHE_FORMAT,
@@ -119,9 +119,9 @@ class Cache:
                 "settings": settings.to_dict(),
                 "converted_from": str(source),
                 "asset": {k: asset[k] for k in ("layer", "material", "textures", "texture_bytes", "resolution")},
-                "fit": {k: report["fit"].get(k) for k in ("layout", "log_rmse", "cos_nrmse", "rel_rmse",
+                "fit": {k: fit.get(k) for k in ("layout", "log_rmse", "cos_nrmse", "rel_rmse",
                                                           "fit_seconds", "iterations", "converged")},
-                "preview": {k: v for k, v in report["preview"].items() if k != "inputs"},
+                "preview": {k: v for k, v in report.preview.to_dict().items() if k != "inputs"},
                 "seconds": time.perf_counter() - t0,
             }
             (tmp / "entry.json").write_text(json.dumps(entry, indent=2, sort_keys=True) + "\n", encoding="utf-8")

@@ -801,10 +801,10 @@ def convert_scene(
         vreport = run_verify(out_layer_path, out_dir=out_dir / "verify", progress=progress, **(verify_options or {}))
         report["verify"] = {
             "report": str(out_dir / "verify" / "report.json"),
-            "passed": vreport.get("passed"),
+            "passed": vreport.passed,
             "materials": [
                 {k: m.get(k) for k in ("path", "factored", "flip_factored", "flip_fallback", "psnr_factored")}
-                for m in vreport.get("materials", [])
+                for m in vreport.to_dict()["materials"]
             ],
         }
         progress("verify", 1.0)

@@ -27,6 +27,7 @@ import numpy as np
 from ..atomic import atomic_dir, check_output_dir
 from ..errors import InputError
 from . import compare
+from ..reports import MaterialReport, StormReport, VerifyReport
 from .passes import PASSES
 from .reference import DEFAULT_TABLE_SHAPE, PreviewGgx, load_measurement, resolve_source, shade, table_bytes, tabulate
 from .render import MaterialGpu, Renderer
@@ -53,8 +54,8 @@ def verify(
     write_images: bool = True,
     storm: bool = False,
     light_counts=(),
-) -> dict:
-    """Verify every factored material of a layer (a material asset or a scene); returns the report.
+) -> VerifyReport:
+    """Verify every factored material of a layer (a material asset or a scene); returns its report.
 
     Args:
         path: a USD layer or an asset folder. A layer without geometry gets the
@@ -63,7 +64,7 @@ def verify(
         size: image width in pixels; the height follows the camera's aspect ratio
             (:meth:`usdbrdf.verify.scene.Camera.image_size`; the default scene is square).
         lights: a list of :class:`~usdbrdf.verify.scene.Light` replacing the stage's.
-        max_flip: fail (``report["passed"] = False``) when a material's mean
+        max_flip: fail (``report.passed`` False) when a material's mean
             factored FLIP exceeds it.
         frames: repeated frames per shader for the timings (0: no timings).
         table_shape: (n_theta_h, n_theta_d, n_phi_d) of the tabulated shader;
@@ -121,8 +122,8 @@ def verify(
     for mpath in material_paths:
         prim = stage.GetPrimAtPath(mpath) if mpath is not None else None
         preview = PreviewGgx.from_material(UsdShade.Material(prim)) if prim else PreviewGgx.from_inputs({})
-        entry = {"path": mpath or "(unbound: UsdPreviewSurface defaults)", "factored": mpath in factored,
-                 "preview": preview.inputs}
+        entry = MaterialReport(path=mpath or "(unbound: UsdPreviewSurface defaults)", factored=mpath in factored,
+                               preview=preview.inputs)
         fac = brdf = table = None
         if mpath in factored:
             stage_name = f"material {_material_name(mpath)}"
@@ -130,23 +131,19 @@ def verify(
             fac = uu.read_material_asset(scene.layer, material=mpath)
             src, digest = resolve_source(prim, source)
             brdf = load_measurement(src, fac.color_space)
-            entry.update({
-                "layout": fac.layout.name,
-                "resolution": fac.layout.resolution,
-                "texture_bytes": fac.texture_bytes("float"),
-                "texture_bytes_half": fac.texture_bytes("half"),
-                "source": {
-                    "path": str(src), "sha256": digest, "format": brdf.source.format,
-                    "evaluator": brdf.source.extra.get("evaluator", f"{brdf.source.format} format evaluator"),
-                    "isotropic": bool(brdf.isotropic),
-                },
-            })
+            entry.layout, entry.resolution = fac.layout.name, fac.layout.resolution
+            entry.texture_bytes, entry.texture_bytes_half = fac.texture_bytes("float"), fac.texture_bytes("half")
+            entry.source = {
+                "path": str(src), "sha256": digest, "format": brdf.source.format,
+                "evaluator": brdf.source.extra.get("evaluator", f"{brdf.source.format} format evaluator"),
+                "isotropic": bool(brdf.isotropic),
+            }
             if table_shape is not None and brdf.isotropic:
                 progress(stage_name, 0.3)
                 t0 = time.perf_counter()
                 table = tabulate(brdf.evaluate, table_shape)
-                entry["table"] = {"shape": list(table_shape), "bytes": table_bytes(table_shape),
-                                  "seconds": time.perf_counter() - t0}
+                entry.table = {"shape": list(table_shape), "bytes": table_bytes(table_shape),
+                               "seconds": time.perf_counter() - t0}
             progress(stage_name, 1.0)
         gpu_mats[mpath] = MaterialGpu(fac, preview, table)
         info[mpath] = (entry, fac, brdf, preview)
@@ -191,7 +188,7 @@ def verify(
     for k, mpath in enumerate(order):
         entry, fac, brdf, preview = info[mpath]
         mask = gbuf.material == k
-        entry["pixels"] = int(mask.sum())
+        entry.pixels = int(mask.sum())
         if not mask.any():
             continue
         stage_name = f"reference {_material_name(mpath)}"
@@ -218,58 +215,57 @@ def verify(
         if fac is None or not mask.any():
             continue
         for kind in images:
-            if kind == "tabulated" and "table" not in entry:
+            if kind == "tabulated" and entry.table is None:
                 continue
-            entry[f"flip_{kind}"] = float(maps[kind][mask].mean())
-            entry[f"psnr_{kind}"] = compare.psnr(reference, images[kind], mask)
-        entry["gpu_cpu_max_rel_diff"] = compare.max_rel_diff(images["factored"], cpu_factored, mask)
-        entry["fallback_gpu_cpu_max_rel_diff"] = compare.max_rel_diff(images["fallback"], cpu_fallback, mask)
-        entry["generic_max_rel_diff"] = compare.max_rel_diff(generic, images["factored"], mask)
-        entry["passed"] = max_flip is None or entry["flip_factored"] <= max_flip
+            entry.flip[kind] = float(maps[kind][mask].mean())
+            entry.psnr[kind] = compare.psnr(reference, images[kind], mask)
+        entry.gpu_cpu_max_rel_diff = compare.max_rel_diff(images["factored"], cpu_factored, mask)
+        entry.fallback_gpu_cpu_max_rel_diff = compare.max_rel_diff(images["fallback"], cpu_fallback, mask)
+        entry.generic_max_rel_diff = compare.max_rel_diff(generic, images["factored"], mask)
+        entry.passed = max_flip is None or entry.flip["factored"] <= max_flip
     fmask = np.isin(gbuf.material, [order.index(p) for p in factored])
-    tmask = np.isin(gbuf.material, [order.index(p) for p in factored if "table" in info[p][0]])
+    tmask = np.isin(gbuf.material, [order.index(p) for p in factored if info[p][0].table is not None])
     materials = [info[p][0] for p in order]
-    verified = [e for e in materials if e["factored"] and e.get("pixels", 0) > 0]
+    verified = [e for e in materials if e.verified]
     if not verified:
         raise InputError(f"{scene.layer}: no factored material is visible from the camera")
-    summary = {
-        "flip_factored": float(maps["factored"][fmask].mean()),
-        "flip_fallback": float(maps["fallback"][fmask].mean()),
-        "flip_tabulated": float(maps["tabulated"][tmask].mean()) if "tabulated" in maps and tmask.any() else None,
-        "psnr_factored": compare.psnr(reference, images["factored"], fmask),
-        "psnr_fallback": compare.psnr(reference, images["fallback"], fmask),
-        "psnr_tabulated": compare.psnr(reference, images["tabulated"], tmask) if "tabulated" in images and tmask.any() else None,
-        "gpu_cpu_max_rel_diff": max(e["gpu_cpu_max_rel_diff"] for e in verified),
-        "fallback_gpu_cpu_max_rel_diff": max(e["fallback_gpu_cpu_max_rel_diff"] for e in verified),
-        "gpu_cpu_rel_floor": compare.REL_DIFF_FLOOR,
-        "generic_max_rel_diff": max(e["generic_max_rel_diff"] for e in verified),
-        "texture_bytes": int(sum(e["texture_bytes"] for e in verified)),
-        "tabulated_bytes": int(sum(e["table"]["bytes"] for e in verified if "table" in e)) or None,
-    }
-    timing["factored_texture_bytes"] = summary["texture_bytes"]
-    timing["tabulated_bytes"] = summary["tabulated_bytes"]
+    texture_bytes = int(sum(e.texture_bytes or 0 for e in verified))
+    tabulated_bytes = int(sum(e.table["bytes"] for e in verified if e.table is not None)) or None
+    timing["factored_texture_bytes"] = texture_bytes
+    timing["tabulated_bytes"] = tabulated_bytes
     timing["fallback_bytes"] = 0
-    passed = all(e["passed"] for e in verified)
+    tabulated = "tabulated" in images and bool(tmask.any())
     progress("compare", 1.0)
 
-    report = {
-        "scene": str(scene.layer),
-        "default_scene": scene.default,
-        "size": size,
-        "image_size": [int(covered.shape[1]), int(covered.shape[0])],
-        "flip_mode": flip_mode,
-        "max_flip": max_flip,
-        "passed": passed,
-        **summary,
-        "timing": timing,
-        "materials": materials,
-        "lights": [l.as_dict() for l in scene.lights],
-        "camera": {"name": scene.camera.name, "eye": [float(x) for x in scene.camera.eye]},
-        "triangles": int(sum(m.triangle_count for m in scene.meshes)),
-        "coverage": float(covered.mean()),
-        "notes": scene.notes,
-        "exposure": exposure,
-    }
+    report = VerifyReport(
+        scene=str(scene.layer),
+        default_scene=scene.default,
+        size=size,
+        image_size=[int(covered.shape[1]), int(covered.shape[0])],
+        flip_mode=flip_mode,
+        max_flip=max_flip,
+        passed=all(bool(e.passed) for e in verified),
+        flip_factored=float(maps["factored"][fmask].mean()),
+        flip_fallback=float(maps["fallback"][fmask].mean()),
+        flip_tabulated=float(maps["tabulated"][tmask].mean()) if tabulated else None,
+        psnr_factored=compare.psnr(reference, images["factored"], fmask),
+        psnr_fallback=compare.psnr(reference, images["fallback"], fmask),
+        psnr_tabulated=compare.psnr(reference, images["tabulated"], tmask) if tabulated else None,
+        gpu_cpu_max_rel_diff=max(e.gpu_cpu_max_rel_diff or 0.0 for e in verified),
+        fallback_gpu_cpu_max_rel_diff=max(e.fallback_gpu_cpu_max_rel_diff or 0.0 for e in verified),
+        gpu_cpu_rel_floor=compare.REL_DIFF_FLOOR,
+        generic_max_rel_diff=max(e.generic_max_rel_diff or 0.0 for e in verified),
+        texture_bytes=texture_bytes,
+        tabulated_bytes=tabulated_bytes,
+        timing=timing,
+        materials=materials,
+        lights=[l.as_dict() for l in scene.lights],
+        camera={"name": scene.camera.name, "eye": [float(x) for x in scene.camera.eye]},
+        triangles=int(sum(m.triangle_count for m in scene.meshes)),
+        coverage=float(covered.mean()),
+        notes=scene.notes,
+        exposure=exposure,
+    )
     if out_dir is not None:
         from .report import write_report
 
@@ -283,19 +279,19 @@ def verify(
                 maps.update(storm_maps)
                 progress("Storm", 1.0)
             if write_images:
-                report["outputs"] = _write_outputs(tmp, reference, images, maps, covered, exposure, report)
-            report["seconds"] = time.perf_counter() - t_start
-            write_report(tmp / "report.json", report)
+                report.outputs = _write_outputs(tmp, reference, images, maps, covered, exposure, report)
+            report.seconds = time.perf_counter() - t_start
+            write_report(tmp / "report.json", report.to_dict())
         progress("write outputs", 1.0)
     else:
-        report["seconds"] = time.perf_counter() - t_start
+        report.seconds = time.perf_counter() - t_start
     return report
 
 
 def _storm_pass(tmp: Path, scene, size: int, python, reference, images, covered, fmask, flip_mode, exposure,
-                report) -> tuple[dict, dict]:
-    """Render ``scene`` through Storm into ``tmp/storm`` (factored node and fallback); fills ``report["storm"]``
-    and the ``flip_storm_*`` keys; returns the two images and their FLIP maps against the reference, each
+                report: VerifyReport) -> tuple[dict, dict]:
+    """Render ``scene`` through Storm into ``tmp/storm`` (factored node and fallback); fills ``report.storm``
+    and the ``flip_storm_*`` fields; returns the two images and their FLIP maps against the reference, each
     keyed ``storm_factored`` and ``storm_fallback``."""
     from .report import read_exr
     from .storm import render_storm, write_storm_stage
@@ -310,15 +306,16 @@ def _storm_pass(tmp: Path, scene, size: int, python, reference, images, covered,
             raise InputError(f"Storm rendered {img.shape[1]}×{img.shape[0]} pixels, expected "
                              f"{reference.shape[1]}×{reference.shape[0]}")
         out[kind] = img
-    entry = {"stage": "storm/scene.usda", "seconds": time.perf_counter() - t0}
-    maps = {}
+    seconds = time.perf_counter() - t0
+    maps, scores = {}, {}
     for kind, img in out.items():
         short = kind.removeprefix("storm_")
         maps[kind] = compare.flip(reference, img, covered, flip_mode, exposure)[0]
-        entry[f"flip_{short}"] = float(maps[kind][fmask].mean())  # as the moderngl images' means are taken
-        entry[f"flip_{short}_vs_moderngl"] = float(compare.flip(images[short], img, fmask, flip_mode, exposure)[1])
-        report[f"flip_{kind}"] = entry[f"flip_{short}"]
-    report["storm"] = entry
+        scores[f"flip_{short}"] = float(maps[kind][fmask].mean())  # as the moderngl images' means are taken
+        scores[f"flip_{short}_vs_moderngl"] = float(compare.flip(images[short], img, fmask, flip_mode, exposure)[1])
+    report.storm = StormReport(stage="storm/scene.usda", seconds=seconds, **scores)
+    report.flip_storm_factored = report.storm.flip_factored
+    report.flip_storm_fallback = report.storm.flip_fallback
     return out, maps
 
 
@@ -328,7 +325,7 @@ def _exposure(reference, covered):
     return exposure_for(reference, covered)
 
 
-def _write_outputs(out: Path, reference, images, maps, covered, exposure, report) -> dict:
+def _write_outputs(out: Path, reference, images, maps, covered, exposure, report: VerifyReport) -> dict:
     from .report import contact_sheet, error_map_rgb, write_exr, write_png
 
     out.mkdir(parents=True, exist_ok=True)
@@ -341,25 +338,25 @@ def _write_outputs(out: Path, reference, images, maps, covered, exposure, report
     for kind, err in maps.items():
         write_png(out / f"flip_{kind}.png", error_map_rgb(np.where(covered, err, 0.0)))
         files[kind]["flip_png"] = f"flip_{kind}.png"
-    t = report["timing"]
+    t = report.timing
 
     def ms(key):
         v = t.get(key)
         return f"{v:.1f} ms" if v is not None else "-"
 
-    kb = report["texture_bytes"] / 1024
+    kb = report.texture_bytes / 1024
     panels = [("reference (measurement, CPU)", compare.tone_map(reference, exposure))]
-    panels.append((f"factored (GPU)  FLIP {report['flip_factored']:.4f}\nPSNR {report['psnr_factored']:.1f} dB, "
+    panels.append((f"factored (GPU)  FLIP {report.flip_factored:.4f}\nPSNR {report.psnr_factored:.1f} dB, "
                    f"{ms('factored_ms')}, {kb:.0f} KiB",
                    compare.tone_map(images["factored"], exposure)))
-    panels.append((f"UsdPreviewSurface fallback  FLIP {report['flip_fallback']:.4f}\nPSNR {report['psnr_fallback']:.1f} dB, "
+    panels.append((f"UsdPreviewSurface fallback  FLIP {report.flip_fallback:.4f}\nPSNR {report.psnr_fallback:.1f} dB, "
                    f"{ms('fallback_ms')}", compare.tone_map(images["fallback"], exposure)))
-    if "tabulated" in images and report["flip_tabulated"] is not None:
-        tb = (report["tabulated_bytes"] or 0) / 2**20
-        panels.append((f"tabulated 3D table  FLIP {report['flip_tabulated']:.4f}\nPSNR {report['psnr_tabulated']:.1f} dB, "
+    if "tabulated" in images and report.flip_tabulated is not None:
+        tb = (report.tabulated_bytes or 0) / 2**20
+        panels.append((f"tabulated 3D table  FLIP {report.flip_tabulated:.4f}\nPSNR {report.psnr_tabulated:.1f} dB, "
                        f"{ms('tabulated_ms')}, {tb:.1f} MiB", compare.tone_map(images["tabulated"], exposure)))
-    if "storm" in report:
-        st = report["storm"]
+    if report.storm is not None:
+        st = report.storm.to_dict()
         for kind, label in (("factored", "factored node"), ("fallback", "UsdPreviewSurface")):
             panels.append((f"Hydra Storm, {label}  FLIP {st[f'flip_{kind}']:.4f}\n"
                            f"{st[f'flip_{kind}_vs_moderngl']:.4f} against moderngl",
@@ -371,10 +368,10 @@ def _write_outputs(out: Path, reference, images, maps, covered, exposure, report
     for kind in ("storm_factored", "storm_fallback"):
         if kind in maps:
             panels.append((f"FLIP Storm {kind.removeprefix('storm_')}", error_map_rgb(np.where(covered, maps[kind], 0.0))))
-    names = ", ".join(_material_name(m["path"]) for m in report["materials"] if m["factored"])
-    title = (f"{names} — {report['flip_mode']}-FLIP on object pixels; GPU vs CPU max rel. diff "
-             f"{report['gpu_cpu_max_rel_diff']:.1e}; {report['image_size'][0]}×{report['image_size'][1]} px, {t.get('renderer', '')}")
-    columns = (4 if "tabulated" in images else 3) + (2 if "storm" in report else 0)  # images above, FLIP below
+    names = ", ".join(_material_name(m.path) for m in report.materials if m.factored)
+    title = (f"{names} — {report.flip_mode}-FLIP on object pixels; GPU vs CPU max rel. diff "
+             f"{report.gpu_cpu_max_rel_diff:.1e}; {report.image_size[0]}×{report.image_size[1]} px, {t.get('renderer', '')}")
+    columns = (4 if "tabulated" in images else 3) + (2 if report.storm is not None else 0)  # images above, FLIP below
     contact_sheet(out / "contact_sheet.png", panels, title, columns=columns)
     files["contact_sheet"] = "contact_sheet.png"
     files["report"] = "report.json"

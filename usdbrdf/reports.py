@@ -1,0 +1,234 @@
+"""Typed reports: what `convert`, `fit` and `verify` return, and their JSON form.
+
+Each report is a dataclass; :meth:`Report.to_dict` gives the JSON object the
+README's command reference documents (``usdbrdf convert --json``, ``usdbrdf
+fit --json``, ``verify``'s report.json). A field marked :func:`optional` is
+left out of the JSON while it is None, so keys appear exactly where they did
+when reports were built as dicts. Code reads the attributes; scripts read the
+JSON.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["Report", "FitReport", "RefineReport", "PreviewReport", "ConvertReport", "MaterialReport",
+           "StormReport", "VerifyReport", "optional"]
+
+
+def optional(default: Any = None) -> Any:
+    """A field left out of :meth:`Report.to_dict` while it is None."""
+    return field(default=default, metadata={"omit_none": True})
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Report):
+        return value.to_dict()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+class Report:
+    """Base of the typed reports: ``to_dict()`` in field order, optional fields dropped while None."""
+
+    def to_dict(self) -> dict:
+        out = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]  # every subclass is a dataclass
+            value = getattr(self, f.name)
+            if value is None and f.metadata.get("omit_none"):
+                continue
+            out[f.name] = _plain(value)
+        return out
+
+
+@dataclass
+class RefineReport(Report):
+    """The refinement of a fit (``fit.refine``): errors before and after and whether it was kept."""
+
+    loss: str | None
+    errors_before: dict | None
+    errors_after: dict | None
+    seconds: float | None
+    accepted: bool | None
+    measured_on: str | None = optional()
+    accepted_by: str | None = optional()
+    judge_before: float | None = optional()
+    judge_after: float | None = optional()
+
+    @classmethod
+    def from_diagnostics(cls, ref: dict) -> RefineReport:
+        """From ``Factorization.diagnostics["refine"]`` (:mod:`usdbrdf.factor.refine`, :mod:`usdbrdf.factor.lobes`)."""
+        return cls(loss=ref.get("loss"), errors_before=ref.get("errors_before"),
+                   errors_after=ref.get("errors_after"), seconds=ref.get("seconds"), accepted=ref.get("accepted"),
+                   measured_on=ref.get("measured_on"), accepted_by=ref.get("accepted_by"),
+                   judge_before=ref.get("judge_before"), judge_after=ref.get("judge_after"))
+
+
+@dataclass
+class FitReport(Report):
+    """``usdbrdf fit --json`` and the ``fit`` of ``convert --json``: one factorization, its errors and cost."""
+
+    source: str | None
+    layout: str
+    resolution: int
+    samples: int
+    valid_samples: int
+    log_rmse: float | None
+    cos_nrmse: float | None
+    rel_rmse: float | None
+    render_rmse: float | None
+    fit_seconds: float | None
+    wall_seconds: float
+    iterations: int | None
+    converged: bool | None
+    texture_bytes: int
+    holdout_errors: dict | None = optional()
+    fit_samples: str | None = optional()
+    refine: RefineReport | None = optional()
+    judge: float | None = optional()
+    candidates: list | None = optional()
+    selected_by: str | None = optional()
+    output: str | None = optional()  # the .npz written (``usdbrdf fit`` only)
+
+    @classmethod
+    def of(cls, brdf, fac, wall_seconds: float) -> FitReport:
+        """The report of factorization ``fac`` fitted to measurement ``brdf`` in ``wall_seconds``."""
+        diag = fac.diagnostics
+        errors = diag.get("errors", {})
+        auto = diag.get("auto")
+        return cls(
+            source=brdf.source.path, layout=fac.layout.name, resolution=fac.layout.resolution,
+            samples=brdf.count, valid_samples=brdf.valid_count,
+            log_rmse=errors.get("log_rmse"), cos_nrmse=errors.get("cos_nrmse"), rel_rmse=errors.get("rel_rmse"),
+            render_rmse=errors.get("render_rmse"), fit_seconds=diag.get("fit_seconds"), wall_seconds=wall_seconds,
+            iterations=diag.get("iterations"), converged=diag.get("converged"), texture_bytes=fac.texture_bytes(),
+            holdout_errors=diag.get("holdout_errors"),
+            fit_samples=diag.get("samples_method") if "holdout_errors" in diag else None,
+            refine=RefineReport.from_diagnostics(diag["refine"]) if diag.get("refine") else None,
+            judge=diag.get("judge"),
+            candidates=(auto.get("candidates", auto) if isinstance(auto, dict) else auto),
+            selected_by=auto.get("error") if isinstance(auto, dict) else None,
+        )
+
+
+@dataclass
+class PreviewReport(Report):
+    """The fitted UsdPreviewSurface fallback (``preview`` of ``convert --json``)."""
+
+    model: str
+    inputs: dict
+    alpha: float
+    errors: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"model": self.model, "inputs": dict(self.inputs), "alpha": self.alpha, **self.errors}
+
+
+@dataclass
+class ConvertReport(Report):
+    """``usdbrdf convert --json``: the asset written, its fit and its fallback."""
+
+    asset: dict  # usdbrdf.usd.write_material_asset's summary: layer, material, textures, ...
+    fit: FitReport
+    preview: PreviewReport
+    color_space: str
+    usdz: str | None = optional()
+    seconds: float | None = None
+
+
+@dataclass
+class StormReport(Report):
+    """``storm`` of a verify report: Hydra Storm's renders against the reference and against moderngl."""
+
+    stage: str
+    seconds: float
+    flip_factored: float
+    flip_factored_vs_moderngl: float
+    flip_fallback: float
+    flip_fallback_vs_moderngl: float
+
+
+@dataclass
+class MaterialReport(Report):
+    """One entry of a verify report's ``materials``: a material of the scene and, if factored, its scores.
+
+    ``flip`` and ``psnr`` hold one value per image (``factored``, ``fallback``, ``tabulated``); the JSON
+    spells them ``flip_<image>`` and ``psnr_<image>``.
+    """
+
+    path: str
+    factored: bool
+    preview: dict
+    layout: str | None = optional()
+    resolution: int | None = optional()
+    texture_bytes: int | None = optional()
+    texture_bytes_half: int | None = optional()
+    source: dict | None = optional()
+    table: dict | None = optional()
+    pixels: int | None = optional()
+    flip: dict[str, float] = field(default_factory=dict)
+    psnr: dict[str, float | None] = field(default_factory=dict)
+    gpu_cpu_max_rel_diff: float | None = optional()
+    fallback_gpu_cpu_max_rel_diff: float | None = optional()
+    generic_max_rel_diff: float | None = optional()
+    passed: bool | None = optional()
+
+    @property
+    def verified(self) -> bool:
+        """A factored material with pixels on screen: it was scored."""
+        return self.factored and (self.pixels or 0) > 0
+
+    def to_dict(self) -> dict:
+        out = super().to_dict()
+        flip, psnr = out.pop("flip"), out.pop("psnr")
+        scores = {}
+        for kind in flip:
+            scores[f"flip_{kind}"] = flip[kind]
+            scores[f"psnr_{kind}"] = psnr.get(kind)
+        # the scores sit after ``pixels``, before the GPU-vs-CPU checks
+        keys = list(out)
+        at = keys.index("pixels") + 1 if "pixels" in out else len(keys)
+        return {**{k: out[k] for k in keys[:at]}, **scores, **{k: out[k] for k in keys[at:]}}
+
+
+@dataclass
+class VerifyReport(Report):
+    """``verify``'s report.json: FLIP and PSNR of each real-time image against the reference, and shader cost."""
+
+    scene: str
+    default_scene: bool
+    size: int
+    image_size: list[int]
+    flip_mode: str
+    max_flip: float | None
+    passed: bool
+    flip_factored: float
+    flip_fallback: float
+    flip_tabulated: float | None
+    psnr_factored: float | None
+    psnr_fallback: float | None
+    psnr_tabulated: float | None
+    gpu_cpu_max_rel_diff: float
+    fallback_gpu_cpu_max_rel_diff: float
+    gpu_cpu_rel_floor: float
+    generic_max_rel_diff: float
+    texture_bytes: int
+    tabulated_bytes: int | None
+    timing: dict  # frames, renderer, one ``*_ms`` per timed pass (usdbrdf.verify.passes), by_lights, bytes
+    materials: list[MaterialReport]
+    lights: list[dict]
+    camera: dict
+    triangles: int
+    coverage: float
+    notes: list[str]
+    exposure: float
+    flip_storm_factored: float | None = optional()
+    flip_storm_fallback: float | None = optional()
+    storm: StormReport | None = optional()
+    outputs: dict | None = optional()
+    seconds: float | None = None
