@@ -125,12 +125,14 @@ def _check_wavelengths(wavelengths) -> np.ndarray:
 @functools.lru_cache(maxsize=32)
 def _weights_cached(wl_bytes: bytes, illuminant_key) -> np.ndarray:
     colour = _colour()
+    from colour.utilities import ColourRuntimeWarning
+
     wl = np.frombuffer(wl_bytes, dtype=np.float64)
     ill = _illuminant_sd(illuminant_key)
     basis = colour.MultiSpectralDistributions(np.eye(wl.size), wl)
     with warnings.catch_warnings():
         # colour warns that it aligns the spectra and the illuminant to the observer's shape: expected.
-        warnings.simplefilter("ignore", colour.utilities.ColourRuntimeWarning)
+        warnings.simplefilter("ignore", ColourRuntimeWarning)
         w = colour.msds_to_XYZ(basis, colour.MSDS_CMFS[OBSERVER], ill, method="Integration")
     w = np.asarray(w, dtype=np.float64).reshape(wl.size, 3) / 100.0
     w.setflags(write=False)
@@ -221,13 +223,15 @@ def in_working_space(brdf, color_space: str):
     if color_space == brdf.color_space or brdf.num_channels != 3:
         return brdf
     src = brdf.color_space
-    evaluator = None
+    converted = None
     if brdf.evaluator is not None:
         inner = brdf.evaluator
 
         def evaluator(wi, wo):
             return convert_rgb(inner(wi, wo), src, color_space)
 
+        converted = evaluator
+
     values = brdf.values.copy()
     values[brdf.valid] = convert_rgb(values[brdf.valid], src, color_space)
-    return replace(brdf, values=values, color_space=color_space, evaluator=evaluator)
+    return replace(brdf, values=values, color_space=color_space, evaluator=converted)

@@ -20,6 +20,7 @@ Directions are arrays of shape (..., 3).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -51,8 +52,11 @@ __all__ = [
 ]
 
 
-def xp_of(*arrays):
-    """Array namespace (numpy or jax.numpy) of the first jax array given, else numpy."""
+def xp_of(*arrays) -> Any:
+    """Array namespace (numpy or jax.numpy) of the first jax array given, else numpy.
+
+    Typed ``Any``: which namespace comes back depends on the arguments at run time.
+    """
     for a in arrays:
         if type(a).__module__.startswith(("jax", "jaxlib")):
             import jax.numpy as jnp

@@ -23,7 +23,7 @@ def stage_progress(enabled: bool = True):
     if not enabled:
         yield lambda stage, fraction: None
         return
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
     with Progress(
         TextColumn("{task.description:<24}"),
@@ -33,7 +33,7 @@ def stage_progress(enabled: bool = True):
         console=console,
         transient=False,
     ) as bar:
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def progress(stage: str, fraction: float) -> None:
             if stage not in tasks:

@@ -17,7 +17,7 @@ import os
 import stat
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, cast
 
 import numpy as np
 
@@ -255,7 +255,7 @@ def as_evaluator(brdf_or_evaluator, writer: str, grid: str) -> Evaluator:
                              "it has no evaluator")
         return brdf_or_evaluator.evaluate
     if callable(brdf_or_evaluator):
-        return brdf_or_evaluator
+        return cast(Evaluator, brdf_or_evaluator)
     raise InputError(f"{writer} needs a MeasuredBrdf or an evaluator, got {type(brdf_or_evaluator).__name__}")
 
 

@@ -199,7 +199,8 @@ def sample_pairs(count: int, scheme: str = "uniform", seed: int | None = 0) -> t
     if scheme == "uniform":
         from scipy.stats import qmc
 
-        u = qmc.Halton(d=4, scramble=True, seed=seed).random(count)
+        # seed= (not scipy >= 1.15's rng=): kept for scipy 1.11 and for the same sequence per seed
+        u = qmc.Halton(d=4, scramble=True, seed=seed).random(count)  # pyright: ignore[reportCallIssue]
         wi = from_spherical(np.arccos(1.0 - u[:, 0]), 2.0 * math.pi * u[:, 1])
         wo = from_spherical(np.arccos(1.0 - u[:, 2]), 2.0 * math.pi * u[:, 3])
         return wi, wo

@@ -91,11 +91,11 @@ def _abc_fits() -> dict[str, ABC]:
     for row in csv.DictReader(text.splitlines()):
         name = row["name"].strip()
         out[name] = ABC(
-            A=(row["A_r"], row["A_g"], row["A_b"]),
-            B=row["B"],
-            C=row["C"],
-            kd=(row["kD_r"], row["kD_g"], row["kD_b"]),
-            ior=row["ior"],
+            A=(float(row["A_r"]), float(row["A_g"]), float(row["A_b"])),
+            B=float(row["B"]),
+            C=float(row["C"]),
+            kd=(float(row["kD_r"]), float(row["kD_g"]), float(row["kD_b"])),
+            ior=float(row["ior"]),
             material=name,
         )
     return out

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
-from typing import ClassVar
+from dataclasses import Field, asdict, dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.special import erfc
@@ -30,6 +30,7 @@ class AnalyticModel:
 
     _name: ClassVar[str] = ""
     channels: ClassVar[tuple[str, ...]] = ("R", "G", "B")
+    __dataclass_fields__: ClassVar[dict[str, Field[Any]]]  # declared for the checker: subclasses are dataclasses
 
     @property
     def name(self) -> str:
@@ -169,6 +170,7 @@ class Microfacet(AnalyticModel):
         """D(h) in 1/sr for unit half vectors h (..., 3); 0 where h.z <= 0."""
         h = np.asarray(h, dtype=np.float64)
         ax, ay = self.alpha_x, self.alpha_y
+        assert ay is not None, "set by __post_init__"
         x2 = (h[..., 0] / ax) ** 2 + (h[..., 1] / ay) ** 2
         z = h[..., 2]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -186,6 +188,7 @@ class Microfacet(AnalyticModel):
         Λ = (e^(−a²)/(a√π) − erfc(a))/2; α_w² = αx² cos²φ + αy² sin²φ.
         """
         w = np.asarray(w, dtype=np.float64)
+        assert self.alpha_y is not None, "set by __post_init__"
         # α_w² tan²θ_w, with the projected roughness α_w of the anisotropic distribution
         a2t2 = ((self.alpha_x * w[..., 0]) ** 2 + (self.alpha_y * w[..., 1]) ** 2) / (w[..., 2] ** 2)
         if self.distribution == "ggx":
@@ -263,6 +266,7 @@ class AshikhminShirley(AnalyticModel):
         return self.nu == self.nv
 
     def _eval(self, wi, wo):
+        assert self.nv is not None, "set by __post_init__"
         h = half_vector(wi, wo)
         hk = _cos_theta_d(wi, wo)
         hx2, hy2 = h[:, 0] ** 2, h[:, 1] ** 2
@@ -323,6 +327,7 @@ class Ward(AnalyticModel):
         return self.alpha_x == self.alpha_y
 
     def _eval(self, wi, wo):
+        assert self.alpha_y is not None, "set by __post_init__"
         H = wi + wo
         hz2 = H[:, 2] ** 2
         e = np.exp(-((H[:, 0] / self.alpha_x) ** 2 + (H[:, 1] / self.alpha_y) ** 2) / hz2)

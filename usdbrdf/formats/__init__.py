@@ -109,8 +109,8 @@ def write_measurement(brdf: MeasuredBrdf, path: str | Path, format: str | None =
         spec = matches[0]
     else:
         spec = find_format(path, format)
-        if spec.write is None:
-            raise InputError(f"format {spec.name!r} cannot be written")
+    if spec.write is None:
+        raise InputError(f"format {spec.name!r} cannot be written")
     spec.write(brdf, path, **options)
     return path
 

@@ -225,7 +225,7 @@ def read_scattered_csv(
     _missing_directions(path, header, header_line)
     col = {name: i for i, name in enumerate(header)}
     rgb = [c for c in ("r", "g", "b") if c in col]
-    spectral = [(float(_SPECTRAL.match(c).group(1)), c) for c in header if _SPECTRAL.match(c)]
+    spectral = [(float(m.group(1)), c) for c in header if (m := _SPECTRAL.match(c))]
     known = set(DIRECTION_COLUMNS) | {"r", "g", "b", "value", "weight"} | {c for _, c in spectral}
     unknown = [c for c in header if c not in known]
     if unknown:

@@ -139,7 +139,7 @@ def _same_structure(a, b) -> bool:
     )
 
 
-def _resampled(fac, resolution: int):
+def _resampled(fac, resolution: int | np.integer):
     """``fac`` with every texture resampled to resolution × resolution (GPU lookups at the new texel centres)."""
     from ..factor import Factorization
     from ..geometry import bilinear_lookup, texel_centers
@@ -211,7 +211,7 @@ def _rgb(values) -> tuple[float, float, float]:
     v = np.asarray(values, dtype=np.float64).reshape(-1)
     if v.size == 1:
         v = np.repeat(v, 3)
-    return tuple(float(x) for x in v[:3])
+    return float(v[0]), float(v[1]), float(v[2])
 
 
 # --- authoring -----------------------------------------------------------------------------

@@ -118,7 +118,7 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         add("error", "BadTextureNames", f"usdbrdf:textureNames must name 1..{MAX_TEXTURES} textures, got {names}")
     if (attr("resolution") or 0) <= 0:
         add("error", "BadResolution", "usdbrdf:resolution must be positive")
-    if not is_ours:
+    if not is_ours or node is None:  # is_ours implies a node
         add("error", "MissingFactoredSurface", f"outputs:{RENDER_CONTEXT}:surface does not lead to a {_plugin.NODE_ID} shader")
         return out
     glslfx = material.ComputeSurfaceSource("glslfx")[0]
@@ -171,7 +171,7 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         # the value comes through the Material's interface input (which variants override)
         producers = file_input.GetValueProducingAttributes() if file_input else []
         asset = producers[0].Get() if producers else None
-        if not isinstance(asset, Sdf.AssetPath) or not asset.path:
+        if asset is None or not isinstance(asset, Sdf.AssetPath) or not asset.path:
             add("error", "MissingTextureFile", "inputs:file has no asset path", tex)
         elif not asset.resolvedPath:
             add("error", "UnresolvedTextureFile", f"{asset.path} does not resolve", tex)

@@ -87,10 +87,12 @@ class Light:
 
     def as_dict(self) -> dict:
         d = {"name": self.name, "intensity": list(self.intensity)}
-        if self.is_point:
+        if self.position is not None:  # is_point
             d["position"] = list(self.position)
-        else:
+        elif self.direction is not None:
             d["direction"] = list(self.direction)
+        else:
+            raise ValueError(f"light {self.name!r} has neither a position nor a direction")
         return d
 
 

@@ -29,9 +29,10 @@ import glob
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 
-def _fail(message: str) -> None:
+def _fail(message: str) -> NoReturn:
     print(f"storm_render: error: {message}", file=sys.stderr)
     sys.exit(2)
 
@@ -154,7 +155,7 @@ def render(stage_path: Path, out: Path, size: int, glslfx: bool = True) -> None:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("stage", type=Path, help="stage to render (or, with --asset, a material asset layer)")
     parser.add_argument("out", type=Path, help="output image (.exr: linear half float)")
     parser.add_argument("--size", type=int, default=256, help="width and height in pixels (16..2048)")

@@ -238,7 +238,7 @@ def _build(fields: dict[str, np.ndarray], path) -> RglBrdf:
         if reduction not in (1, 2, 4) or abs(span * reduction - 2 * math.pi) > 1e-3:
             fail(f"anisotropic azimuth grid spans {span:.6g} rad, expected 2π, π or π/2", "phi_i")
 
-    if spectral:
+    if wavelengths is not None:  # the spectral case
         table = _spectra_to_rgb(wavelengths, refl)
     else:
         table = refl

@@ -141,7 +141,7 @@ class Marginal2D:
         return corners
 
     @staticmethod
-    def _lookup(table, corners, index):
+    def _lookup(table, corners, index) -> np.ndarray:
         """Blend of table[slice, index] over the corners; index is (M,) or (M, K)."""
         out = None
         for slc, w in corners:
@@ -152,6 +152,7 @@ class Marginal2D:
                 v = table[slc[:, None], index]
                 wv = w[:, None]
             out = wv * v if out is None else out + wv * v
+        assert out is not None, "_corners() always returns at least one corner"
         return out
 
     def _cell(self, u):
