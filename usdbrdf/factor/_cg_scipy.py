@@ -52,8 +52,9 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
     def mx(v):
         return pre.apply(v.reshape(shape)).reshape(-1)
 
-    op = spla.LinearOperator((n * c, n * c), matvec=kx, dtype=np.float64)
-    mop = spla.LinearOperator((n * c, n * c), matvec=mx, dtype=np.float64)
+    # LinearOperator.__new__ builds a matvec subclass; the checker only sees the base __init__(dtype, shape)
+    op = spla.LinearOperator((n * c, n * c), matvec=kx, dtype=np.float64)  # pyright: ignore[reportCallIssue]
+    mop = spla.LinearOperator((n * c, n * c), matvec=mx, dtype=np.float64)  # pyright: ignore[reportCallIssue]
     rhs = (at @ (sw * system.b)).reshape(-1)
     bnorm = float(np.linalg.norm(rhs))
     t1 = time.perf_counter()

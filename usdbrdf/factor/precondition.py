@@ -83,7 +83,7 @@ class Preconditioner:
         if kind != "none":
             blocks = self._blocks(system, cross=(kind == "block-cross"))
             if kind == "jacobi":
-                self._inv_diag = np.concatenate([1.0 / b.diagonal() for _, b in blocks])
+                self._inv_diag = np.concatenate([1.0 / np.asarray(b.diagonal(), dtype=np.float64) for _, b in blocks])
             else:
                 for sl, b in blocks:
                     self._slices.append(sl)

@@ -74,6 +74,7 @@ Value policy
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -166,9 +167,10 @@ def laplacian(resolution: int) -> sp.csr_matrix:
     off = -np.ones(r - 1)
     deg = np.full(r, 2.0)
     deg[0] = deg[-1] = 1.0
-    path = sp.diags([off, deg, off], [-1, 0, 1], format="csr")
+    path = sp.diags([off, deg, off], [-1, 0, 1], format="csr")  # pyright: ignore[reportArgumentType]  (offsets=0)
     eye = sp.identity(r, format="csr")
-    return (sp.kron(eye, path) + sp.kron(path, eye)).tocsr()
+    # scipy's untyped code reads as csr_array; from these *_matrix inputs it is a csr_matrix
+    return cast(sp.csr_matrix, (sp.kron(eye, path) + sp.kron(path, eye)).tocsr())
 
 
 @dataclass
@@ -300,7 +302,7 @@ def term_gram(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, resolution: int) -
             cols.append(taps[k])
             vals.append(v)
     gram = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-    return gram.tocsr()
+    return cast(sp.csr_matrix, gram.tocsr())  # coo_matrix.tocsr() reads as csr_array to the checker
 
 
 def _gauge_basis(layout: Layout, offsets: dict, n_unknowns: int) -> np.ndarray:

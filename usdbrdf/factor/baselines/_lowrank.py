@@ -48,7 +48,9 @@ def truncated_svd(x: np.ndarray, rank: int):
         from scipy.sparse.linalg import svds
 
         v0 = np.full(min(p, q), 1.0 / np.sqrt(min(p, q)))
-        u, s, vt = svds(x, k=rank, v0=v0, tol=1e-10)
+        # svds's tol=0 default makes the checker read tol as int
+        u, s, vt = svds(x, k=rank, v0=v0, tol=1e-10)  # pyright: ignore[reportArgumentType]
+        assert u is not None and vt is not None  # return_singular_vectors=True
         order = np.argsort(s)[::-1]
         u, s, vt = u[:, order], s[order], vt[order]
     sign = np.where(u.sum(axis=0) < 0, -1.0, 1.0)

@@ -38,6 +38,7 @@ the rank is high enough for the imputation to have nothing to say.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -93,7 +94,9 @@ def _nearest_index(missing: np.ndarray, n: int) -> np.ndarray:
     """Flat index of the nearest entry with ``missing`` False, for every entry of the (P, P) grid."""
     from scipy.ndimage import distance_transform_edt
 
-    _, nearest = distance_transform_edt(missing.reshape(n, n, n, n), return_indices=True)
+    # (distances, indices): scipy's return type also covers the calls that ask for one or neither
+    result = distance_transform_edt(missing.reshape(n, n, n, n), return_indices=True)
+    _, nearest = cast("tuple[np.ndarray, np.ndarray]", result)
     return np.ravel_multi_index(tuple(nearest), (n, n, n, n)).ravel()
 
 
@@ -170,8 +173,10 @@ def _from_samples(brdf: MeasuredBrdf, n: int, parameterization: str, smoothness:
         lx = _laplacian4(x.reshape(n, n, n, n))
         return at @ (w * (a @ x)) + lam * _laplacian4(lx).ravel() + eps * x
 
-    op = LinearOperator((p * p, p * p), matvec=normal, dtype=np.float64)
-    pre = LinearOperator((p * p, p * p), matvec=lambda r: precond * r, dtype=np.float64)
+    # LinearOperator.__new__ builds a matvec subclass; the checker only sees the base __init__(dtype, shape)
+    pp = (p * p, p * p)
+    op = LinearOperator(pp, matvec=normal, dtype=np.float64)  # pyright: ignore[reportCallIssue]
+    pre = LinearOperator(pp, matvec=lambda r: precond * r, dtype=np.float64)  # pyright: ignore[reportCallIssue]
     # nearest touched entry of every entry, for the starting guess
     nearest_flat = _nearest_index(~touched, n)
 
