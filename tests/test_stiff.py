@@ -1,4 +1,9 @@
-"""The stiff suite: every generated hostile case behaves as written next to it in usdbrdf.bench.suites."""
+"""The stiff suite: every generated hostile case behaves as written next to it in usdbrdf.bench.suites.
+
+The bounds live here, apart from the code they judge: each is the largest allowed value of a held-out error
+(:func:`usdbrdf.metrics.brdf_errors`) or of a result entry of :func:`run_stiff_case`, set from measured values
+with a margin of roughly 1.5×; they say how well the method can do at the case's resolution.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,23 @@ import pytest
 
 from usdbrdf.bench.suites import STIFF_CASES, quantize_8bit, run_stiff_case, stiff_case
 from usdbrdf.textures import HALF_MAX, TextureError, read_factor_texture, write_factor_texture
+
+#: case → metric → largest allowed value; ``read_back_max_rel_diff`` is 2e-3 (half precision) where not given
+STIFF_BOUNDS: dict[str, dict[str, float]] = {
+    "near_mirror": {"log_rmse": 3.5, "max_output_ratio": 1.5},
+    "dynamic_range": {"log_rmse": 0.8, "read_back_max_rel_diff": 0.25},
+    "black": {"log_rmse": 1e-12, "cos_nrmse": 1e-12},
+    "zero_channel": {"log_rmse": 0.05, "cos_nrmse": 0.45},
+    "merl_third_missing": {"log_rmse": 0.08},
+    "nan_masked": {"log_rmse": 0.06, "cos_nrmse": 1.0},
+    "negative_26pct": {"log_rmse": 0.25, "read_back_max_rel_diff": 0.02},
+    "negative_26pct_floor": {"log_rmse": 0.003, "cos_nrmse": 0.5},
+    "grazing_only": {"log_rmse": 0.1},
+    "anisotropy_1_50": {"log_rmse": 0.3},
+    "fewer_than_500": {"log_rmse": 0.05, "cos_nrmse": 0.45},
+    "half_overflow": {"log_rmse": 1e-3},
+    "quantize_8bit": {"half_log_rmse_increase": 1e-3},
+}
 
 _NONFINITE_TEXT = re.compile(r"(?<![A-Za-z_])(nan|inf|-inf)(?![A-Za-z_])", re.IGNORECASE)
 
@@ -29,23 +51,28 @@ def _files_free_of_nan(asset_dir):
             assert not _NONFINITE_TEXT.search(f.read_text()), f
 
 
+def test_every_fitted_case_has_bounds_and_no_bound_is_stale():
+    assert set(STIFF_BOUNDS) == {c.name for c in STIFF_CASES if c.kind != "refuse"}
+
+
 @pytest.mark.parametrize("case", STIFF_CASES, ids=[c.name for c in STIFF_CASES])
 def test_stiff_case(case, tmp_path):
     if case.kind == "refuse":
         with pytest.raises(case.error, match=re.escape(case.match)):
             case.build()
         return
+    bounds = STIFF_BOUNDS[case.name]  # every case that fits has its bounds here
     r = run_stiff_case(case, tmp_path)
     assert r["outcome"] == "fitted"
     assert r["finite"], "non-finite texel, scale or output"
     assert r["files_finite"], "a written texture or the model read back holds NaN/Inf"
     _files_free_of_nan(r["asset_dir"])
     assert r["min_texel"] >= 0
-    for key, bound in case.bounds.items():
+    for key, bound in bounds.items():
         value = r["errors"][key] if key in r["errors"] else r[key]
         assert value <= bound, f"{case.name}: {key} = {value} > {bound}"
     # the asset evaluates as the fitted model did, to half precision, unless the case states a wider bound
-    assert r["read_back_max_rel_diff"] <= case.bounds.get("read_back_max_rel_diff", 2e-3)
+    assert r["read_back_max_rel_diff"] <= bounds.get("read_back_max_rel_diff", 2e-3)
 
 
 def test_black_material_is_exactly_zero(tmp_path):

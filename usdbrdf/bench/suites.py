@@ -21,7 +21,8 @@ measurement file that the verifier uses as its reference.
   reference.
 * **stiff** (:data:`STIFF_CASES`): generated hostile inputs, each with the
   behaviour it is expected to show written next to it; tests/test_stiff.py
-  checks every one (:func:`run_stiff_case` does the work).
+  holds the bound each must meet and checks every one (:func:`run_stiff_case`
+  does the work).
 """
 
 from __future__ import annotations
@@ -209,12 +210,10 @@ class StiffCase:
         expected: the behaviour, in words (the documentation prints it).
         build: ``build() -> (train, test)`` measurements; for a case whose
             policy is to refuse the input, ``build`` raises the promised error.
-        kind: "fit" (fit, write, read back, bound the held-out error),
+        kind: "fit" (fit, write, read back, measure the held-out error),
             "refuse" (``build`` must raise ``error`` with ``match`` in the message),
             "half" (texel values beyond half range: rescale, never clamp),
             "quantize" (8-bit export against half).
-        bounds: metric → largest allowed value of the held-out error (or of a result entry such as
-            ``read_back_max_rel_diff``, which is 2e-3 — half precision — where a case does not state it).
         resolution, layout: what is fitted.
         error, match: for "refuse", the exception class and a substring of its message.
         fit_options: extra keyword arguments of :func:`usdbrdf.factor.factorize`.
@@ -224,7 +223,6 @@ class StiffCase:
     expected: str
     build: Callable[[], tuple]
     kind: str = "fit"
-    bounds: dict = field(default_factory=dict)
     resolution: int = 16
     layout: str = "pqp"
     error: type | None = None
@@ -463,9 +461,9 @@ def _quantize_case():
     return Microfacet(distribution="ggx", alpha_x=0.2, f0=(0.5, 0.5, 0.5), kd=(0.1, 0.1, 0.1))
 
 
-#: The stiff cases, each with its expected behaviour. Bounds are on held-out errors
-#: (:func:`usdbrdf.metrics.brdf_errors`); they were set from measured values with a
-#: margin of roughly 1.5×, and say how well the method can do at the stated resolution.
+#: The stiff cases, each with its expected behaviour in words. The bounds each must meet live with the
+#: tests that check them (tests/test_stiff.py), apart from the code they judge; the bench reports the
+#: measured values.
 STIFF_CASES: tuple[StiffCase, ...] = (
     StiffCase(
         "near_mirror",
@@ -474,7 +472,7 @@ STIFF_CASES: tuple[StiffCase, ...] = (
         "over a texel, so the held-out error is large (measured log_rmse 2.4 at 32², 2.0 at 128²). What must "
         "hold: finite, positive factors, no overshoot beyond 1.5× the largest measured value, and an asset "
         "that writes and reads back without NaN.",
-        _near_mirror(), bounds={"log_rmse": 3.5, "max_output_ratio": 1.5}, resolution=32),
+        _near_mirror(), resolution=32),
     StiffCase(
         "dynamic_range",
         "Values from 1e-6 to 1e5 /sr (f = 10^(−6 + 11 h_z⁸)), fitted with floor 1e-13 so that nothing is "
@@ -483,18 +481,18 @@ STIFF_CASES: tuple[StiffCase, ...] = (
         "log_rmse 0.55). q spans 11 decades, more than half float holds at full precision (≈ 8.4 decades of "
         "normal numbers below the writer's 2^14 ceiling), so the smallest texels become half subnormals: "
         "read-back differs by up to 0.12 relative (bound 0.25), never NaN or clamped.",
-        _dynamic_range(), bounds={"log_rmse": 0.8, "read_back_max_rel_diff": 0.25}, resolution=32,
+        _dynamic_range(), resolution=32,
         fit_options={"floor": 1e-13}),
     StiffCase(
         "black",
         "Every value 0. Every channel is dead: scale 0, the model evaluates to exactly 0, textures are finite "
         "(all ones) and write without NaN; cos_nrmse is 0/0, defined as 0 by the metric.",
-        _black(False), bounds={"log_rmse": 1e-12, "cos_nrmse": 1e-12}),
+        _black(False)),
     StiffCase(
         "zero_channel",
         "The G channel is 0 everywhere, R and B are GGX α = 0.3: G is dead (scale 0, exactly 0 output), "
         "R and B fit as usual.",
-        _black(True), bounds={"log_rmse": 0.05, "cos_nrmse": 0.45}),
+        _black(True)),
     StiffCase(
         "merl_third_missing",
         "ABC gray-plastic written as a MERL file with a random third of the cells −1 ('not measured') and "
@@ -502,7 +500,7 @@ STIFF_CASES: tuple[StiffCase, ...] = (
         "measured at 3000 of the *missing* cells (the MERL pairs) stays within the bound. Cells with cos θ < 0.05 "
         "are left out as in the ABC-MERL suite, and floor 1e-8 is used: with the default floor (1e-4 × the "
         "robust maximum) 80 % of this material's cells are floored and log_rmse is 0.92 (see docs/accuracy.md).",
-        _merl_missing(), bounds={"log_rmse": 0.08}, resolution=32, fit_options={"floor": 1e-8}),
+        _merl_missing(), resolution=32, fit_options={"floor": 1e-8}),
     StiffCase(
         "nan_valid_refused",
         "NaN and Inf at samples marked valid: MeasuredBrdf refuses them with InputError "
@@ -512,7 +510,7 @@ STIFF_CASES: tuple[StiffCase, ...] = (
         "nan_masked",
         "NaN and Inf at samples marked invalid (20 % of them): masked, never reach the fit or the metrics; "
         "the result is finite and as good as on clean data.",
-        _nan_masked(), bounds={"log_rmse": 0.06, "cos_nrmse": 1.0}),
+        _nan_masked()),
     StiffCase(
         "nan_in_file_refused",
         "A scattered CSV with 'nan' in one value: the reader refuses the file with BrdfFormatError "
@@ -526,42 +524,41 @@ STIFF_CASES: tuple[StiffCase, ...] = (
         "log fit chases that noise: texels up to 1e9, cos_nrmse ≈ 1e3 against the noise-free truth (a known "
         "failure, bounded only in log_rmse); the 15-decade texels put the smallest into half subnormals, so "
         "the asset reads back within 2 % (not 0.2 %). See negative_26pct_floor for the remedy.",
-        _negative(), bounds={"log_rmse": 0.25, "read_back_max_rel_diff": 0.02}),
+        _negative()),
     StiffCase(
         "negative_26pct_floor",
         "The same data fitted with floor 0.1 (× robust max): negatives and small positives become 0.0037, the "
         "fit is stable and close to the truth (measured log_rmse 0.0012, cos_nrmse 0.32).",
-        _negative(), bounds={"log_rmse": 0.003, "cos_nrmse": 0.5}, fit_options={"floor": 0.1}),
+        _negative(), fit_options={"floor": 0.1}),
     StiffCase(
         "grazing_only",
         "GGX α = 0.3 sampled only where both θ_i and θ_o exceed 75°: the rest of each map is filled by the "
         "smoothness term. Finite, positive everywhere; the error is bounded on held-out grazing pairs.",
-        _model_case(_few(), n=2000, n_test=500, seed=16, pair_filter=_grazing), bounds={"log_rmse": 0.1}),
+        _model_case(_few(), n=2000, n_test=500, seed=16, pair_filter=_grazing)),
     StiffCase(
         "anisotropy_1_50",
         "GGX α_x = 0.5, α_y = 0.01 (1:50), pgp at 32²: an anisotropic lobe the isotropic-looking products can "
         "only approximate. Must be finite; the held-out log error is bounded loosely.",
-        _model_case(_anisotropic(), n=4000, n_test=1000, seed=17), bounds={"log_rmse": 0.3}, layout="pgp",
+        _model_case(_anisotropic(), n=4000, n_test=1000, seed=17), layout="pgp",
         resolution=32),
     StiffCase(
         "fewer_than_500",
         "300 samples of GGX α = 0.3 for a 16² pqp (768 texels a channel): under-determined, held by the "
         "smoothness term; finite, and the held-out error within the bound.",
-        _model_case(_few(), n=300, n_test=1000, seed=18), bounds={"log_rmse": 0.05, "cos_nrmse": 0.45}),
+        _model_case(_few(), n=300, n_test=1000, seed=18)),
     StiffCase(
         "half_overflow",
         "Lambert × 1e9 (1.6e8 /sr): the product is far beyond half range (65504). The asset writer rescales "
         "each texture with half_range_scale (scale moved into the material's channel scales) instead of "
         "clamping; write_factor_texture refuses unscaled texels with TextureError. The model read back "
         "from the asset equals the fitted one to half precision (relative 2e-3).",
-        _half_overflow(), kind="half", bounds={"log_rmse": 1e-3}),
+        _half_overflow(), kind="half"),
     StiffCase(
         "quantize_8bit",
         "GGX α = 0.2 at 64²: the factor textures quantised to 8 bits (linear, per-channel max → 255, the "
         "common LDR export) against half float. Half adds < 1e-3 to the held-out log error; linear 8-bit "
         "adds more than half does (dark texels round to 0 or to a few levels) — measured and reported.",
-        _model_case(_quantize_case(), n=6000, n_test=2000, seed=19), kind="quantize",
-        bounds={"half_log_rmse_increase": 1e-3}, resolution=64),
+        _model_case(_quantize_case(), n=6000, n_test=2000, seed=19), kind="quantize", resolution=64),
 )
 
 
@@ -606,7 +603,7 @@ def run_stiff_case(case: StiffCase, out_dir: str | Path, backend: str = "scipy")
     from ..metrics import brdf_errors
 
     out_dir = Path(out_dir)
-    result: dict = {"case": case.name, "kind": case.kind, "expected": case.expected, "bounds": dict(case.bounds)}
+    result: dict = {"case": case.name, "kind": case.kind, "expected": case.expected}
     if case.kind == "refuse":
         try:
             case.build()
