@@ -103,8 +103,11 @@ def holdout_split(brdf: MeasuredBrdf, holdout: float = DEFAULT_HOLDOUT, seed: in
     return fit, held
 
 
-def candidate_texture_bytes(layout: str | Layout, resolution: int, channels: int, dtype: str = "half") -> int:
-    """Texture bytes of a candidate before fitting it (:meth:`Factorization.texture_bytes` of a blank one)."""
+def candidate_texture_bytes(layout: str | Layout, resolution: int | None, channels: int, dtype: str = "half") -> int:
+    """Texture bytes of a candidate before fitting it (:meth:`Factorization.texture_bytes` of a blank one).
+
+    ``resolution`` None keeps the layout's own texture resolutions.
+    """
     lay = get_layout(layout, resolution)
     blank = Factorization(
         layout=lay,

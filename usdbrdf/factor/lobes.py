@@ -261,8 +261,11 @@ def as_stored(fact: Factorization) -> Factorization:
     return replace_textures(fact, tex)
 
 
-def _errors(stored: Factorization, data: MeasuredBrdf, eps: float) -> dict:
-    """brdf_errors (with render_rmse) of a stored factorization (:func:`as_stored`) on ``data``."""
+def _errors(stored: Factorization, data: MeasuredBrdf, eps: float | None) -> dict:
+    """brdf_errors (with render_rmse) of a stored factorization (:func:`as_stored`) on ``data``.
+
+    ``eps`` None: render_rmse takes :func:`usdbrdf.metrics.render_eps` of ``data``.
+    """
     keep = data.valid & (data.weights > 0)
     return brdf_errors(stored.evaluate(data.wi[keep], data.wo[keep]), data.values[keep], data.wi[keep],
                        data.weights[keep], wo=data.wo[keep], eps=eps)
@@ -416,6 +419,7 @@ def fit_material(
             floor = np.maximum(RESIDUAL_FLOOR * level, 0.0)
             body = None
             if diffuse_names:
+                assert n_d is not None, "a diffuse term's texture is one of the additive textures"
                 body = diffuse_map(fit, n_d, level)
                 from .projections import get_projection
 
@@ -455,7 +459,7 @@ def fit_material(
         init_errors = start.diagnostics.get("errors")
     else:
         init = bound_range(isotropic_frame(init) if brdf.isotropic else init)
-        if scored_key is not None and scored_key in solve_cache:
+        if scored_key is not None and solve_cache is not None and scored_key in solve_cache:
             init_held, init_score, init_errors = solve_cache[scored_key]
         else:
             init_held, init_score = _errors(as_stored(init), held, eps), None
@@ -474,6 +478,7 @@ def fit_material(
         refined = bound_range(isotropic_frame(refined) if brdf.isotropic else refined)
         ref_held = _errors(as_stored(refined), held, eps)
         if judge is not None:
+            assert init_score is not None, "scored above wherever there is a judge"
             refined_score = float(judge(as_stored(refined)))
             accepted = bool(math.isfinite(refined_score) and refined_score < init_score)
         else:
@@ -500,7 +505,7 @@ def fit_material(
         errors = init_errors
     else:
         errors = _errors(as_stored(result), fit, eps) if measure_fit else None
-    if scored_key is not None:
+    if scored_key is not None and solve_cache is not None:
         solve_cache[scored_key] = (init_held, init_score, errors if result is init else None)
     result.settings = {
         **product_settings,
@@ -719,7 +724,7 @@ def auto_material(
         key = (score(fact), row["texture_bytes"])
         if best_key is None or key < best_key:
             best, best_key, best_row = fact, key, row
-    if best is None:
+    if best is None or best_row is None:  # both are set together
         smallest = min(r["texture_bytes"] for r in rows)
         raise InputError(f"no candidate layout fits the texture budget of {budget} bytes (the smallest needs "
                          f"{smallest})")
@@ -749,9 +754,13 @@ def auto_material(
                                   "no table variant of this layout")
                 continue
             report(f"residual table {suffix}{' on flat factors' if on_flat else ''}", 0.95)
-            if on_flat and flat is None:
-                flat = flat_factors(base, brdf)
-            tabled = with_residual_table(flat if on_flat else base, brdf, data[1], judge, projection=projection)
+            if on_flat:
+                if flat is None:
+                    flat = flat_factors(base, brdf)
+                under = flat
+            else:
+                under = base
+            tabled = with_residual_table(under, brdf, data[1], judge, projection=projection)
             row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
                         "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
             if score(tabled) < min((1.0 - TABLE_MIN_GAIN) * score(base), score(best)):

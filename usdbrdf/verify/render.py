@@ -12,11 +12,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from . import gl as _gl
 from .passes import PASSES, get_pass
+
+if TYPE_CHECKING:
+    import moderngl
 
 __all__ = ["MaterialGpu", "Renderer", "GBuffer"]
 
@@ -71,7 +75,9 @@ class Renderer:
             if mat.table is not None:
                 mat._table_tex = _gl.upload_table(ctx, mat.table)
         # (pass name, material path or None) -> (program, [vertex array per mesh])
-        self.programs = {("gbuffer", None): self._program(_gl.program(ctx, "gbuffer"))}
+        self.programs: dict[tuple[str, str | None], tuple[moderngl.Program, list]] = {
+            ("gbuffer", None): self._program(_gl.program(ctx, "gbuffer"))
+        }
         for rp in PASSES.values():
             if rp.per_material:
                 for path, mat in materials.items():
@@ -111,6 +117,8 @@ class Renderer:
         program's key."""
         rp = get_pass(name)
         while not rp.can_draw(self.materials.get(path)):
+            if rp.fallback is None:
+                raise ValueError(f"render pass {rp.name!r} cannot draw {path!r} and has no fallback")
             rp = get_pass(rp.fallback)
         return rp, (rp.name, path if rp.per_material else None)
 
@@ -122,7 +130,7 @@ class Renderer:
             self.gfbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             prog, vaos = self.programs[("gbuffer", None)]
             for mesh, vao in zip(self.scene.meshes, vaos):
-                prog["u_material_id"].value = float(self._index(mesh.material) + 1)
+                cast("moderngl.Uniform", prog["u_material_id"]).value = float(self._index(mesh.material) + 1)
                 vao.render(self._moderngl.TRIANGLES)
             return
         self.fbo.use()
