@@ -19,10 +19,11 @@ look: on a near-mirror (α² ≪ 0.001) the first one sets the peak's height.
 
 :func:`preview_geometry` is what a pair contributes whatever the parameters
 (a fit computes it once), :func:`preview_from_geometry` the rest; both take
-numpy or JAX arrays. :data:`PREVIEW_GLSL` is the same lines in GLSL, kept here
-beside them (its constants formatted from this module's), for the verifier's
-fallback pass (:mod:`usdbrdf.verify.gl`), which checks on every render that
-the two agree (``fallback_gpu_cpu_max_rel_diff``).
+numpy or JAX arrays. Both are written once (``_geometry``, ``_from_geometry``)
+against a handful of operations, which either evaluate arrays or record GLSL:
+:data:`PREVIEW_GLSL`, the verifier's fallback pass (:mod:`usdbrdf.verify.gl`),
+is generated from that one definition; every render checks that the two agree
+(``fallback_gpu_cpu_max_rel_diff``).
 """
 
 from __future__ import annotations
@@ -40,52 +41,140 @@ __all__ = ["preview_geometry", "preview_from_geometry", "preview_brdf", "workflo
 STORM_EPSILON = 1e-3
 
 
+# --- the one definition -------------------------------------------------------------------------
+# Written once against a small set of operations (``ops``): _ArrayOps evaluates it on numpy or JAX arrays,
+# _GlslOps records it as GLSL statements. Both follow the module docstring line by line.
+
+
+def _geometry(ops, wi, wo) -> tuple:
+    """(N·L, N·E, N·H, fresnel) of a pair: what it contributes whatever the parameters."""
+    h = ops.let("h", ops.normalize(wi + wo))
+    n_l = ops.let("n_l", ops.max(ops.z(wi), 0.0))
+    n_e = ops.let("n_e", ops.max(ops.z(wo), 0.0))
+    n_h = ops.let("n_h", ops.max(ops.z(h), 0.0))
+    w = ops.let("w", 1.0 - ops.clamp(ops.dot(wo, h), 0.0, 1.0))
+    w2 = ops.let("w2", w * w)
+    return n_l, n_e, n_h, ops.let("fresnel", w2 * w2 * w)
+
+
+def _from_geometry(ops, n_l, n_e, n_h, fresnel, kd, f0, f90, alpha):
+    """f from :func:`_geometry`'s terms: Storm's D, G and Fresnel-weighted diffuse; 0 unless both are lit."""
+    a2 = ops.let("a2", alpha * alpha)
+    q = ops.let("q", n_h * n_h * (a2 - 1.0) + 1.0)
+    d = ops.let("d", (a2 + STORM_EPSILON) / (math.pi * q * q))
+    k = ops.let("k", 0.5 * alpha)
+    g = ops.let("g", n_e / (n_e * (1.0 - k) + k) * n_l / (n_l * (1.0 - k) + k))
+    f = ops.let("f", f0 + (f90 - f0) * fresnel)
+    return ops.lit(n_l, n_e, kd * (1.0 / math.pi) * (1.0 - f) + f * (g * d / (4.0 * n_l * n_e + STORM_EPSILON)))
+
+
+class _ArrayOps:
+    """The operations on (N, 3) directions and (N,) or (N, 1) terms of numpy or JAX arrays."""
+
+    def __init__(self, xp):
+        self.xp = xp
+
+    def let(self, name, value):
+        return value
+
+    def normalize(self, v):  # wi = −wo: h = 0 and the pair is unlit (lit() gives 0)
+        return v / self.xp.maximum(self.xp.sqrt(self.xp.sum(v * v, axis=-1, keepdims=True)), 1e-12)
+
+    def z(self, v):
+        return v[:, 2]
+
+    def dot(self, a, b):
+        return self.xp.sum(a * b, axis=-1)
+
+    def max(self, a, b):
+        return self.xp.maximum(a, b)
+
+    def clamp(self, a, lo, hi):
+        return self.xp.clip(a, lo, hi)
+
+    def lit(self, n_l, n_e, value):
+        return self.xp.where((n_l > 0.0) & (n_e > 0.0), value, 0.0)
+
+
 def preview_geometry(wi, wo) -> tuple:
     """(N·L, N·E, N·H, fresnel) of local-frame pairs (N, 3), each (N,): the parameter-free part."""
-    xp = xp_of(wi, wo)
-    h = wi + wo
-    h = h / xp.maximum(xp.sqrt(xp.sum(h * h, axis=-1, keepdims=True)), 1e-12)  # wi = −wo: h = 0, pair unlit
-    e_h = xp.clip(xp.sum(wo * h, axis=-1), 0.0, 1.0)
-    w = 1.0 - e_h
-    w2 = w * w
-    return (xp.maximum(wi[:, 2], 0.0), xp.maximum(wo[:, 2], 0.0), xp.maximum(h[:, 2], 0.0), w2 * w2 * w)
+    return _geometry(_ArrayOps(xp_of(wi, wo)), wi, wo)
 
 
 def preview_from_geometry(geometry: tuple, kd, f0, f90, alpha):
     """f (N, C) from :func:`preview_geometry`'s terms; ``kd``, ``f0``, ``f90`` (C,), ``alpha`` = roughness²."""
-    n_l, n_e, n_h, fresnel = geometry
-    xp = xp_of(n_l, kd)
-    a2 = alpha * alpha
-    d = (a2 + STORM_EPSILON) / (math.pi * (n_h * n_h * (a2 - 1.0) + 1.0) ** 2)
-    k = 0.5 * alpha
-    g = n_e / (n_e * (1.0 - k) + k) * n_l / (n_l * (1.0 - k) + k)
-    f = f0 + (f90 - f0) * fresnel[:, None]
-    spec = f * (g * d / (4.0 * n_l * n_e + STORM_EPSILON))[:, None]
-    lit = ((n_l > 0.0) & (n_e > 0.0))[:, None]
-    return xp.where(lit, kd * (1.0 / math.pi) * (1.0 - f) + spec, 0.0)
+    ops = _ArrayOps(xp_of(geometry[0], kd))
+    return _from_geometry(ops, *(t[:, None] for t in geometry), kd, f0, f90, alpha)
 
 
-#: ``vec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)``: the lines of
-#: :func:`preview_geometry` and :func:`preview_from_geometry` in GLSL, in the same order.
-PREVIEW_GLSL = """
-vec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)
-{{
-    if (wi.z <= 0.0 || wo.z <= 0.0) return vec3(0.0);
-    vec3 h = normalize(wi + wo);
-    float n_l = wi.z;
-    float n_e = wo.z;
-    float n_h = max(h.z, 0.0);
-    float w = 1.0 - clamp(dot(wo, h), 0.0, 1.0);
-    float fresnel = w * w * w * w * w;
-    float a2 = alpha * alpha;
-    float q = n_h * n_h * (a2 - 1.0) + 1.0;
-    float d = (a2 + {eps}) / ({pi} * q * q);
-    float k = 0.5 * alpha;
-    float g = n_e / (n_e * (1.0 - k) + k) * n_l / (n_l * (1.0 - k) + k);
-    vec3 f = mix(f0, f90, fresnel);
-    return kd / {pi} * (1.0 - f) + f * (g * d / (4.0 * n_l * n_e + {eps}));
-}}
-""".format(eps=repr(STORM_EPSILON), pi=repr(math.pi))
+class _Glsl:
+    """A GLSL expression and its type ("float" or "vec3"); arithmetic builds new ones."""
+
+    def __init__(self, code: str, kind: str):
+        self.code, self.kind = code, kind
+
+    @staticmethod
+    def of(x) -> _Glsl:
+        return x if isinstance(x, _Glsl) else _Glsl(repr(float(x)), "float")
+
+    def _op(self, op: str, other, swap: bool = False) -> _Glsl:
+        a, b = (self.of(other), self) if swap else (self, self.of(other))
+        return _Glsl(f"({a.code} {op} {b.code})", "vec3" if "vec3" in (a.kind, b.kind) else "float")
+
+    def __add__(self, o): return self._op("+", o)
+    def __radd__(self, o): return self._op("+", o, True)
+    def __sub__(self, o): return self._op("-", o)
+    def __rsub__(self, o): return self._op("-", o, True)
+    def __mul__(self, o): return self._op("*", o)
+    def __rmul__(self, o): return self._op("*", o, True)
+    def __truediv__(self, o): return self._op("/", o)
+    def __rtruediv__(self, o): return self._op("/", o, True)
+
+
+class _GlslOps:
+    """The operations recorded as GLSL statements (``lines``), one local per :meth:`let`."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+
+    def let(self, name, value: _Glsl) -> _Glsl:
+        self.lines.append(f"    {value.kind} {name} = {value.code};")
+        return _Glsl(name, value.kind)
+
+    def normalize(self, v):
+        return _Glsl(f"normalize({v.code})", "vec3")
+
+    def z(self, v):
+        return _Glsl(f"{v.code}.z", "float")
+
+    def dot(self, a, b):
+        return _Glsl(f"dot({a.code}, {b.code})", "float")
+
+    def max(self, a, b):
+        return _Glsl(f"max({a.code}, {_Glsl.of(b).code})", a.kind)
+
+    def clamp(self, a, lo, hi):
+        return _Glsl(f"clamp({a.code}, {_Glsl.of(lo).code}, {_Glsl.of(hi).code})", a.kind)
+
+    def lit(self, n_l, n_e, value):
+        self.lines.append(f"    return ({n_l.code} > 0.0 && {n_e.code} > 0.0) ? {value.code} : vec3(0.0);")
+        return value
+
+
+def _preview_glsl() -> str:
+    """``usdbrdf_preview_brdf`` in GLSL, recorded from :func:`_geometry` and :func:`_from_geometry`."""
+    ops = _GlslOps()
+    wi, wo = _Glsl("wi", "vec3"), _Glsl("wo", "vec3")
+    kd, f0, f90 = (_Glsl(name, "vec3") for name in ("kd", "f0", "f90"))
+    _from_geometry(ops, *_geometry(ops, wi, wo), kd, f0, f90, _Glsl("alpha", "float"))
+    body = "\n".join(ops.lines)
+    return ("\nvec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)\n{\n"
+            f"{body}\n}}\n")
+
+
+#: ``vec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)``: the BRDF above,
+#: generated from the same definition the numpy/JAX functions evaluate.
+PREVIEW_GLSL = _preview_glsl()
 
 
 def preview_brdf(wi, wo, kd, f0, f90, alpha):

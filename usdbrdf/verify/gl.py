@@ -17,8 +17,9 @@ with the same interpolated values):
   one program): the interpreter a renderer without per-material code
   generation runs. Same values as ``factored`` (the report checks).
 * ``preview`` — the UsdPreviewSurface fallback as Hydra Storm shades it
-  (:data:`usdbrdf.preview_surface.PREVIEW_GLSL`, kept beside the numpy
-  definition); 0 when either direction is below the horizon.
+  (:data:`usdbrdf.preview_surface.PREVIEW_GLSL`, generated from the one
+  definition the fit and the CPU reference evaluate); 0 when either
+  direction is below the horizon.
 * ``tabulated`` — the measurement resampled into a 3D RGBA32F table over
   Rusinkiewicz (√(θ_h/(π/2)), θ_d/(π/2), |φ_d|/π), trilinear filtering,
   clamped on every axis: what a renderer that ships the raw table does.
