@@ -103,3 +103,21 @@ def test_no_module_outside_the_cli_imports_it_and_there_are_no_import_cycles():
     assert len(graph) > 50 and "usdbrdf.cli.app" in graph
     assert front_imports(graph, "usdbrdf") == {}
     assert cycles(graph) == []
+
+
+def test_pyright_basic_reports_no_error():
+    """The package type-checks clean under pyright's basic rules (pyrightconfig.json; stubs for the compiled
+    pxr modules in typings/). Runs the checker the test extra installs, with this interpreter's packages."""
+    import json
+    import subprocess
+    import sys
+
+    repo = Path(usdbrdf.__file__).parent.parent
+    proc = subprocess.run([sys.executable, "-m", "basedpyright", "--outputjson", "--pythonpath", sys.executable],
+                          cwd=repo, capture_output=True, text=True, timeout=600)
+    assert proc.stdout, proc.stderr  # no JSON: the checker itself failed (is the test extra installed?)
+    report = json.loads(proc.stdout)
+    errors = [f"{d['file']}:{d['range']['start']['line'] + 1}: {d['message']}"
+              for d in report["generalDiagnostics"] if d["severity"] == "error"]
+    assert report["summary"]["filesAnalyzed"] > 50
+    assert errors == [], "\n".join(errors)

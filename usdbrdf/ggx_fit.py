@@ -152,9 +152,9 @@ class GgxFit:
 
     def model(self) -> Microfacet:
         """The fit as an :class:`usdbrdf.analytic.Microfacet` (RGB; a grey value is repeated)."""
-        def rgb(v):
-            v = tuple(float(x) for x in v)
-            return v if len(v) == 3 else (v[0],) * 3
+        def rgb(v) -> tuple[float, float, float]:
+            c = [float(x) for x in v]
+            return (c[0], c[1], c[2]) if len(c) == 3 else (c[0], c[0], c[0])
 
         return Microfacet(
             distribution="ggx",

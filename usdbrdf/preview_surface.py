@@ -29,6 +29,7 @@ is generated from that one definition; every render checks that the two agree
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +47,7 @@ STORM_EPSILON = 1e-3
 # _GlslOps records it as GLSL statements. Both follow the module docstring line by line.
 
 
-def _geometry(ops, wi, wo) -> tuple:
+def _geometry(ops, wi, wo) -> tuple[Any, Any, Any, Any]:
     """(N·L, N·E, N·H, fresnel) of a pair: what it contributes whatever the parameters."""
     h = ops.let("h", ops.normalize(wi + wo))
     n_l = ops.let("n_l", ops.max(ops.z(wi), 0.0))
@@ -103,8 +104,8 @@ def preview_geometry(wi, wo) -> tuple:
 
 def preview_from_geometry(geometry: tuple, kd, f0, f90, alpha):
     """f (N, C) from :func:`preview_geometry`'s terms; ``kd``, ``f0``, ``f90`` (C,), ``alpha`` = roughness²."""
-    ops = _ArrayOps(xp_of(geometry[0], kd))
-    return _from_geometry(ops, *(t[:, None] for t in geometry), kd, f0, f90, alpha)
+    n_l, n_e, n_h, fresnel = (t[:, None] for t in geometry)  # (N, 1): broadcast against (C,) colours
+    return _from_geometry(_ArrayOps(xp_of(n_l, kd)), n_l, n_e, n_h, fresnel, kd, f0, f90, alpha)
 
 
 class _Glsl:
@@ -165,8 +166,9 @@ def _preview_glsl() -> str:
     """``usdbrdf_preview_brdf`` in GLSL, recorded from :func:`_geometry` and :func:`_from_geometry`."""
     ops = _GlslOps()
     wi, wo = _Glsl("wi", "vec3"), _Glsl("wo", "vec3")
-    kd, f0, f90 = (_Glsl(name, "vec3") for name in ("kd", "f0", "f90"))
-    _from_geometry(ops, *_geometry(ops, wi, wo), kd, f0, f90, _Glsl("alpha", "float"))
+    n_l, n_e, n_h, fresnel = _geometry(ops, wi, wo)
+    _from_geometry(ops, n_l, n_e, n_h, fresnel, _Glsl("kd", "vec3"), _Glsl("f0", "vec3"), _Glsl("f90", "vec3"),
+                   _Glsl("alpha", "float"))
     body = "\n".join(ops.lines)
     return ("\nvec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)\n{\n"
             f"{body}\n}}\n")

@@ -198,7 +198,7 @@ def make_docs(docs_dir: str | Path = "docs", work: str | Path | None = None, pro
     fig_dir = docs_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    names = list(materials or ABC_MERL_SUBSET)
+    names: list[str] = list(materials or ABC_MERL_SUBSET)
 
     import json
 
@@ -359,7 +359,7 @@ def make_docs(docs_dir: str | Path = "docs", work: str | Path | None = None, pro
 
 def main(argv=None) -> None:
     """Command line: ``python -m usdbrdf.bench.make_docs [--docs docs] [--work build/bench-docs]``."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--docs", default="docs")
     ap.add_argument("--work", default=str(Path("build") / "bench-docs"))
     ap.add_argument("--materials", default=None, help="comma-separated ABC names (default: the 20-subset)")

@@ -79,9 +79,11 @@ def plot_tradeoff(rows: list[dict], cost_key: str, xlabel: str, path: str | Path
     ax.set_xlabel(xlabel + (" (analytic: no texture, drawn at 1)" if cost_key == "texture_bytes" else ""), fontsize=8)
     ax.set_ylabel(f"held-out {error_key.replace('test_', '')}", fontsize=8)
     ax.tick_params(labelsize=7)
-    handles = [plt.Line2D([], [], marker="o", ls="", color=_COLORS[m], label=m) for m in _COLORS
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], marker="o", ls="", color=_COLORS[m], label=m) for m in _COLORS
                if any(k[0] == m for k in groups)]
-    handles.append(plt.Line2D([], [], ls="--", color="black", label="Pareto front"))
+    handles.append(Line2D([], [], ls="--", color="black", label="Pareto front"))
     ax.legend(handles=handles, fontsize=6, loc="best")
     if title:
         ax.set_title(title, fontsize=9)

@@ -84,11 +84,12 @@ def rank_agreement(rows: list[dict], methods=None) -> dict:
 
     out = {}
     for key in RANKED_ERRORS:
-        pairs = [(r[key], r["flip"]) for r in rows if r.get("status") == "ok" and
+        pairs: list[tuple[float, float]] = [(r[key], r["flip"]) for r in rows if r.get("status") == "ok" and
                  (methods is None or r["method"] in methods) and
                  isinstance(r.get(key), (int, float)) and isinstance(r.get("flip"), (int, float)) and
                  math.isfinite(r[key]) and math.isfinite(r["flip"])]
-        rho = float(spearmanr([a for a, _ in pairs], [b for _, b in pairs])[0]) if len(pairs) >= 3 else None
+        res = spearmanr([a for a, _ in pairs], [b for _, b in pairs]) if len(pairs) >= 3 else None
+        rho = None if res is None else float(res[0])  # pyright: ignore[reportArgumentType]  # scipy's loose stub
         out[key] = {"spearman": rho, "rows": len(pairs)}
     return out
 
@@ -219,7 +220,7 @@ def write_outputs(rows: list[dict], out_dir: str | Path, notes: list[str] | None
         from .plots import plot_all
 
         figures = plot_all(rows, out_dir)
-    files = {
+    files: dict = {
         "csv": str(write_csv(rows, out_dir / "results.csv")),
         "json": str(write_json({"machine": machine_info(), "notes": notes, "summary": summarize(rows), "rows": rows},
                                out_dir / "results.json")),

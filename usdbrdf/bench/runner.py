@@ -48,7 +48,7 @@ import numpy as np
 
 from ..ggx_fit import fit_ggx
 from ..errors import InputError
-from ..factor import factorize
+from ..factor import Factorization, factorize
 from ..factor.baselines import nmf_factorize, svd_factorize, terms_for_budget
 from ..metrics import brdf_errors, render_eps, render_weights
 from .suites import BenchMaterial
@@ -157,7 +157,7 @@ class _Fitter:
 
     def _fit_once(self, cfg: Config, mat: BenchMaterial):
         if cfg.method in ("homomorphic", "homomorphic-lowfloor", "refined"):
-            extra = {"floor": LOW_FLOOR} if cfg.method == "homomorphic-lowfloor" else {}
+            extra: dict = {"floor": LOW_FLOOR} if cfg.method == "homomorphic-lowfloor" else {}
             fac = factorize(mat.train, layout=cfg.layout, resolution=cfg.resolution, backend=self.backend, **extra)
             if cfg.method == "refined":
                 from ..factor.refine import refine
@@ -293,7 +293,7 @@ def run_bench(
                 row.update({f"train_{k2}": v for k2, v in _errors(model, mat.train).items()})
                 if cfg.method == "refined":
                     row["refine_accepted"] = model.diagnostics.get("refine", {}).get("accepted")
-                if cfg.method in ("lobes", "auto"):
+                if cfg.method in ("lobes", "auto") and isinstance(model, Factorization):
                     row["chosen_layout"] = f"{model.layout.name} {model.layout.resolution}"
                 if cfg.method in VERIFIED_METHODS and verify_size:
                     row.update(_verify(model, mat, cfg, fitter, work, int(verify_size), frames))

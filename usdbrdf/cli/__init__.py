@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> None:
     except (UsdBrdfError, OSError) as exc:  # a file the system refuses (permissions, space) is the user's too
         fail(" ".join(str(exc).split("\n")))
     except UsageError as exc:
-        if type(exc).__name__ == "NoArgsIsHelpError":  # a bare command: its help, as a usage error
+        if type(exc).__name__ == "NoArgsIsHelpError" and exc.ctx is not None:  # a bare command: its help
             console.print(exc.ctx.get_help(), highlight=False, markup=False)
             sys.exit(2)
         command = exc.ctx.command_path if exc.ctx is not None else "usdbrdf"

@@ -18,30 +18,30 @@ from .app import app, console, emit_json
 
 def run_fit(brdf, layout: str, resolution: int, smoothness: float | None, refine: bool, loss: str,
             backend: str, budget: int | None, progress):
-    """Factorize (and optionally refine) with the CLI's defaults; shared by `fit` and `convert`."""
+    """Factorize (and optionally refine) with the CLI's defaults: the work of `usdbrdf fit`."""
     from ..factor import DEFAULT_SMOOTHNESS, factorize
 
     smoothness = DEFAULT_SMOOTHNESS if smoothness is None else smoothness
-    outer = progress
-
-    def progress(stage: str, fraction: float) -> None:  # one bar for the whole solve
-        outer("factorize", fraction)
+    def whole(stage: str, fraction: float) -> None:  # one bar for the whole solve
+        progress("factorize", fraction)
 
     if layout == "auto":
         from ..factor.auto import auto_factorize
 
+        if budget is None:
+            raise InputError("--layout auto needs --budget BYTES")
         fac, table = auto_factorize(brdf, budget_bytes=budget, smoothness=smoothness, backend=backend,
-                                    progress=progress)
+                                    progress=whole)
         fac.diagnostics["auto"] = table
     else:
         fac = factorize(brdf, layout=layout, resolution=resolution, smoothness=smoothness, backend=backend,
-                        progress=progress)
+                        progress=whole)
     if refine:
         from ..factor.refine import refine as refine_fn
 
-        outer("refine", 0.0)
+        progress("refine", 0.0)
         fac = refine_fn(fac, brdf, loss=loss)
-        outer("refine", 1.0)
+        progress("refine", 1.0)
     return fac
 
 

@@ -315,9 +315,9 @@ def run_batch(
     progress = progress or (lambda stage, fraction: None)
     out_dir = Path(out_dir).absolute()
     cache = Path(cache_dir).absolute() if cache_dir else out_dir / ".cache"
-    items = [i if isinstance(i, BatchInput) else None for i in inputs]
-    if any(i is None for i in items):
-        items = collect_inputs(inputs)  # type: ignore[arg-type]
+    items = [i for i in inputs if isinstance(i, BatchInput)]
+    if len(items) < len(inputs):
+        items = collect_inputs(i for i in inputs if not isinstance(i, BatchInput))
     if not items:
         raise InputError("no inputs")
     # a default left None is no setting: the ConvertSettings field's own default applies

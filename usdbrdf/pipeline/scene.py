@@ -453,7 +453,7 @@ def _fix_collisions(layer, out_stage, out_path: str, asset_stage, asset_material
                 prim_spec, name, attr_a.GetTypeName(), attr_a.GetVariability()
             )
             if not ok_value:
-                if isinstance(value_a, Sdf.AssetPath):
+                if value_a is not None and isinstance(value_a, Sdf.AssetPath):
                     value_a = Sdf.AssetPath(_rel(value_a.resolvedPath, out_dir))
                 spec.default = value_a
             if not ok_conn:
@@ -558,7 +558,7 @@ def _allocate_resolutions(jobs: list[_Job], resolution: int | None, budget: int 
     report's ``allocation``."""
     allocation = {"mode": "resolution" if resolution is not None else "default"}
     if budget is not None:
-        pinned = {(j.sha256, j.layout, j.resolution) for j in jobs if j.pinned}
+        pinned = {(j.sha256, j.layout, j.resolution) for j in jobs if j.pinned and j.resolution is not None}
         free = sorted({(j.sha256, j.layout) for j in jobs if not j.pinned})
         pinned_bytes = sum(texture_bytes_for(lay, r) for _, lay, r in pinned)
         r, total = allocate_budget([lay for _, lay in free], pinned_bytes, budget) if jobs else (None, 0)

@@ -36,6 +36,8 @@ with the frame n = normalize(N), t = normalize(T − (T·n) n), b = n × t.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..errors import InputError
@@ -210,7 +212,8 @@ def create_context():
     except ImportError as exc:  # pragma: no cover - a dependency
         raise InputError(f"verify needs moderngl ({exc})") from None
     errors = []
-    for kwargs in ({"backend": "egl"}, {}):
+    attempts: tuple[dict[str, Any], ...] = ({"backend": "egl"}, {})
+    for kwargs in attempts:
         try:
             ctx = moderngl.create_standalone_context(require=330, **kwargs)
             return ctx

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -158,7 +159,7 @@ def verify(
         images = {rp.image: frames_of[rp.name] for rp in drawn if rp.image is not None}
         generic = frames_of["generic"]
         progress("GPU passes", 0.5)
-        timing = {"frames": int(frames)}
+        timing: dict[str, Any] = {"frames": int(frames)}
         if frames > 0:
             def time_passes() -> dict:
                 timed = [rp for rp in drawn if rp.timing is not None]

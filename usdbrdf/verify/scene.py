@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -140,7 +141,7 @@ class Scene:
     lights: list
     camera: Camera
     layer: Path
-    stage: object = None
+    stage: Any = None  # the Usd.Stage it was read from
     default: bool = False
     notes: list = field(default_factory=list)
 
