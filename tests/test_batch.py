@@ -60,6 +60,8 @@ def test_a_corrupt_input_is_reported_and_the_others_finish(tmp_path, inputs, run
     assert report["executor"] == "processes x2"
     rows = {Path(r["input"]).name: r for r in report["results"]}
     assert (report["converted"], report["failed"]) == (2, 2)
+    assert set(report) == {"output_dir", "cache_dir", "executor", "inputs", "converted", "reused", "failed",
+                           "results", "seconds"}  # the keys the README documents
     assert rows["paper.bsdf"]["status"] == rows["felt.bsdf"]["status"] == "converted"
     assert "broken.bsdf" in rows["broken.bsdf"]["error"]
     assert "no such file" in rows["missing.bsdf"]["error"]
@@ -83,8 +85,8 @@ def test_dask_cluster_converts_two_inputs(tmp_path, inputs):
             [inputs / "paper.bsdf", inputs / "sub" / "felt.bsdf"], tmp_path / "out",
             scheduler=cluster.scheduler_address, defaults={"resolution": 16, "refine": False},
         )
-    assert report["executor"].startswith("dask ")
-    assert [r["status"] for r in report["results"]] == ["converted", "converted"], report["results"]
+    assert report.executor.startswith("dask ")
+    assert [r["status"] for r in report.results] == ["converted", "converted"], report.results
     assert (tmp_path / "out" / "felt" / "felt.usda").is_file()
 
 
@@ -94,20 +96,20 @@ def test_duplicate_names_get_suffixes_and_bad_settings_fail_alone(tmp_path, inpu
          bt.BatchInput(inputs / "paper.bsdf", {"layout": "nonsense"})],
         tmp_path / "out", workers=1, defaults={"refine": False},
     )
-    names = [r["name"] for r in report["results"]]
+    names = [r["name"] for r in report.results]
     assert names == ["paper", "paper_2", "paper_3"]
-    assert [r["status"] for r in report["results"]] == ["converted", "converted", "failed"]
-    assert "nonsense" in report["results"][2]["error"]
+    assert [r["status"] for r in report.results] == ["converted", "converted", "failed"]
+    assert "nonsense" in report.results[2]["error"]
     assert (tmp_path / "out" / "paper_2" / "paper_2.usda").is_file()
 
 
 def test_a_damaged_cache_entry_is_converted_again(tmp_path, inputs):
     out = tmp_path / "out"
     first = bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults={"resolution": 8, "refine": False})
-    key = first["results"][0]["key"]
+    key = first.results[0]["key"]
     entry = out / ".cache" / key[:2] / key / "asset"
     next(entry.rglob("*.exr")).unlink()
     second = bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults={"resolution": 8, "refine": False})
-    assert second["results"][0]["status"] == "converted"
+    assert second.results[0]["status"] == "converted"
     third = bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults={"resolution": 8, "refine": False})
-    assert third["results"][0]["status"] == "reused"
+    assert third.results[0]["status"] == "reused"

@@ -257,8 +257,8 @@ def test_scene_measurement_authored_as_a_string_is_one_failed_row(tmp_path):
     _sphere(stage, "/World/Ball", UsdShade.Material(stage.GetPrimAtPath("/World/M")))
     stage.GetRootLayer().Save()
     report = sc.convert_scene(path, tmp_path / "out", resolution=8, refine=False)
-    row = report["materials"][0]
-    assert report["failed"] == 1 and row["status"] == "failed" and "must be an asset path" in row["reason"]
+    row = report.materials[0]
+    assert report.failed == 1 and row["status"] == "failed" and "must be an asset path" in row["reason"]
 
 
 def test_an_overlong_name_is_refused_before_the_fit(tmp_path, run_cli):

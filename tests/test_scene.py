@@ -93,8 +93,8 @@ def test_three_measured_materials_convert_exactly_the_rendered_one(tmp_path, pap
     before = scene.read_bytes()
     report = sc.convert_scene(scene, tmp_path / "out", **FAST)
 
-    rows = {m["path"]: m for m in report["materials"]}
-    assert (report["converted"], report["reused"], report["skipped"], report["failed"]) == (1, 0, 2, 0)
+    rows = {m["path"]: m for m in report.materials}
+    assert (report.converted, report.reused, report.skipped, report.failed) == (1, 0, 2, 0)
     assert rows["/World/Looks/Used"]["status"] == "converted"
     assert rows["/World/Looks/Used"]["bound_prims"] == ["/World/Ball"]
     assert rows["/World/Looks/Unused"]["status"] == "skipped"
@@ -146,7 +146,7 @@ def test_second_run_is_served_from_the_cache_and_byte_identical(tmp_path, paper,
     scene = _three_material_scene(tmp_path / "scene" / "shot.usda", "../data/paper.bsdf")
     out = tmp_path / "out"
     first = sc.convert_scene(scene, out, **FAST)
-    assert first["converted"] == 1
+    assert first.converted == 1
     snapshot = {k: v for k, v in _tree(out).items() if k != "report.json" and not k.startswith(".cache")}
 
     calls = []
@@ -154,10 +154,10 @@ def test_second_run_is_served_from_the_cache_and_byte_identical(tmp_path, paper,
     monkeypatch.setattr(usdbrdf.factor, "factorize", lambda *a, **k: calls.append(1) or real(*a, **k))
     second = sc.convert_scene(scene, out, **FAST)
     assert calls == []
-    used = next(m for m in second["materials"] if m["path"] == "/World/Looks/Used")
-    assert (second["converted"], second["reused"]) == (0, 1)
+    used = next(m for m in second.materials if m["path"] == "/World/Looks/Used")
+    assert (second.converted, second.reused) == (0, 1)
     assert used["status"] == "reused" and used["reason"].startswith("cache hit")
-    assert second["layer_sha256"] == first["layer_sha256"]
+    assert second.layer_sha256 == first.layer_sha256
     assert {k: v for k, v in _tree(out).items() if k != "report.json" and not k.startswith(".cache")} == snapshot
 
 
@@ -188,6 +188,9 @@ def test_asset_paths_resolve_against_their_layer_and_nothing_is_written_outside_
     code, stdout, stderr = run_cli("scene", shot_path, "-o", out, "--no-refine", "--json")
     assert code == 0, stderr
     report = json.loads(stdout)
+    assert set(report) == {"usdbrdf", "scene", "output_dir", "layer", "cache_dir", "settings", "converted", "reused",
+                           "skipped", "failed", "texture_bytes", "materials", "removed_material_folders",
+                           "layer_sha256", "seconds"}  # the keys the README documents (no verify without --verify)
     row = report["materials"][0]
     assert row["status"] == "converted" and row["resolution"] == 8  # pinned by the material
     assert row["measurement"]["authored"] == "../../data/felt.bsdf"
@@ -334,5 +337,5 @@ def test_a_material_without_a_resolution_gets_what_convert_gives_its_file(tmp_pa
     _sphere(stage, "/W/Ball", felt)
     stage.GetRootLayer().Save()
     report = sc.convert_scene(tmp_path / "s.usda", tmp_path / "out", refine=False)
-    (row,) = report["materials"]
+    (row,) = report.materials
     assert row["status"] == "converted" and row["layout"] == "pgp" and row["resolution"] == 32

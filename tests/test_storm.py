@@ -180,7 +180,7 @@ def test_example_scene_in_storm_draws_what_the_verifier_draws(tmp_path):
     # the camera's aperture, 20.955 × 15.2908 mm: 128 px wide, as high as Storm's frame recorder makes it
     assert report.image_size == [128, int(128 / (20.955 / 15.2908))] == [128, 93]
     print("examples/scene: Storm vs moderngl", round(st.flip_factored_vs_moderngl, 4),
-          round(st.flip_fallback_vs_moderngl, 4), [m["status"] for m in result.get("materials", [])])
+          round(st.flip_fallback_vs_moderngl, 4), [m["status"] for m in result.materials])
     # measured at 128²: fallback 0.023, factored 0.058 (at 256²: 0.013, 0.031; the silhouette weighs more here)
     assert st.flip_fallback_vs_moderngl < 0.05 and st.flip_factored_vs_moderngl < 0.08
     # Storm was given every mesh the verifier drew, the Cube ground included

@@ -1,8 +1,8 @@
-"""Typed reports: what `convert`, `fit` and `verify` return, and their JSON form.
+"""Typed reports: what `convert`, `fit`, `verify`, `batch` and `scene` return, and their JSON form.
 
 Each report is a dataclass; :meth:`Report.to_dict` gives the JSON object the
 README's command reference documents (``usdbrdf convert --json``, ``usdbrdf
-fit --json``, ``verify``'s report.json). A field marked :func:`optional` is
+fit --json``, ``verify``'s and ``scene``'s report.json, ``batch --json``). A field marked :func:`optional` is
 left out of the JSON while it is None, so keys appear exactly where they did
 when reports were built as dicts. Code reads the attributes; scripts read the
 JSON.
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["Report", "FitReport", "RefineReport", "PreviewReport", "ConvertReport", "MaterialReport",
-           "StormReport", "VerifyReport", "optional"]
+           "StormReport", "VerifyReport", "BatchReport", "SceneReport", "optional"]
 
 
 def optional(default: Any = None) -> Any:
@@ -231,4 +231,41 @@ class VerifyReport(Report):
     flip_storm_fallback: float | None = optional()
     storm: StormReport | None = optional()
     outputs: dict | None = optional()
+    seconds: float | None = None
+
+
+@dataclass
+class BatchReport(Report):
+    """``usdbrdf batch --json``: one row per input (``results``: status, and the asset or the error)."""
+
+    output_dir: str
+    cache_dir: str
+    executor: str
+    inputs: int
+    converted: int
+    reused: int
+    failed: int
+    results: list[dict]  # keys by status: README, `usdbrdf batch`
+    seconds: float
+
+
+@dataclass
+class SceneReport(Report):
+    """``usdbrdf scene``'s report.json: one row per used material (``materials``), the layer written."""
+
+    usdbrdf: str
+    scene: str
+    output_dir: str
+    layer: str
+    cache_dir: str
+    settings: dict
+    converted: int
+    reused: int
+    skipped: int
+    failed: int
+    texture_bytes: int
+    materials: list[dict]  # keys by status: README, `usdbrdf scene`
+    removed_material_folders: list[str]
+    layer_sha256: str
+    verify: dict | None = optional()  # with --verify: where verify's report is, passed, per-material FLIP
     seconds: float | None = None

@@ -8,19 +8,20 @@ import typer
 
 from ..factor.layouts import MAX_RESOLUTION
 from ..progress import stage_progress
+from ..reports import BatchReport
 from .app import app, console, emit_json
 
 __all__ = ["batch", "print_summary"]
 
 
-def print_summary(report: dict) -> None:
+def print_summary(report: BatchReport) -> None:
     """The batch summary as a table (stderr)."""
     from rich.table import Table
 
-    table = Table(title=f"usdbrdf batch → {report['output_dir']}", title_justify="left")
+    table = Table(title=f"usdbrdf batch → {report.output_dir}", title_justify="left")
     for col in ("input", "status", "res", "log_rmse", "seconds", "asset / error"):
         table.add_column(col, overflow="fold")
-    for r in report["results"]:
+    for r in report.results:
         lr = r.get("log_rmse")
         sec = r.get("seconds")
         table.add_row(
@@ -29,8 +30,8 @@ def print_summary(report: dict) -> None:
         )
     console.print(table)
     console.print(
-        f"{report['inputs']} inputs: {report['converted']} converted, {report['reused']} reused, "
-        f"{report['failed']} failed ({report['executor']}, {report['seconds']:.1f} s)",
+        f"{report.inputs} inputs: {report.converted} converted, {report.reused} reused, "
+        f"{report.failed} failed ({report.executor}, {report.seconds:.1f} s)",
         highlight=False,
     )
 
@@ -58,8 +59,8 @@ def batch(
             progress=progress,
         )
     if as_json:
-        emit_json(report)
+        emit_json(report.to_dict())
     else:
         print_summary(report)
-    if report["failed"]:
+    if report.failed:
         raise typer.Exit(1)

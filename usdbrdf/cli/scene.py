@@ -10,6 +10,7 @@ import typer
 from ..errors import InputError
 from ..factor.layouts import MAX_RESOLUTION
 from ..progress import stage_progress
+from ..reports import SceneReport
 from .app import app, console, emit_json
 
 __all__ = ["parse_bytes", "scene"]
@@ -27,28 +28,28 @@ def parse_bytes(text: str | None) -> int | None:
     return int(float(m.group(1)) * _UNITS[m.group(2).lower()])
 
 
-def print_summary(report: dict) -> None:
+def print_summary(report: SceneReport) -> None:
     """The readable summary of a scene report (stderr)."""
     from rich.table import Table
 
-    table = Table(title=f"usdbrdf scene: {Path(report['scene']).name}", title_justify="left")
+    table = Table(title=f"usdbrdf scene: {Path(report.scene).name}", title_justify="left")
     for col in ("material", "status", "res", "texture bytes", "why / asset"):
         table.add_column(col, overflow="fold")
-    for m in report["materials"]:
+    for m in report.materials:
         detail = m.get("reason") or m.get("asset") or ""
         if m["status"] in ("converted", "reused") and m.get("reason"):
             detail = f"{m['asset']} ({m['reason']})"
         table.add_row(m["path"], m["status"], str(m.get("resolution", "")), str(m.get("texture_bytes", "")), detail)
     console.print(table)
-    alloc = report["settings"]["allocation"]
+    alloc = report.settings["allocation"]
     extra = f"; budget {alloc['budget']} B → resolution {alloc['resolution']} ({alloc['texel_bytes']} texel bytes)" if alloc["mode"] == "budget" else ""
     console.print(
-        f"{report['converted']} converted, {report['reused']} reused, {report['skipped']} skipped, "
-        f"{report['failed']} failed{extra}; wrote {report['layer']} in {report['seconds']:.1f} s",
+        f"{report.converted} converted, {report.reused} reused, {report.skipped} skipped, "
+        f"{report.failed} failed{extra}; wrote {report.layer} in {report.seconds or 0.0:.1f} s",
         highlight=False, soft_wrap=True,
     )
-    if "verify" in report:
-        for m in report["verify"]["materials"]:
+    if report.verify is not None:
+        for m in report.verify["materials"]:
             if m.get("factored") and m.get("flip_factored") is not None:
                 console.print(f"verify {m['path']}: FLIP factored {m['flip_factored']:.4f}, fallback {m['flip_fallback']:.4f}",
                               highlight=False)
@@ -76,8 +77,8 @@ def scene(
             cache_dir=cache_dir, workers=workers, scheduler=scheduler, progress=progress,
         )
     if as_json:
-        emit_json(report)
+        emit_json(report.to_dict())
     else:
         print_summary(report)
-    if report["failed"]:
+    if report.failed:
         raise typer.Exit(1)

@@ -39,6 +39,7 @@ from typing import Callable, Iterable, Sequence
 
 from ..errors import InputError, UsdBrdfError
 from ..factor.layouts import MAX_RESOLUTION
+from ..reports import BatchReport
 from ..settings import ConvertSettings
 from .cache import Cache, materialize
 
@@ -297,7 +298,7 @@ def run_batch(
     cache_dir: str | Path | None = None,
     defaults: dict | None = None,
     progress: Callable[[str, float], None] | None = None,
-) -> dict:
+) -> BatchReport:
     """Convert every input into ``out_dir/<name>/``; returns the summary (``failed`` > 0 when any failed).
 
     Args:
@@ -373,13 +374,15 @@ def run_batch(
             fitted_layout=entry["fit"].get("layout"),
             resolution=entry["asset"].get("resolution", row.get("resolution")),
         )
-    counts = {s: sum(r["status"] == s for r in rows) for s in ("converted", "reused", "failed")}
-    return {
-        "output_dir": str(out_dir),
-        "cache_dir": str(cache),
-        "executor": f"dask {scheduler}" if scheduler else (f"processes x{workers}" if workers > 1 and len(tasks) > 1 else "in-process"),
-        "inputs": len(rows),
-        **counts,
-        "results": rows,
-        "seconds": time.perf_counter() - t0,
-    }
+    def count(status: str) -> int:
+        return sum(r["status"] == status for r in rows)
+
+    return BatchReport(
+        output_dir=str(out_dir),
+        cache_dir=str(cache),
+        executor=f"dask {scheduler}" if scheduler else (f"processes x{workers}" if workers > 1 and len(tasks) > 1 else "in-process"),
+        inputs=len(rows),
+        converted=count("converted"), reused=count("reused"), failed=count("failed"),
+        results=rows,
+        seconds=time.perf_counter() - t0,
+    )

@@ -86,6 +86,7 @@ from typing import Callable
 from ..atomic import OUTPUT_MARKER, atomic_path, check_output_dir, mark_output
 from ..errors import InputError, UsdBrdfError
 from ..factor.layouts import MAX_RESOLUTION
+from ..reports import SceneReport
 
 __all__ = [
     "MEASURED_SCHEMA",
@@ -516,10 +517,10 @@ def _claim_output_dir(out_dir: Path) -> None:
         mark_output(out_dir, "scene: the materials/ folders it wrote are replaced or removed by the next run")
 
 
-def _write_report(out_dir: Path, report: dict, t0: float) -> None:
-    report["seconds"] = time.perf_counter() - t0
+def _write_report(out_dir: Path, report: SceneReport, t0: float) -> None:
+    report.seconds = time.perf_counter() - t0
     with atomic_path(out_dir / "report.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
+        tmp.write_text(json.dumps(report.to_dict(), indent=2, default=str) + "\n", encoding="utf-8")
 
 
 def _plan_jobs(stage, uses: dict[str, MaterialUse], resolution: int | None) -> tuple[dict[str, dict], list[_Job]]:
@@ -646,7 +647,7 @@ def convert_scene(
     scheduler: str | None = None,
     progress: Callable[[str, float], None] | None = None,
     verify_options: dict | None = None,
-) -> dict:
+) -> SceneReport:
     """Convert the measured materials that ``scene`` renders and write the overriding root layer into ``out_dir``.
 
     Args:
@@ -665,7 +666,7 @@ def convert_scene(
         verify_options: extra keyword arguments of :func:`usdbrdf.verify.verify`.
 
     Returns:
-        The report (also written to ``out_dir/report.json``); ``failed`` > 0
+        The report (``to_dict()`` is ``out_dir/report.json``); ``failed`` > 0
         when a needed material could not be converted (its original network
         is then left as it was).
     """
@@ -781,25 +782,28 @@ def convert_scene(
                 removed.append(child.name)
 
     ordered = [rows[p] for p in sorted(rows)]
-    counts = {s: sum(r["status"] == s for r in ordered) for s in ("converted", "reused", "skipped", "failed")}
-    report = {
-        "usdbrdf": __version__,
-        "scene": str(scene),
-        "output_dir": str(out_dir),
-        "layer": str(out_layer_path),
-        "cache_dir": str(cache_root),
-        "settings": {"refine": convert_settings(refine=refine).refine, "resolution": resolution, "budget": budget, "allocation": allocation},
-        **counts,
-        "texture_bytes": sum({a["dir"]: a["texture_bytes"] for _, _, a in converted}.values()),
-        "materials": ordered,
-        "removed_material_folders": removed,
-        "layer_sha256": hashlib.sha256(text.encode("utf-8")).hexdigest(),
-    }
+    def count(status: str) -> int:
+        return sum(r["status"] == status for r in ordered)
+
+    report = SceneReport(
+        usdbrdf=__version__,
+        scene=str(scene),
+        output_dir=str(out_dir),
+        layer=str(out_layer_path),
+        cache_dir=str(cache_root),
+        settings={"refine": convert_settings(refine=refine).refine, "resolution": resolution, "budget": budget,
+                  "allocation": allocation},
+        converted=count("converted"), reused=count("reused"), skipped=count("skipped"), failed=count("failed"),
+        texture_bytes=sum({a["dir"]: a["texture_bytes"] for _, _, a in converted}.values()),
+        materials=ordered,
+        removed_material_folders=removed,
+        layer_sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
+    )
     _write_report(out_dir, report, t0)
     if verify:
         progress("verify", 0.0)
         vreport = run_verify(out_layer_path, out_dir=out_dir / "verify", progress=progress, **(verify_options or {}))
-        report["verify"] = {
+        report.verify = {
             "report": str(out_dir / "verify" / "report.json"),
             "passed": vreport.passed,
             "materials": [
