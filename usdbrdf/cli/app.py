@@ -25,6 +25,17 @@ def emit_json(obj) -> None:
     sys.stdout.write(json.dumps(to_jsonable(obj), indent=2, sort_keys=False) + "\n")
 
 
+def finish_run(report, as_json: bool, print_summary) -> None:
+    """End a command that converts many inputs: the report as JSON on stdout (``--json``) or its summary on
+    stderr; exit 1 when any input failed (``report.failed``)."""
+    if as_json:
+        emit_json(report.to_dict())
+    else:
+        print_summary(report)
+    if report.failed:
+        raise typer.Exit(1)
+
+
 def _version(value: bool) -> None:
     if value:
         from .. import __version__

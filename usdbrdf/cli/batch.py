@@ -9,7 +9,7 @@ import typer
 from ..factor.layouts import MAX_RESOLUTION
 from ..progress import stage_progress
 from ..reports import BatchReport
-from .app import app, console, emit_json
+from .app import app, console, finish_run
 
 __all__ = ["batch", "print_summary"]
 
@@ -58,9 +58,4 @@ def batch(
             defaults={"resolution": resolution, "layout": layout, "refine": refine, "budget": budget},
             progress=progress,
         )
-    if as_json:
-        emit_json(report.to_dict())
-    else:
-        print_summary(report)
-    if report.failed:
-        raise typer.Exit(1)
+    finish_run(report, as_json, print_summary)

@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..factor.layouts import MAX_RESOLUTION
 from ..progress import stage_progress
 from ..reports import SceneReport
-from .app import app, console, emit_json
+from .app import app, console, finish_run
 
 __all__ = ["parse_bytes", "scene"]
 
@@ -76,9 +76,4 @@ def scene(
             scene_file, output, budget=parse_bytes(budget), resolution=resolution, refine=refine, verify=verify,
             cache_dir=cache_dir, workers=workers, scheduler=scheduler, progress=progress,
         )
-    if as_json:
-        emit_json(report.to_dict())
-    else:
-        print_summary(report)
-    if report.failed:
-        raise typer.Exit(1)
+    finish_run(report, as_json, print_summary)
