@@ -282,6 +282,9 @@ def test_storm_stage_reads_back_as_the_verifiers_scene(ggx_asset, tmp_path):
 
     lights = [Light(intensity=(20.0, 10.0, 5.0), position=(2.0, 3.0, 3.0)),
               Light(intensity=(0.5, 0.5, 0.5), direction=(0.3, -0.9, -0.2))]
+    for neither_or_both in ({}, {"position": (0.0, 0.0, 1.0), "direction": (0.0, 0.0, -1.0)}):
+        with pytest.raises(InputError, match="key: give a position .* or a direction .*, exactly one"):
+            Light(intensity=(1.0, 1.0, 1.0), name="key", **neither_or_both)
     scene = load_scene(ggx_asset, lights=lights)
     back = load_scene(write_storm_stage(scene, tmp_path / "storm" / "scene.usda"))
     assert not back.default and len(back.meshes) == 1

@@ -82,6 +82,11 @@ class Light:
     direction: tuple | None = None
     name: str = ""
 
+    def __post_init__(self):
+        if (self.position is None) == (self.direction is None):
+            raise InputError(f"light {self.name or '(unnamed)'}: give a position (point light) or a direction "
+                             "(distant light), exactly one")
+
     @property
     def is_point(self) -> bool:
         return self.position is not None
@@ -92,8 +97,6 @@ class Light:
             d["position"] = list(self.position)
         elif self.direction is not None:
             d["direction"] = list(self.direction)
-        else:
-            raise ValueError(f"light {self.name!r} has neither a position nor a direction")
         return d
 
 
