@@ -210,19 +210,16 @@ def convert_measurement(
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()
     progress("preview surface fit", 1.0)
-    preview = dict(ggx.preview_surface_inputs())
-    preview["errors"] = dict(ggx.errors)
     progress("write asset", 0.0)
     written = write_material_asset(
-        fac, out_dir, name, preview=preview, source_path=source, lods=lods,
+        fac, out_dir, name, preview=ggx.asset_preview(), source_path=source, lods=lods,
         color_space=color_space, file_format=file_format,
     )
     progress("write asset", 1.0)
     report = ConvertReport(
         asset=written,
         fit=FitReport.of(brdf, fac, time.perf_counter() - t0),
-        preview=PreviewReport(model=ggx.model_name, inputs=ggx.preview_surface_inputs(), alpha=ggx.alpha,
-                              errors=dict(ggx.errors)),
+        preview=PreviewReport.of(ggx),
         color_space=color_space,
     )
     if usdz:

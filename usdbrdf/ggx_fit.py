@@ -196,6 +196,11 @@ class GgxFit:
             "metallic": 0.0,
         }
 
+    def asset_preview(self) -> dict:
+        """What :func:`usdbrdf.usd.write_material_asset` takes as ``preview``: the inputs, and the fit's
+        ``errors`` (recorded on the asset)."""
+        return {**self.preview_surface_inputs(), "errors": dict(self.errors)}
+
 
 def _logit(p):
     p = np.clip(p, 1e-6, 1 - 1e-6)

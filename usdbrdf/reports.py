@@ -125,6 +125,12 @@ class PreviewReport(Report):
     alpha: float
     errors: dict = field(default_factory=dict)
 
+    @classmethod
+    def of(cls, ggx) -> PreviewReport:
+        """The report of a :class:`usdbrdf.ggx_fit.GgxFit` (``model="preview"``: as Storm shades it)."""
+        return cls(model=ggx.model_name, inputs=ggx.preview_surface_inputs(), alpha=ggx.alpha,
+                   errors=dict(ggx.errors))
+
     def to_dict(self) -> dict:
         return {"model": self.model, "inputs": dict(self.inputs), "alpha": self.alpha, **self.errors}
 

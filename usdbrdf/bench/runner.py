@@ -226,12 +226,10 @@ def _verify(fac, mat: BenchMaterial, cfg: Config, fitter: _Fitter, work: Path, s
     if src is None:
         return {"verify_note": "no source file to verify against"}
     ggx = fitter.preview(mat)
-    preview = dict(ggx.preview_surface_inputs())
-    preview["errors"] = dict(ggx.errors)
     asset = work / "assets" / f"{mat.name}_{cfg.method}_{cfg.layout}_{cfg.resolution}"
     try:
         t0 = time.perf_counter()
-        written = write_material_asset(fac, asset, "bench_material", preview=preview, source_path=src)
+        written = write_material_asset(fac, asset, "bench_material", preview=ggx.asset_preview(), source_path=src)
         write_seconds = time.perf_counter() - t0
         rep = verify(asset / written["layer"], None, size=size, frames=frames, table_shape=None)
     finally:
