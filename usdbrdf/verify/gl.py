@@ -173,12 +173,17 @@ void main()
 """
 
 
-def _fragment(kind: str) -> str:
+def _head(*defines: str) -> str:
+    """The start of every shading program: version, ``defines``, the shared GLSL and the lighting loop."""
     from ..usd import glsl_source
 
+    return "#version 330 core\n" + "".join(f"#define {d}\n" for d in defines) + glsl_source() + _LIGHTING
+
+
+def _fragment(kind: str) -> str:
     if kind == "gbuffer":
         return _GBUFFER
-    head = "#version 330 core\n" + glsl_source() + _LIGHTING
+    head = _head()
     if kind == "generic":
         return head + _FACTORED
     if kind == "preview":
@@ -197,11 +202,9 @@ PROGRAMS = ("gbuffer", "generic", "preview", "tabulated")
 def factored_program(ctx, fac):
     """The shader ``fac``'s asset ships (``factored``, see the module notes): factored_brdf.glsl with
     :func:`usdbrdf.usd.shader.specialised_source` of its layout, on our uniforms."""
-    from ..usd import glsl_source
     from ..usd.shader import specialised_source
 
-    fragment = ("#version 330 core\n#define USDBRDF_SPECIALISED\n" + glsl_source()
-                + specialised_source(fac.layout) + _LIGHTING + _FACTORED)
+    fragment = _head("USDBRDF_SPECIALISED") + specialised_source(fac.layout) + _FACTORED
     return ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=fragment)
 
 
