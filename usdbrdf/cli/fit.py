@@ -22,14 +22,14 @@ def run_fit(brdf, layout: str, resolution: int, smoothness: float | None, refine
     from ..factor import DEFAULT_SMOOTHNESS, factorize
 
     smoothness = DEFAULT_SMOOTHNESS if smoothness is None else smoothness
+
     def whole(stage: str, fraction: float) -> None:  # one bar for the whole solve
         progress("factorize", fraction)
 
     if layout == "auto":
         from ..factor.auto import auto_factorize
 
-        if budget is None:
-            raise InputError("--layout auto needs --budget BYTES")
+        assert budget is not None, "fit() refuses --layout auto without --budget before reading the file"
         fac, table = auto_factorize(brdf, budget_bytes=budget, smoothness=smoothness, backend=backend,
                                     progress=whole)
         fac.diagnostics["auto"] = table
