@@ -11,7 +11,7 @@ from usdbrdf import geometry as g
 from usdbrdf.errors import InputError
 from usdbrdf.factor import Preconditioner, apply_gauge, build_system, get_layout, get_projection, laplacian, solve
 from usdbrdf.factor.solve import normal_matvec
-from usdbrdf.factor.system import log_targets, term_gram
+from usdbrdf.factor.system import _cell_groups, log_targets, term_cross_gram, term_gram
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +42,44 @@ def test_term_gram_equals_explicit_product():
     dense = np.zeros((n, r * r))
     np.add.at(dense, (np.repeat(np.arange(n), 4), idx.ravel()), w.ravel())
     np.testing.assert_allclose(term_gram(idx, w, sw, r).toarray(), dense.T @ (sw[:, None] * dense), atol=1e-13)
+
+
+def _dense_rows(idx, w, width):
+    n = idx.shape[0]
+    dense = np.zeros((n, width))
+    np.add.at(dense, (np.repeat(np.arange(n), idx.shape[1]), idx.ravel()), w.ravel())
+    return dense
+
+
+def test_term_cross_gram_equals_explicit_product():
+    """Two lookups of each sample in textures of different resolutions, border clamps included."""
+    rng = np.random.default_rng(1)
+    n, ra, rb = 4000, 5, 8
+    ia, wa = g.bilinear_taps(rng.random((n, 2)) * 1.2 - 0.1, ra)
+    ib, wb = g.bilinear_taps(rng.random((n, 2)) * 1.2 - 0.1, rb)
+    sw = rng.random(n)
+    w = np.concatenate([wa, wb], axis=1)
+    cross = term_cross_gram(_cell_groups(ia, ra), w, 0, _cell_groups(ib, rb), w, 4, sw, ra, rb)
+    want = _dense_rows(ia, wa, ra * ra).T @ (sw[:, None] * _dense_rows(ib, wb, rb * rb))
+    np.testing.assert_allclose(cross.toarray(), want, atol=1e-13)
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_the_compiled_normal_product_equals_the_two_sparse_products(channels):
+    """The one-pass kernel of the scipy backend against scipy's A·X then Aᵀ·Y, on enough samples that the
+    pass is split between threads (at least two where the machine has two CPUs)."""
+    from usdbrdf.factor._kernels import normal_data_product
+
+    rng = np.random.default_rng(2)
+    n, taps, unknowns = 150_000, 12, 700
+    idx = rng.integers(0, unknowns, (n, taps)).astype(np.int32)
+    w = rng.random((n, taps))
+    sw = rng.random(n)
+    x = rng.normal(size=(unknowns, channels))
+    a = sp.csr_matrix((w.ravel(), idx.ravel(), np.arange(0, n * taps + 1, taps)), shape=(n, unknowns))
+    want = a.T @ (sw[:, None] * (a @ x))
+    got = normal_data_product(idx, w, sw, x, unknowns)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
 
 def test_system_rows_are_the_bilinear_taps_of_each_term(ggx_system):

@@ -1,11 +1,12 @@
-"""The scipy backend of :func:`usdbrdf.factor.solve.solve`: CSR products and ``scipy.sparse.linalg.cg``.
+"""The scipy backend of :func:`usdbrdf.factor.solve.solve`: ``scipy.sparse.linalg.cg`` on compiled sample passes.
 
-K X = Aᵀ(Ŵ(A X)) + Reg X is applied matrix-free (two passes over the N samples per iteration) unless K
-is known to be sparse: where :meth:`~usdbrdf.factor.system.LogSystem.normal_matrix_bound` is at most
-:data:`ASSEMBLE_MAX_NNZ`, K is assembled once and each iteration is one product with it. On a MERL-size
-input (1.1 M valid samples) at 64², pgp's K has 0.28 M non-zeros: assembled in about 1.4 s, a product
-costs 3 ms against 200 ms matrix-free; pqp's has 12 M, whose assembly (7 s) costs more than its 23
-iterations save, and its bound (about 60 M) keeps it matrix-free.
+K X = Aᵀ(Ŵ(A X)) + Reg X is applied matrix-free, one compiled pass over the N samples per iteration
+(:func:`usdbrdf.factor._kernels.normal_data_product`), unless K is known to be sparse: where
+:meth:`~usdbrdf.factor.system.LogSystem.normal_matrix_bound` is at most :data:`ASSEMBLE_MAX_NNZ`, K is
+assembled once by cells (:meth:`~usdbrdf.factor.system.LogSystem.normal_matrix`) and each iteration is one
+product with it. On a MERL-size input (1.1 M valid samples) at 64², pgp's K has 0.28 M non-zeros: a product
+costs 3 ms against about 70–120 ms for a compiled pass. pqp's has 12 M, nearly every p cell paired with
+every q cell, and its bound (about 60 M) keeps it matrix-free.
 """
 
 from __future__ import annotations
@@ -41,11 +42,11 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
         def kx(v):
             return (k @ v.reshape(shape)).reshape(-1)
     else:
+        from ._kernels import normal_data_product
+
         def kx(v):
             x = v.reshape(shape)
-            y = a @ x
-            y *= sw
-            out = at @ y
+            out = normal_data_product(system.idx, system.w, system.sw, x, n)
             out += reg @ x
             return out.reshape(-1)
 

@@ -213,7 +213,7 @@ def factorize(
     rows = np.arange(system.num_samples)  # the kept samples, in the order of the system
     if rows.size > ERROR_SAMPLES:
         rows = np.sort(np.random.default_rng(0).choice(rows, size=ERROR_SAMPLES, replace=False))
-    lookups = [system.term_matrix(k)[rows] @ textures[term.texture].reshape(-1, c) for k, term in enumerate(lay.terms)]
+    lookups = [system.term_matrix(k, rows) @ textures[term.texture].reshape(-1, c) for k, term in enumerate(lay.terms)]
     f_hat = combine_terms(lay, scale, lookups)  # additive textures are still zero
     errors = brdf_errors(f_hat, values[rows], wi[rows], weights[rows], wo=wo[rows])
     timings["evaluate"] = time.perf_counter() - t

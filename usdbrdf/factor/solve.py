@@ -12,7 +12,7 @@ textures agree with those of a 1e-12 solve to 1e-6 relative.
 
 Why normal equations and CG: A has millions of rows and only 4 non-zeros per
 term and row; K·X is computed matrix-free as Aᵀ(Ŵ(A X)) + Reg X in one pass
-over the samples and never formed (it would be nearly dense for data that
+over the samples, formed only where it is sparse (it would be nearly dense for data that
 pair all directions: forming it costs 144 products per sample, and a dense
 Cholesky of the 8192² K of ``pqp`` at 64² alone takes longer than the whole CG
 solve). LSQR needs many more iterations (DESIGN.md §7); the block-Jacobi
@@ -22,9 +22,11 @@ by the smoothness term alone).
 
 Backends (one interface, the same algorithm, the same preconditioner):
 
-* ``"scipy"`` — A as a scipy CSR matrix (A·X a CSR product, Aᵀ·Y the CSC
-  product of the same arrays), ``scipy.sparse.linalg.cg``. The fastest on
-  a CPU, where the sparse products run at memory speed.
+* ``"scipy"`` — ``scipy.sparse.linalg.cg``; K·X in one compiled pass over
+  the samples (numba, :mod:`usdbrdf.factor._kernels`: the lookup and its
+  transpose together, split over the CPUs), or one product with K where K
+  is sparse enough to assemble (:mod:`usdbrdf.factor._cg_scipy`). The
+  fastest on a CPU.
 * ``"jax"`` — float64 JAX, one jit-compiled function per problem shape
   (all arrays are arguments, nothing is closed over, so XLA does not
   constant-fold them): A·X as gathers on a (taps, N) layout, Aᵀ·Y by

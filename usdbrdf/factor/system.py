@@ -81,6 +81,7 @@ import scipy.sparse as sp
 
 from .. import geometry as _g
 from ..errors import InputError
+from ._kernels import grouped_outer_sums
 from .layouts import Layout
 from .projections import get_projection
 
@@ -91,6 +92,7 @@ __all__ = [
     "build_system",
     "laplacian",
     "term_gram",
+    "term_cross_gram",
     "DEFAULT_FLOOR",
     "DEFAULT_RIDGE",
     "ROBUST_QUANTILE",
@@ -224,8 +226,9 @@ class LogSystem:
         """(texture name, slice of the T tap columns) for each multiplicative term, in order."""
         return [(t.texture, slice(4 * k, 4 * k + 4)) for k, t in enumerate(self.layout.terms)]
 
-    def term_matrix(self, k: int) -> sp.csr_matrix:
-        """A_k of multiplicative term k as scipy CSR (N × R²), texture-local columns.
+    def term_matrix(self, k: int, rows: np.ndarray | None = None) -> sp.csr_matrix:
+        """A_k of multiplicative term k as scipy CSR (N × R², or len(rows) × R² for the samples ``rows``),
+        texture-local columns.
 
         A_k @ T (T the (R², C) linear texels) is the GL_LINEAR lookup of every
         sample — the same taps, weights and summation order as
@@ -234,9 +237,9 @@ class LogSystem:
         term = self.layout.terms[k]
         off, r = self.offsets[term.texture]
         cols = slice(4 * k, 4 * k + 4)
-        n = self.idx.shape[0]
-        return sp.csr_matrix((np.ascontiguousarray(self.w[:, cols]).reshape(-1),
-                              (self.idx[:, cols] - off).reshape(-1), np.arange(0, 4 * n + 1, 4)),
+        idx, w = (self.idx[:, cols], self.w[:, cols]) if rows is None else (self.idx[rows, cols], self.w[rows, cols])
+        n = idx.shape[0]
+        return sp.csr_matrix((np.ascontiguousarray(w).reshape(-1), (idx - off).reshape(-1), np.arange(0, 4 * n + 1, 4)),
                              shape=(n, r * r), copy=False)
 
     def normal_matrix_bound(self) -> int:
@@ -249,12 +252,33 @@ class LogSystem:
 
     def normal_matrix(self) -> sp.csr_matrix:
         """K = Aᵀ Ŵ A + Reg assembled (unknowns × unknowns, CSR): one product K X per CG iteration instead of
-        two passes over the samples, worth it where K is sparse (:meth:`normal_matrix_bound`)."""
-        rows = self.design_matrix().copy()  # a copy: the design matrix shares the system's weights
-        rows.data *= np.repeat(np.sqrt(self.sw), self.idx.shape[1])  # Ŵ^½ A
-        k = (rows.T @ rows).tocsr() + self.regularizer
-        k.sum_duplicates()
-        return k
+        two passes over the samples, worth it where K is sparse (:meth:`normal_matrix_bound`).
+
+        Summed by cells, not by samples: each texture's diagonal block is its :attr:`grams` entry, and each
+        pair of terms adds :func:`term_cross_gram` and its transpose."""
+        rows, cols, vals = [], [], []
+
+        def add(block: sp.coo_matrix, row0: int, col0: int) -> None:
+            rows.append(block.row.astype(np.int64) + row0)
+            cols.append(block.col.astype(np.int64) + col0)
+            vals.append(block.data)
+
+        for spec in self.layout.factor_textures:
+            start = self.offsets[spec.name][0]
+            add(self.grams[spec.name].tocoo(), start, start)
+        terms = [(self.offsets[tex], cols) for tex, cols in self.term_columns()]
+        groups = [_cell_groups(self.idx[:, cols], r, offset) for (offset, r), cols in terms]
+        for a, ((off_a, r_a), ca) in enumerate(terms):
+            for b in range(a + 1, len(terms)):
+                (off_b, r_b), cb = terms[b]
+                cross = term_cross_gram(groups[a], self.w, ca.start, groups[b], self.w, cb.start, self.sw, r_a, r_b)
+                add(cross, off_a, off_b)
+                add(sp.coo_matrix((cross.data, (cross.col, cross.row)), shape=cross.shape[::-1]), off_b, off_a)
+        reg = self.regularizer.tocoo()
+        add(reg, 0, 0)
+        n = self.n_unknowns
+        k = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        return cast(sp.csr_matrix, k.tocsr())  # tocsr sums the duplicates
 
     def design_matrix(self) -> sp.csr_matrix:
         """A as scipy CSR (N × unknowns) sharing ``idx``/``w`` memory (duplicates allowed, unsorted)."""
@@ -264,45 +288,87 @@ class LogSystem:
                              shape=(n, self.n_unknowns), copy=False)
 
 
+def _cell_groups(idx: np.ndarray, resolution: int, offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(cells ascending, index of each lookup's cell among them) of taps ``idx`` (N, 4) of an R×R texture
+    whose first texel is unknown ``offset``.
+
+    A cell is first tap · 4 + (i1 − i0) · 2 + (j1 − j0): the four taps of a lookup are (j0,i0), (j0,i1),
+    (j1,i0), (j1,i1) with i1 − i0 and j1 − j0 in {0, 1} (0 where the border clamps), so the cell identifies
+    them (:func:`_cell_taps`); there are at most 4R² cells."""
+    r = int(resolution)
+    it = np.asarray(idx)
+    key = it[:, 0].astype(np.intp)
+    key -= offset
+    key <<= 2
+    key |= (it[:, 1] - it[:, 0]) << 1
+    key |= (it[:, 2] - it[:, 0]) // r
+    return _group(key, 4 * r * r)
+
+
+def _cell_taps(cells: np.ndarray, resolution: int) -> np.ndarray:
+    """(4, M) texture-local taps of cells of :func:`_cell_groups`, in tap order."""
+    r = int(resolution)
+    c0 = cells >> 2
+    di, dj = (cells >> 1) & 1, (cells & 1) * r
+    return np.stack([c0, c0 + di, c0 + dj, c0 + di + dj])
+
+
+#: Key spaces up to this size are grouped by a dense bincount; larger ones by a sort.
+_DENSE_GROUP_MAX = 1 << 24
+
+
+def _group(keys: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(distinct keys ascending, index of each key among them) of integer ``keys`` in [0, size)."""
+    if size > _DENSE_GROUP_MAX:
+        return np.unique(keys, return_inverse=True)
+    uniq = np.flatnonzero(np.bincount(keys, minlength=size))
+    lookup = np.empty(size, dtype=np.int64)
+    lookup[uniq] = np.arange(uniq.size)
+    return uniq, lookup[keys]
+
+
+def _spread(sums: np.ndarray, taps_a: np.ndarray, taps_b: np.ndarray, shape: tuple[int, int]) -> sp.coo_matrix:
+    """COO (with duplicates) of the per-cell sums (M, 16), column 4k + l at texel pair (taps_a[k], taps_b[l])."""
+    rows = np.repeat(taps_a, 4, axis=0)  # (16, M): tap k of a for l = 0..3
+    cols = np.tile(taps_b, (4, 1))
+    return sp.coo_matrix((sums.T.ravel(), (rows.ravel(), cols.ravel())), shape=shape)
+
+
 def term_gram(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, resolution: int) -> sp.csr_matrix:
     """A_kᵀ Ŵ A_k of one term, (R², R²) CSR, from its taps ``idx`` (N, 4) (texture-local) and ``w`` (N, 4).
 
-    The four taps of a lookup are (j0,i0), (j0,i1), (j1,i0), (j1,i1) with
-    i1 − i0 and j1 − j0 in {0, 1} (0 where the border clamps), so a lookup is
-    identified by its *cell* (first tap, i1 − i0, j1 − j0) — at most 4R²
-    cells. The ten products Σ ŵ w_k w_l (k ≤ l) are summed per cell by ten
-    bincounts over the samples, and only then spread onto the texel pairs
-    of each cell (16 entries a cell): the work per sample is ten
-    multiply-adds, the sparse assembly touches cells, not samples.
+    A lookup is identified by its cell (:func:`_cell_groups`), so the sixteen
+    products Σ ŵ w_k w_l are summed per cell in one pass over the samples,
+    and only then spread onto the texel pairs of each cell (16 entries a
+    cell): the sparse assembly touches cells, not samples.
     """
     r = int(resolution)
-    n = r * r
-    it = np.ascontiguousarray(np.asarray(idx).T)  # (4, N): contiguous per tap
-    wt = np.ascontiguousarray(np.asarray(w, dtype=np.float64).T)
-    key = it[0].astype(np.intp)
-    key <<= 2
-    key |= (it[1] - it[0]) << 1
-    key |= (it[2] - it[0]) // r
-    pairs = [(k, l) for k in range(4) for l in range(k, 4)]
-    sums = np.empty((len(pairs), 4 * n))
-    sww = wt * sw
-    for p, (k, l) in enumerate(pairs):
-        sums[p] = np.bincount(key, sww[k] * wt[l], minlength=4 * n)
-    cells = np.flatnonzero(sums.any(axis=0))
-    c0 = cells >> 2
-    taps = np.stack([c0, c0 + ((cells >> 1) & 1), c0 + (cells & 1) * r, c0 + ((cells >> 1) & 1) + (cells & 1) * r])
-    rows, cols, vals = [], [], []
-    for p, (k, l) in enumerate(pairs):
-        v = sums[p, cells]
-        rows.append(taps[k])
-        cols.append(taps[l])
-        vals.append(v)
-        if k != l:
-            rows.append(taps[l])
-            cols.append(taps[k])
-            vals.append(v)
-    gram = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-    return cast(sp.csr_matrix, gram.tocsr())  # coo_matrix.tocsr() reads as csr_array to the checker
+    cells, inverse = _cell_groups(idx, r)
+    sums = grouped_outer_sums(inverse, cells.size, w, 0, w, 0, sw)
+    upper, lower = np.triu_indices(4, 1)
+    sums[:, 4 * lower + upper] = sums[:, 4 * upper + lower]  # exactly symmetric, not only up to rounding
+    taps = _cell_taps(cells, r)
+    gram = _spread(sums, taps, taps, (r * r, r * r)).tocsr()
+    gram.eliminate_zeros()  # cells whose samples all put zero weight on a tap
+    return gram
+
+
+def term_cross_gram(groups_a: tuple[np.ndarray, np.ndarray], w_a: np.ndarray, col_a: int,
+                    groups_b: tuple[np.ndarray, np.ndarray], w_b: np.ndarray, col_b: int, sw: np.ndarray,
+                    resolution_a: int, resolution_b: int) -> sp.coo_matrix:
+    """A_aᵀ Ŵ A_b of two terms, (R_a², R_b²) COO with duplicates, from their lookups' cells
+    (:func:`_cell_groups`) and tap weights ``w_a[:, col_a:col_a + 4]``, ``w_b[:, col_b:col_b + 4]``.
+
+    As :func:`term_gram`: the samples are grouped by their pair of cells, the sixteen products
+    Σ ŵ w_a,k w_b,l are summed per pair, then spread onto the texel pairs. Cheap where the two terms' lookups
+    pair few cells (pgp's θ-only p with its g); where they pair nearly every cell with every other (pqp's p
+    and q) the pairs approach the sample count.
+    """
+    (ua, ia), (ub, ib) = groups_a, groups_b
+    uniq, inverse = _group(ia * ub.size + ib, ua.size * ub.size)
+    sums = grouped_outer_sums(inverse, uniq.size, w_a, col_a, w_b, col_b, sw)
+    return _spread(sums, _cell_taps(ua[uniq // ub.size], resolution_a), _cell_taps(ub[uniq % ub.size], resolution_b),
+                   (resolution_a ** 2, resolution_b ** 2))
 
 
 def _gauge_basis(layout: Layout, offsets: dict, n_unknowns: int) -> np.ndarray:

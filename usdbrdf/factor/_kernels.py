@@ -1,0 +1,141 @@
+"""Compiled sample passes of the scipy backend (numba): K X without two sparse products.
+
+The data part of K X is Aᵀ(Ŵ(A X)). scipy applies it as two CSR passes over
+the samples (A·X, then Aᵀ·Y), each reading every tap's index and weight. The
+kernel here makes one pass: per sample, the lookup y = Σ_taps w X[idx], then
+Aᵀ's scatter of ŵ y back onto the same taps while they are in cache. The
+samples are split into contiguous chunks, one per thread (numba releases the
+GIL), each scattering into its own output; the outputs are summed in chunk
+order, so a result depends on the thread count only by rounding.
+
+Measured on ``bench_fit.py``'s MERL-size input (1,096,216 valid samples),
+pqp 64², 3 channels: the scipy pair of products 0.34 s, this kernel 0.11 s on
+one thread and 0.067 s on two.
+
+Compiled on first use in a process (about 1 s), without an on-disk cache:
+nothing is written beside the package.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+__all__ = ["normal_data_product", "grouped_outer_sums", "worker_count"]
+
+_compiled = None
+_pool: ThreadPoolExecutor | None = None
+
+
+def worker_count() -> int:
+    """Threads a sample pass uses: the CPUs this process may run on, at most 8."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(8, cpus))
+
+
+def _kernels():
+    """(three-channel K X kernel, any-channel K X kernel, grouped outer sums), compiled on first use. The three-channel one keeps the
+    lookup in scalars (registers); an array there costs about four times as much."""
+    global _compiled
+    if _compiled is None:
+        import numba
+
+        jit = numba.njit(nogil=True, boundscheck=False, cache=False)
+
+        @jit
+        def rgb(idx, w, sw, x, out, lo, hi):  # pragma: no cover - compiled
+            taps = idx.shape[1]
+            for s in range(lo, hi):
+                y0 = 0.0
+                y1 = 0.0
+                y2 = 0.0
+                for k in range(taps):
+                    j = idx[s, k]
+                    wk = w[s, k]
+                    y0 += wk * x[j, 0]
+                    y1 += wk * x[j, 1]
+                    y2 += wk * x[j, 2]
+                a = sw[s]
+                y0 *= a
+                y1 *= a
+                y2 *= a
+                for k in range(taps):
+                    j = idx[s, k]
+                    wk = w[s, k]
+                    out[j, 0] += wk * y0
+                    out[j, 1] += wk * y1
+                    out[j, 2] += wk * y2
+
+        @jit
+        def any_channels(idx, w, sw, x, out, lo, hi):  # pragma: no cover - compiled
+            taps = idx.shape[1]
+            channels = x.shape[1]
+            y = np.empty(channels)
+            for s in range(lo, hi):
+                y[:] = 0.0
+                for k in range(taps):
+                    j = idx[s, k]
+                    wk = w[s, k]
+                    for c in range(channels):
+                        y[c] += wk * x[j, c]
+                a = sw[s]
+                for c in range(channels):
+                    y[c] *= a
+                for k in range(taps):
+                    j = idx[s, k]
+                    wk = w[s, k]
+                    for c in range(channels):
+                        out[j, c] += wk * y[c]
+
+        @jit
+        def outer_sums(inverse, wa, col_a, wb, col_b, sw, out):  # pragma: no cover - compiled
+            for s in range(inverse.shape[0]):
+                g = inverse[s]
+                a = sw[s]
+                for k in range(4):
+                    ak = wa[s, col_a + k] * a
+                    for l in range(4):
+                        out[g, 4 * k + l] += ak * wb[s, col_b + l]
+
+        _compiled = (rgb, any_channels, outer_sums)
+    return _compiled
+
+
+def grouped_outer_sums(inverse: np.ndarray, groups: int, wa: np.ndarray, col_a: int, wb: np.ndarray, col_b: int,
+                       sw: np.ndarray) -> np.ndarray:
+    """(groups, 16): Σ over the samples s of each group of sw_s · a_s ⊗ b_s, column 4k + l, with
+    a_s = wa[s, col_a:col_a + 4] and b_s = wb[s, col_b:col_b + 4]. One pass in sample order (the sums of
+    :func:`usdbrdf.factor.system.term_gram` and its cross terms)."""
+    out = np.zeros((groups, 16))
+    _kernels()[2](np.asarray(inverse, dtype=np.int64), np.ascontiguousarray(wa, dtype=np.float64), int(col_a),
+                  np.ascontiguousarray(wb, dtype=np.float64), int(col_b), np.ascontiguousarray(sw, dtype=np.float64), out)
+    return out
+
+
+def normal_data_product(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, x: np.ndarray, n_unknowns: int) -> np.ndarray:
+    """Aᵀ Ŵ A X for taps ``idx`` (N, T) int32, weights ``w`` (N, T), sample weights ``sw`` (N,), X (unknowns, C)."""
+    global _pool
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    rgb, any_channels, _ = _kernels()
+    kernel = rgb if x.shape[1] == 3 else any_channels
+    n = idx.shape[0]
+    workers = min(worker_count(), max(1, n // 50_000))
+    bounds = np.linspace(0, n, workers + 1).astype(np.int64)
+    outs = [np.zeros((n_unknowns, x.shape[1])) for _ in range(workers)]
+    if workers == 1:
+        kernel(idx, w, sw, x, outs[0], 0, n)
+        return outs[0]
+    if _pool is None or _pool._max_workers < workers:  # noqa: SLF001 - the pool's own size
+        _pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="usdbrdf-kernel")
+    jobs = [_pool.submit(kernel, idx, w, sw, x, outs[i], int(bounds[i]), int(bounds[i + 1])) for i in range(workers)]
+    for job in jobs:
+        job.result()
+    total = outs[0]
+    for o in outs[1:]:
+        total += o
+    return total
