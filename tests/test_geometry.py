@@ -71,6 +71,21 @@ def test_rusinkiewicz_round_trip_and_known_values():
     assert np.isclose(th[0], 0.0, atol=1e-12) and np.isclose(td[0], t)
 
 
+def test_half_difference_thetas_are_those_of_the_rotations():
+    """The shortcut (no azimuths, no rotations) against rusinkiewicz's frame rotation, and a closed form:
+    wi = wo at θ gives θ_h = θ, θ_d = 0."""
+    wi = g.uniform_hemisphere(3000, 4)
+    wo = g.uniform_hemisphere(3000, 5)
+    th, _, td, _ = g.rusinkiewicz(wi, wo)
+    a, b = g.half_difference_thetas(wi, wo)
+    np.testing.assert_allclose(a, th, atol=1e-13)
+    np.testing.assert_allclose(b, td, atol=1e-13)
+    t = math.radians(40)
+    w = np.array([[math.sin(t), 0.0, math.cos(t)]])
+    a, b = g.half_difference_thetas(w, w)
+    assert np.isclose(a[0], t) and abs(b[0]) < 1e-15
+
+
 def test_frame_is_orthonormal_and_right_handed():
     n = g.normalize(np.random.default_rng(3).normal(size=(500, 3)))
     t, b, nn = g.frame_from_normal(n)

@@ -41,6 +41,7 @@ __all__ = [
     "gather_taps",
     "texel_centers",
     "rusinkiewicz",
+    "half_difference_thetas",
     "from_rusinkiewicz",
     "rotate_about_z",
     "rotate_about_y",
@@ -173,8 +174,10 @@ def bilinear_taps(st, n: int):
     i1 = xp.clip(x0 + 1, 0, n - 1).astype(np.int32)
     j0 = xp.clip(y0, 0, n - 1).astype(np.int32)
     j1 = xp.clip(y0 + 1, 0, n - 1).astype(np.int32)
-    index = xp.stack([j0 * n + i0, j0 * n + i1, j1 * n + i0, j1 * n + i1], axis=-1)
-    weight = xp.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=-1)
+    # stacked tap-major, then viewed tap-last: the stack copies contiguous blocks instead of interleaving
+    # (numpy), and one tap's column, what gather_taps reads, stays contiguous
+    index = xp.moveaxis(xp.stack([j0 * n + i0, j0 * n + i1, j1 * n + i0, j1 * n + i1]), 0, -1)
+    weight = xp.moveaxis(xp.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]), 0, -1)
     return index, weight
 
 
@@ -236,6 +239,17 @@ def rusinkiewicz(wi, wo):
     d = rotate_about_y(rotate_about_z(wi, -phi_h), -theta_h)
     theta_d, phi_d = to_spherical(d)
     return theta_h, phi_h, theta_d, xp.asarray(phi_d)
+
+
+def half_difference_thetas(wi, wo):
+    """(theta_h, theta_d) of :func:`rusinkiewicz` without the azimuths and rotations: theta_h of h, and theta_d
+    the angle between wi and h, as atan2(|wi × h|, wi · h) (accurate at both ends, as in the shaders)."""
+    xp = xp_of(wi, wo)
+    h = half_vector(wi, wo)
+    theta_h = xp.arctan2(xp.sqrt(h[..., 0] ** 2 + h[..., 1] ** 2), h[..., 2])
+    c = xp.cross(wi, h)
+    theta_d = xp.arctan2(xp.sqrt(dot(c, c)), dot(wi, h))
+    return theta_h, theta_d
 
 
 def from_rusinkiewicz(theta_h, phi_h, theta_d, phi_d):

@@ -206,7 +206,7 @@ def _st_d(wi, wo):
 
 def _st_theta_hd(wi, wo):
     xp = _g.xp_of(wi, wo)
-    theta_h, _, theta_d, _ = _g.rusinkiewicz(wi, wo)
+    theta_h, theta_d = _g.half_difference_thetas(wi, wo)
     half_pi = 0.5 * math.pi
     s = xp.sqrt(xp.clip(theta_h / half_pi, 0.0, 1.0))
     t = xp.clip(theta_d / half_pi, 0.0, 1.0)

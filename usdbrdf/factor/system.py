@@ -194,6 +194,8 @@ class LogSystem:
         grams: texture name → Σ_{terms k of the texture} A_kᵀ Ŵ A_k, texture-local
             (R², R²) CSR: the data part of each texture's diagonal block without
             the cross terms between its own lookups (:func:`term_gram`).
+        cells: per multiplicative term, (its lookups' cells ascending, each sample's index among them)
+            (:func:`_cell_groups`): what :meth:`normal_matrix` groups the samples by.
         targets: the :class:`LogTargets` (floors, dead channels).
         smoothness, ridge: λ and the absolute ε.
     """
@@ -209,6 +211,7 @@ class LogSystem:
     gauge: np.ndarray
     support: np.ndarray
     grams: dict
+    cells: list
     targets: LogTargets
     smoothness: float
     ridge: float
@@ -245,9 +248,9 @@ class LogSystem:
     def normal_matrix_bound(self) -> int:
         """An upper bound on the non-zeros of K = Aᵀ Ŵ A + Reg, from how many texels each term's taps touch:
         a term couples a texel with its 3×3 neighbours in its own lookups and with every texel another term
-        touches. Cheap (one bincount per term), so the solver can decide whether to assemble K."""
-        touched = np.array([np.count_nonzero(np.bincount(self.idx[:, cols].ravel(), minlength=self.n_unknowns))
-                            for _, cols in self.term_columns()], dtype=np.int64)
+        touches. Cheap (from the terms' cells), so the solver can decide whether to assemble K."""
+        touched = np.array([np.unique(_cell_taps(cells, self.offsets[tex][1])).size
+                            for (cells, _), (tex, _) in zip(self.cells, self.term_columns())], dtype=np.int64)
         return int(9 * touched.sum() + touched.sum() ** 2 - (touched ** 2).sum() + self.regularizer.nnz)
 
     def normal_matrix(self) -> sp.csr_matrix:
@@ -267,11 +270,10 @@ class LogSystem:
             start = self.offsets[spec.name][0]
             add(self.grams[spec.name].tocoo(), start, start)
         terms = [(self.offsets[tex], cols) for tex, cols in self.term_columns()]
-        groups = [_cell_groups(self.idx[:, cols], r, offset) for (offset, r), cols in terms]
         for a, ((off_a, r_a), ca) in enumerate(terms):
             for b in range(a + 1, len(terms)):
                 (off_b, r_b), cb = terms[b]
-                cross = term_cross_gram(groups[a], self.w, ca.start, groups[b], self.w, cb.start, self.sw, r_a, r_b)
+                cross = term_cross_gram(self.cells[a], self.w, ca.start, self.cells[b], self.w, cb.start, self.sw, r_a, r_b)
                 add(cross, off_a, off_b)
                 add(sp.coo_matrix((cross.data, (cross.col, cross.row)), shape=cross.shape[::-1]), off_b, off_a)
         reg = self.regularizer.tocoo()
@@ -342,8 +344,13 @@ def term_gram(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, resolution: int) -
     and only then spread onto the texel pairs of each cell (16 entries a
     cell): the sparse assembly touches cells, not samples.
     """
+    return _cell_gram(_cell_groups(idx, resolution), w, sw, resolution)
+
+
+def _cell_gram(groups: tuple[np.ndarray, np.ndarray], w: np.ndarray, sw: np.ndarray, resolution: int) -> sp.csr_matrix:
+    """:func:`term_gram` from the lookups' cells (:func:`_cell_groups`)."""
     r = int(resolution)
-    cells, inverse = _cell_groups(idx, r)
+    cells, inverse = groups
     sums = grouped_outer_sums(inverse, cells.size, w, 0, w, 0, sw)
     upper, lower = np.triu_indices(4, 1)
     sums[:, 4 * lower + upper] = sums[:, 4 * upper + lower]  # exactly symmetric, not only up to rounding
@@ -431,6 +438,7 @@ def build_system(
     st_cache: dict[str, np.ndarray] = {}
     sw = weights / weights.sum()
     grams = {}
+    cells = []
     for k, term in enumerate(terms):
         st = st_cache.get(term.projection)
         if st is None:
@@ -438,7 +446,8 @@ def build_system(
             st_cache[term.projection] = st
         off, r = offsets[term.texture]
         ti, tw = _g.bilinear_taps(st, r)
-        g = term_gram(ti, tw, sw, r)
+        cells.append(_cell_groups(ti, r))
+        g = _cell_gram(cells[-1], tw, sw, r)
         grams[term.texture] = g if term.texture not in grams else grams[term.texture] + g
         idx[:, 4 * k:4 * k + 4] = ti
         idx[:, 4 * k:4 * k + 4] += off
@@ -469,6 +478,7 @@ def build_system(
         gauge=_gauge_basis(layout, offsets, n_unknowns),
         support=support,
         grams=grams,
+        cells=cells,
         targets=targets,
         smoothness=float(smoothness),
         ridge=float(eps),
