@@ -261,23 +261,24 @@ class LogSystem:
         pair of terms adds :func:`term_cross_gram` and its transpose."""
         rows, cols, vals = [], [], []
 
-        def add(block: sp.coo_matrix, row0: int, col0: int) -> None:
-            rows.append(block.row.astype(np.int64) + row0)
-            cols.append(block.col.astype(np.int64) + col0)
-            vals.append(block.data)
+        def add(row: np.ndarray, col: np.ndarray, data: np.ndarray, row0: int, col0: int) -> None:
+            rows.append(row.astype(np.int64) + row0)
+            cols.append(col.astype(np.int64) + col0)
+            vals.append(data)
 
         for spec in self.layout.factor_textures:
             start = self.offsets[spec.name][0]
-            add(self.grams[spec.name].tocoo(), start, start)
+            g = self.grams[spec.name].tocoo()
+            add(g.row, g.col, g.data, start, start)
         terms = [(self.offsets[tex], cols) for tex, cols in self.term_columns()]
         for a, ((off_a, r_a), ca) in enumerate(terms):
             for b in range(a + 1, len(terms)):
                 (off_b, r_b), cb = terms[b]
                 cross = term_cross_gram(self.cells[a], self.w, ca.start, self.cells[b], self.w, cb.start, self.sw, r_a, r_b)
-                add(cross, off_a, off_b)
-                add(sp.coo_matrix((cross.data, (cross.col, cross.row)), shape=cross.shape[::-1]), off_b, off_a)
+                add(cross.row, cross.col, cross.data, off_a, off_b)
+                add(cross.col, cross.row, cross.data, off_b, off_a)  # its transpose
         reg = self.regularizer.tocoo()
-        add(reg, 0, 0)
+        add(reg.row, reg.col, reg.data, 0, 0)
         n = self.n_unknowns
         k = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
         return cast(sp.csr_matrix, k.tocsr())  # tocsr sums the duplicates
@@ -355,7 +356,7 @@ def _cell_gram(groups: tuple[np.ndarray, np.ndarray], w: np.ndarray, sw: np.ndar
     upper, lower = np.triu_indices(4, 1)
     sums[:, 4 * lower + upper] = sums[:, 4 * upper + lower]  # exactly symmetric, not only up to rounding
     taps = _cell_taps(cells, r)
-    gram = _spread(sums, taps, taps, (r * r, r * r)).tocsr()
+    gram = cast(sp.csr_matrix, _spread(sums, taps, taps, (r * r, r * r)).tocsr())  # csr_array to the checker
     gram.eliminate_zeros()  # cells whose samples all put zero weight on a tap
     return gram
 
