@@ -345,14 +345,15 @@ def term_gram(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, resolution: int) -
     and only then spread onto the texel pairs of each cell (16 entries a
     cell): the sparse assembly touches cells, not samples.
     """
-    return _cell_gram(_cell_groups(idx, resolution), w, sw, resolution)
+    return _cell_gram(_cell_groups(idx, resolution), w, 0, sw, resolution)
 
 
-def _cell_gram(groups: tuple[np.ndarray, np.ndarray], w: np.ndarray, sw: np.ndarray, resolution: int) -> sp.csr_matrix:
-    """:func:`term_gram` from the lookups' cells (:func:`_cell_groups`)."""
+def _cell_gram(groups: tuple[np.ndarray, np.ndarray], w: np.ndarray, col: int, sw: np.ndarray,
+               resolution: int) -> sp.csr_matrix:
+    """:func:`term_gram` from the lookups' cells (:func:`_cell_groups`) and weights ``w[:, col:col + 4]``."""
     r = int(resolution)
     cells, inverse = groups
-    sums = grouped_outer_sums(inverse, cells.size, w, 0, w, 0, sw)
+    sums = grouped_outer_sums(inverse, cells.size, w, col, w, col, sw)
     upper, lower = np.triu_indices(4, 1)
     sums[:, 4 * lower + upper] = sums[:, 4 * upper + lower]  # exactly symmetric, not only up to rounding
     taps = _cell_taps(cells, r)
@@ -448,11 +449,11 @@ def build_system(
         off, r = offsets[term.texture]
         ti, tw = _g.bilinear_taps(st, r)
         cells.append(_cell_groups(ti, r))
-        g = _cell_gram(cells[-1], tw, sw, r)
-        grams[term.texture] = g if term.texture not in grams else grams[term.texture] + g
         idx[:, 4 * k:4 * k + 4] = ti
         idx[:, 4 * k:4 * k + 4] += off
         w[:, 4 * k:4 * k + 4] = tw
+        g = _cell_gram(cells[-1], w, 4 * k, sw, r)
+        grams[term.texture] = g if term.texture not in grams else grams[term.texture] + g
     del st_cache
     data_diag = np.concatenate([grams[spec.name].diagonal() for spec in layout.factor_textures])
     support = data_diag > 0
