@@ -9,7 +9,7 @@ exactly a p·q·p product, so the errors printed are the fitter's own).
 
 Every configuration runs in its own process, so that "cold" (the first fit
 in a fresh interpreter: imports, page faults, JIT compilation for the JAX
-backend) and the peak resident memory (``getrusage`` max RSS, which covers
+backend) and the peak resident memory (``VmHWM``, which covers
 the sample generation too) are honest. "warm" is a second identical fit in
 the same process. Fractions of the samples are random subsets of the cells
 (the same distribution), to show how the cost grows with the sample count.
@@ -81,6 +81,19 @@ def _measurement(model_key: str, fraction: float, seed: int = 0):
     return dataclasses.replace(brdf, weights=weights)
 
 
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory: VmHWM, which starts afresh at exec. (getrusage's max RSS
+    carries over the parent's peak through fork and exec, so under a large parent every row read the same.)"""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def _worker(args) -> dict:
     t0 = time.perf_counter()
     brdf = _measurement(args.model, args.fraction)
@@ -109,7 +122,7 @@ def _worker(args) -> dict:
         "residual": d["residual"],
         "errors": d["errors"],
         "timings": d["timings"],
-        "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "max_rss_mb": _peak_rss_mb(),
         "load": os.getloadavg()[0],
     }
 
