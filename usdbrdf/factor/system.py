@@ -73,6 +73,7 @@ Value policy
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import cast
 
@@ -81,7 +82,7 @@ import scipy.sparse as sp
 
 from .. import geometry as _g
 from ..errors import InputError
-from ._kernels import grouped_outer_sums
+from ._kernels import grouped_outer_sums, worker_count
 from .layouts import Layout
 from .projections import get_projection
 
@@ -425,8 +426,6 @@ def build_system(
     n = wi.shape[0]
     if n == 0:
         raise InputError("no valid samples with positive weight to factorize")
-    targets = log_targets(values, floor)
-
     offsets: dict[str, tuple[int, int]] = {}
     start = 0
     for spec in layout.factor_textures:
@@ -437,24 +436,36 @@ def build_system(
     terms = layout.terms
     idx = np.empty((n, 4 * len(terms)), dtype=np.int32)
     w = np.empty((n, 4 * len(terms)), dtype=np.float64)
-    st_cache: dict[str, np.ndarray] = {}
     sw = weights / weights.sum()
-    grams = {}
-    cells = []
-    for k, term in enumerate(terms):
-        st = st_cache.get(term.projection)
-        if st is None:
-            st = np.asarray(get_projection(term.projection)(wi, wo), dtype=np.float64)
-            st_cache[term.projection] = st
+
+    def project(name: str) -> np.ndarray:
+        return np.asarray(get_projection(name)(wi, wo), dtype=np.float64)
+
+    def fill(k: int) -> tuple[tuple[np.ndarray, np.ndarray], sp.csr_matrix]:
+        """Term k's taps into its columns of idx and w; its cells and Gram."""
+        term = terms[k]
         off, r = offsets[term.texture]
-        ti, tw = _g.bilinear_taps(st, r)
-        cells.append(_cell_groups(ti, r))
+        ti, tw = _g.bilinear_taps(projected[term.projection].result(), r)
+        groups = _cell_groups(ti, r)
         idx[:, 4 * k:4 * k + 4] = ti
         idx[:, 4 * k:4 * k + 4] += off
         w[:, 4 * k:4 * k + 4] = tw
-        g = _cell_gram(cells[-1], w, 4 * k, sw, r)
-        grams[term.texture] = g if term.texture not in grams else grams[term.texture] + g
-    del st_cache
+        return groups, _cell_gram(groups, w, 4 * k, sw, r)
+
+    # The terms are independent, and numpy and the compiled sums release the interpreter: one thread per
+    # CPU. Every projection is queued before any term that waits for one, so no term blocks a free worker.
+    with ThreadPoolExecutor(max_workers=worker_count()) as pool:
+        projected = {name: pool.submit(project, name) for name in dict.fromkeys(t.projection for t in terms)}
+        targets_job = pool.submit(log_targets, values, floor)
+        filled = [pool.submit(fill, k) for k in range(len(terms))]
+        targets = targets_job.result()
+        grams: dict[str, sp.csr_matrix] = {}
+        cells = []
+        for term, job in zip(terms, filled):
+            groups, g = job.result()
+            cells.append(groups)
+            grams[term.texture] = g if term.texture not in grams else grams[term.texture] + g
+        del projected
     data_diag = np.concatenate([grams[spec.name].diagonal() for spec in layout.factor_textures])
     support = data_diag > 0
     mean_diag = float(data_diag.mean())
