@@ -209,11 +209,12 @@ def factorize(
 
     _report(progress, "evaluate")
     t = time.perf_counter()
-    c = brdf.num_channels
     rows = np.arange(system.num_samples)  # the kept samples, in the order of the system
     if rows.size > ERROR_SAMPLES:
         rows = np.sort(np.random.default_rng(0).choice(rows, size=ERROR_SAMPLES, replace=False))
-    lookups = [system.term_matrix(k, rows) @ textures[term.texture].reshape(-1, c) for k, term in enumerate(lay.terms)]
+    sub_idx, sub_w = system.idx[rows], system.w[rows]  # one gather of the rows, then each term's columns
+    lookups = [_g.gather_taps(textures[tex], sub_idx[:, cols] - system.offsets[tex][0], sub_w[:, cols])
+               for tex, cols in system.term_columns()]
     f_hat = combine_terms(lay, scale, lookups)  # additive textures are still zero
     errors = brdf_errors(f_hat, values[rows], wi[rows], weights[rows], wo=wo[rows])
     timings["evaluate"] = time.perf_counter() - t

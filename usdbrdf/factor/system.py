@@ -230,22 +230,6 @@ class LogSystem:
         """(texture name, slice of the T tap columns) for each multiplicative term, in order."""
         return [(t.texture, slice(4 * k, 4 * k + 4)) for k, t in enumerate(self.layout.terms)]
 
-    def term_matrix(self, k: int, rows: np.ndarray | None = None) -> sp.csr_matrix:
-        """A_k of multiplicative term k as scipy CSR (N × R², or len(rows) × R² for the samples ``rows``),
-        texture-local columns.
-
-        A_k @ T (T the (R², C) linear texels) is the GL_LINEAR lookup of every
-        sample — the same taps, weights and summation order as
-        :func:`usdbrdf.geometry.gather_taps`.
-        """
-        term = self.layout.terms[k]
-        off, r = self.offsets[term.texture]
-        cols = slice(4 * k, 4 * k + 4)
-        idx, w = (self.idx[:, cols], self.w[:, cols]) if rows is None else (self.idx[rows, cols], self.w[rows, cols])
-        n = idx.shape[0]
-        return sp.csr_matrix((np.ascontiguousarray(w).reshape(-1), (idx - off).reshape(-1), np.arange(0, 4 * n + 1, 4)),
-                             shape=(n, r * r), copy=False)
-
     def normal_matrix_bound(self) -> int:
         """An upper bound on the non-zeros of K = Aᵀ Ŵ A + Reg, from how many texels each term's taps touch:
         a term couples a texel with its 3×3 neighbours in its own lookups and with every texel another term
@@ -272,12 +256,20 @@ class LogSystem:
             g = self.grams[spec.name].tocoo()
             add(g.row, g.col, g.data, start, start)
         terms = [(self.offsets[tex], cols) for tex, cols in self.term_columns()]
-        for a, ((off_a, r_a), ca) in enumerate(terms):
-            for b in range(a + 1, len(terms)):
-                (off_b, r_b), cb = terms[b]
-                cross = term_cross_gram(self.cells[a], self.w, ca.start, self.cells[b], self.w, cb.start, self.sw, r_a, r_b)
-                add(cross.row, cross.col, cross.data, off_a, off_b)
-                add(cross.col, cross.row, cross.data, off_b, off_a)  # its transpose
+        pairs = [(a, b) for a in range(len(terms)) for b in range(a + 1, len(terms))]
+
+        def cross(pair: tuple[int, int]) -> sp.coo_matrix:
+            (a, b) = pair
+            (_, r_a), ca = terms[a]
+            (_, r_b), cb = terms[b]
+            return term_cross_gram(self.cells[a], self.w, ca.start, self.cells[b], self.w, cb.start, self.sw, r_a, r_b)
+
+        with ThreadPoolExecutor(max_workers=worker_count()) as pool:  # the pairs are independent
+            for (a, b), block in zip(pairs, pool.map(cross, pairs)):
+                (off_a, _), _ = terms[a]
+                (off_b, _), _ = terms[b]
+                add(block.row, block.col, block.data, off_a, off_b)
+                add(block.col, block.row, block.data, off_b, off_a)  # its transpose
         reg = self.regularizer.tocoo()
         add(reg.row, reg.col, reg.data, 0, 0)
         n = self.n_unknowns
