@@ -64,10 +64,10 @@ def test_term_cross_gram_equals_explicit_product():
     np.testing.assert_allclose(cross.toarray(), want, atol=1e-13)
 
 
-@pytest.mark.parametrize("channels", [1, 3, 4])
-def test_the_compiled_normal_product_equals_the_two_sparse_products(channels):
-    """The one-pass kernel of the scipy backend against scipy's A·X then Aᵀ·Y, on enough samples that the
-    pass is split between threads (at least two where the machine has two CPUs)."""
+@pytest.mark.parametrize("channels, workers", [(1, 1), (3, 1), (3, 3), (4, 2)])
+def test_the_compiled_normal_product_equals_the_two_sparse_products(channels, workers):
+    """The one-pass kernel of the scipy backend against scipy's A·X then Aᵀ·Y, on one thread and with the
+    samples split between threads (each scattering into its own output)."""
     from usdbrdf.factor._kernels import normal_data_product
 
     rng = np.random.default_rng(2)
@@ -78,7 +78,7 @@ def test_the_compiled_normal_product_equals_the_two_sparse_products(channels):
     x = rng.normal(size=(unknowns, channels))
     a = sp.csr_matrix((w.ravel(), idx.ravel(), np.arange(0, n * taps + 1, taps)), shape=(n, unknowns))
     want = a.T @ (sw[:, None] * (a @ x))
-    got = normal_data_product(idx, w, sw, x, unknowns)
+    got = normal_data_product(idx, w, sw, x, unknowns, workers=workers)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
 

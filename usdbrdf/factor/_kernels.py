@@ -117,14 +117,16 @@ def grouped_outer_sums(inverse: np.ndarray, groups: int, wa: np.ndarray, col_a: 
     return out
 
 
-def normal_data_product(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, x: np.ndarray, n_unknowns: int) -> np.ndarray:
-    """Aᵀ Ŵ A X for taps ``idx`` (N, T) int32, weights ``w`` (N, T), sample weights ``sw`` (N,), X (unknowns, C)."""
+def normal_data_product(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, x: np.ndarray, n_unknowns: int,
+                        workers: int | None = None) -> np.ndarray:
+    """Aᵀ Ŵ A X for taps ``idx`` (N, T) int32, weights ``w`` (N, T), sample weights ``sw`` (N,), X (unknowns, C),
+    on ``workers`` threads (default :func:`worker_count`; fewer on small inputs)."""
     global _pool
     x = np.ascontiguousarray(x, dtype=np.float64)
     rgb, any_channels, _ = _kernels()
     kernel = rgb if x.shape[1] == 3 else any_channels
     n = idx.shape[0]
-    workers = min(worker_count(), max(1, n // 50_000))
+    workers = min(worker_count() if workers is None else max(1, int(workers)), max(1, n // 50_000))
     bounds = np.linspace(0, n, workers + 1).astype(np.int64)
     outs = [np.zeros((n_unknowns, x.shape[1])) for _ in range(workers)]
     if workers == 1:
