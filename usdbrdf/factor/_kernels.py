@@ -8,17 +8,21 @@ samples are split into contiguous chunks, one per thread (numba releases the
 GIL), each scattering into its own output; the outputs are summed in chunk
 order, so a result depends on the thread count only by rounding.
 
-Measured on ``bench_fit.py``'s MERL-size input (1,096,216 valid samples),
-pqp 64², 3 channels: the scipy pair of products 0.34 s, this kernel 0.11 s on
-one thread and 0.067 s on two.
+Measured by ``benchmarks/bench_kernels.py`` (``bench_fit.py``'s MERL-size input, 1,096,216 valid
+samples, 3 channels, medians of 7): pqp 64², scipy's pair of products 0.284 s, this kernel 0.140 s on one
+thread and 0.091 s on two.
 
-Compiled on first use in a process (about 1 s), without an on-disk cache:
+The per-cell sums of the Gram matrices (:func:`grouped_outer_sums`) are a second kernel: one pass over the
+samples instead of sixteen bincounts.
+
+Compiled on first use in a process (1.0–1.5 s), without an on-disk cache:
 nothing is written beside the package.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -27,6 +31,7 @@ __all__ = ["normal_data_product", "grouped_outer_sums", "worker_count"]
 
 _compiled = None
 _pool: ThreadPoolExecutor | None = None
+_lock = threading.Lock()  # one set of kernels and one pool, whichever threads ask first
 
 
 def worker_count() -> int:
@@ -39,71 +44,77 @@ def worker_count() -> int:
 
 
 def _kernels():
-    """(three-channel K X kernel, any-channel K X kernel, grouped outer sums), compiled on first use. The three-channel one keeps the
-    lookup in scalars (registers); an array there costs about four times as much."""
+    """(three-channel K X kernel, any-channel K X kernel, grouped outer sums), compiled on first use. The
+    three-channel one keeps the lookup in scalars (registers); an array there costs about four times as much."""
     global _compiled
-    if _compiled is None:
-        import numba
+    with _lock:
+        if _compiled is None:
+            _compiled = _compile()
+        return _compiled
 
-        jit = numba.njit(nogil=True, boundscheck=False, cache=False)
 
-        @jit
-        def rgb(idx, w, sw, x, out, lo, hi):  # pragma: no cover - compiled
-            taps = idx.shape[1]
-            for s in range(lo, hi):
-                y0 = 0.0
-                y1 = 0.0
-                y2 = 0.0
-                for k in range(taps):
-                    j = idx[s, k]
-                    wk = w[s, k]
-                    y0 += wk * x[j, 0]
-                    y1 += wk * x[j, 1]
-                    y2 += wk * x[j, 2]
-                a = sw[s]
-                y0 *= a
-                y1 *= a
-                y2 *= a
-                for k in range(taps):
-                    j = idx[s, k]
-                    wk = w[s, k]
-                    out[j, 0] += wk * y0
-                    out[j, 1] += wk * y1
-                    out[j, 2] += wk * y2
+def _compile():
+    """The kernels of :func:`_kernels` (numba compiles each on its first call)."""
+    import numba
 
-        @jit
-        def any_channels(idx, w, sw, x, out, lo, hi):  # pragma: no cover - compiled
-            taps = idx.shape[1]
-            channels = x.shape[1]
-            y = np.empty(channels)
-            for s in range(lo, hi):
-                y[:] = 0.0
-                for k in range(taps):
-                    j = idx[s, k]
-                    wk = w[s, k]
-                    for c in range(channels):
-                        y[c] += wk * x[j, c]
-                a = sw[s]
+    jit = numba.njit(nogil=True, boundscheck=False, cache=False)
+
+    @jit
+    def rgb(idx, w, sw, x, out, lo, hi):  # pragma: no cover - compiled
+        taps = idx.shape[1]
+        for s in range(lo, hi):
+            y0 = 0.0
+            y1 = 0.0
+            y2 = 0.0
+            for k in range(taps):
+                j = idx[s, k]
+                wk = w[s, k]
+                y0 += wk * x[j, 0]
+                y1 += wk * x[j, 1]
+                y2 += wk * x[j, 2]
+            a = sw[s]
+            y0 *= a
+            y1 *= a
+            y2 *= a
+            for k in range(taps):
+                j = idx[s, k]
+                wk = w[s, k]
+                out[j, 0] += wk * y0
+                out[j, 1] += wk * y1
+                out[j, 2] += wk * y2
+
+    @jit
+    def any_channels(idx, w, sw, x, out, lo, hi):  # pragma: no cover - compiled
+        taps = idx.shape[1]
+        channels = x.shape[1]
+        y = np.empty(channels)
+        for s in range(lo, hi):
+            y[:] = 0.0
+            for k in range(taps):
+                j = idx[s, k]
+                wk = w[s, k]
                 for c in range(channels):
-                    y[c] *= a
-                for k in range(taps):
-                    j = idx[s, k]
-                    wk = w[s, k]
-                    for c in range(channels):
-                        out[j, c] += wk * y[c]
+                    y[c] += wk * x[j, c]
+            a = sw[s]
+            for c in range(channels):
+                y[c] *= a
+            for k in range(taps):
+                j = idx[s, k]
+                wk = w[s, k]
+                for c in range(channels):
+                    out[j, c] += wk * y[c]
 
-        @jit
-        def outer_sums(inverse, wa, col_a, wb, col_b, sw, out):  # pragma: no cover - compiled
-            for s in range(inverse.shape[0]):
-                g = inverse[s]
-                a = sw[s]
-                for k in range(4):
-                    ak = wa[s, col_a + k] * a
-                    for l in range(4):
-                        out[g, 4 * k + l] += ak * wb[s, col_b + l]
+    @jit
+    def outer_sums(inverse, wa, col_a, wb, col_b, sw, out):  # pragma: no cover - compiled
+        for s in range(inverse.shape[0]):
+            g = inverse[s]
+            a = sw[s]
+            for k in range(4):
+                ak = wa[s, col_a + k] * a
+                for l in range(4):
+                    out[g, 4 * k + l] += ak * wb[s, col_b + l]
 
-        _compiled = (rgb, any_channels, outer_sums)
-    return _compiled
+    return rgb, any_channels, outer_sums
 
 
 def grouped_outer_sums(inverse: np.ndarray, groups: int, wa: np.ndarray, col_a: int, wb: np.ndarray, col_b: int,
@@ -132,9 +143,11 @@ def normal_data_product(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, x: np.nd
     if workers == 1:
         kernel(idx, w, sw, x, outs[0], 0, n)
         return outs[0]
-    if _pool is None or _pool._max_workers < workers:  # noqa: SLF001 - the pool's own size
-        _pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="usdbrdf-kernel")
-    jobs = [_pool.submit(kernel, idx, w, sw, x, outs[i], int(bounds[i]), int(bounds[i + 1])) for i in range(workers)]
+    with _lock:
+        if _pool is None or _pool._max_workers < workers:  # noqa: SLF001 - the pool's own size
+            _pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="usdbrdf-kernel")
+        pool = _pool
+    jobs = [pool.submit(kernel, idx, w, sw, x, outs[i], int(bounds[i]), int(bounds[i + 1])) for i in range(workers)]
     for job in jobs:
         job.result()
     total = outs[0]
