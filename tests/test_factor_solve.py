@@ -33,7 +33,16 @@ def test_laplacian_is_the_neumann_graph_laplacian():
     assert np.linalg.matrix_rank(lap) == 24
 
 
-def test_term_gram_equals_explicit_product():
+@pytest.fixture(params=["numpy", "compiled"])
+def pass_kind(request, monkeypatch):
+    """Both ways of the sample passes (usdbrdf.factor._kernels.compiled): bincounts and scipy, and numba."""
+    from usdbrdf.factor import _kernels
+
+    monkeypatch.setattr(_kernels, "COMPILE_MIN_SAMPLES", 0 if request.param == "compiled" else 10**12)
+    return request.param
+
+
+def test_term_gram_equals_explicit_product(pass_kind):
     rng = np.random.default_rng(0)
     r, n = 7, 3000
     st = rng.random((n, 2)) * 1.2 - 0.1  # includes clamped border lookups
@@ -51,7 +60,7 @@ def _dense_rows(idx, w, width):
     return dense
 
 
-def test_term_cross_gram_equals_explicit_product():
+def test_term_cross_gram_equals_explicit_product(pass_kind):
     """Two lookups of each sample in textures of different resolutions, border clamps included."""
     rng = np.random.default_rng(1)
     n, ra, rb = 4000, 5, 8
@@ -233,16 +242,21 @@ def test_the_assembled_normal_matrix_is_the_matrix_free_product_and_solves_alike
     x = np.random.default_rng(0).normal(size=(system.n_unknowns, system.num_channels))
     want = normal_matvec(system, x)
     np.testing.assert_allclose(k @ x, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    from usdbrdf.factor import _kernels
+
     results = {}
-    for limit in (0, 10**12):  # never assembled, always assembled
+    # matrix-free with scipy's products, matrix-free compiled, assembled
+    for key, (limit, compile_from) in {"scipy": (0, 10**12), "compiled": (0, 0), "assembled": (10**12, 10**12)}.items():
         monkeypatch.setattr(_cg_scipy, "ASSEMBLE_MAX_NNZ", limit)
-        results[limit] = solve(system, "scipy")
-        assert results[limit].converged and results[limit].assembled == (limit > 0)
-    ta, sa = apply_gauge(system, results[0].x)
-    tb, sb = apply_gauge(system, results[10**12].x)
-    np.testing.assert_allclose(sa, sb, rtol=1e-6)
-    for name in ta:
-        np.testing.assert_allclose(ta[name], tb[name], rtol=1e-6)
+        monkeypatch.setattr(_kernels, "COMPILE_MIN_SAMPLES", compile_from)
+        results[key] = solve(system, "scipy")
+        assert results[key].converged and results[key].assembled == (limit > 0)
+    ta, sa = apply_gauge(system, results["scipy"].x)
+    for other in ("compiled", "assembled"):
+        tb, sb = apply_gauge(system, results[other].x)
+        np.testing.assert_allclose(sa, sb, rtol=1e-6)
+        for name in ta:
+            np.testing.assert_allclose(ta[name], tb[name], rtol=1e-6)
 
 
 def test_the_solver_assembles_k_for_pgp_and_stays_matrix_free_for_pqp_at_64():

@@ -1,7 +1,8 @@
 """The scipy backend of :func:`usdbrdf.factor.solve.solve`: ``scipy.sparse.linalg.cg`` on compiled sample passes.
 
 K X = Aᵀ(Ŵ(A X)) + Reg X is applied matrix-free, one compiled pass over the N samples per iteration
-(:func:`usdbrdf.factor._kernels.normal_data_product`), unless K is known to be sparse: where
+(:func:`usdbrdf.factor._kernels.normal_data_product`; below :data:`~usdbrdf.factor._kernels.COMPILE_MIN_SAMPLES`
+samples scipy's A·X and Aᵀ·Y, which then cost less than compiling), unless K is known to be sparse: where
 :meth:`~usdbrdf.factor.system.LogSystem.normal_matrix_bound` is at most :data:`ASSEMBLE_MAX_NNZ`, K is
 assembled once by cells (:meth:`~usdbrdf.factor.system.LogSystem.normal_matrix`) and each iteration is one
 product with it. On a MERL-size input (1.1 M valid samples) at 64², pgp's K has 0.28 M non-zeros: a product
@@ -16,6 +17,7 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from ._kernels import compiled, normal_data_product
 from .precondition import Preconditioner
 from .system import LogSystem
 
@@ -41,12 +43,18 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
 
         def kx(v):
             return (k @ v.reshape(shape)).reshape(-1)
-    else:
-        from ._kernels import normal_data_product
-
+    elif compiled(system.num_samples):
         def kx(v):
             x = v.reshape(shape)
             out = normal_data_product(system.idx, system.w, system.sw, x, n)
+            out += reg @ x
+            return out.reshape(-1)
+    else:
+        def kx(v):
+            x = v.reshape(shape)
+            y = a @ x
+            y *= sw
+            out = at @ y
             out += reg @ x
             return out.reshape(-1)
 

@@ -15,8 +15,9 @@ thread and 0.091 s on two.
 The per-cell sums of the Gram matrices (:func:`grouped_outer_sums`) are a second kernel: one pass over the
 samples instead of sixteen bincounts.
 
-Compiled on first use in a process (1.0–1.5 s), without an on-disk cache:
-nothing is written beside the package.
+Compiled on first use in a process (1.0–1.5 s with numba's import), without an on-disk cache:
+nothing is written beside the package. Inputs below :data:`COMPILE_MIN_SAMPLES` samples (what
+``convert`` fits on) never import numba: numpy's bincounts and scipy's products serve them.
 """
 
 from __future__ import annotations
@@ -27,7 +28,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["normal_data_product", "grouped_outer_sums", "worker_count"]
+__all__ = ["normal_data_product", "grouped_outer_sums", "compiled", "worker_count", "COMPILE_MIN_SAMPLES"]
+
+#: Sample count from which the passes run compiled (:func:`compiled`): the K·X kernel then saves about
+#: 0.15 µs a sample and iteration, so about 25 iterations repay the 1.0–1.5 s of numba from here on.
+COMPILE_MIN_SAMPLES = 400_000
 
 _compiled = None
 _pool: ThreadPoolExecutor | None = None
@@ -117,14 +122,31 @@ def _compile():
     return rgb, any_channels, outer_sums
 
 
+def compiled(samples: int) -> bool:
+    """Whether a pass over ``samples`` samples should run compiled: at least :data:`COMPILE_MIN_SAMPLES`.
+    Below, numpy's and scipy's passes cost less than importing numba and compiling (1.0–1.5 s a process)."""
+    return int(samples) >= COMPILE_MIN_SAMPLES
+
+
 def grouped_outer_sums(inverse: np.ndarray, groups: int, wa: np.ndarray, col_a: int, wb: np.ndarray, col_b: int,
                        sw: np.ndarray) -> np.ndarray:
     """(groups, 16): Σ over the samples s of each group of sw_s · a_s ⊗ b_s, column 4k + l, with
-    a_s = wa[s, col_a:col_a + 4] and b_s = wb[s, col_b:col_b + 4]. One pass in sample order (the sums of
-    :func:`usdbrdf.factor.system.term_gram` and its cross terms)."""
-    out = np.zeros((groups, 16))
-    _kernels()[2](np.asarray(inverse, dtype=np.int64), np.ascontiguousarray(wa, dtype=np.float64), int(col_a),
-                  np.ascontiguousarray(wb, dtype=np.float64), int(col_b), np.ascontiguousarray(sw, dtype=np.float64), out)
+    a_s = wa[s, col_a:col_a + 4] and b_s = wb[s, col_b:col_b + 4], summed in sample order (the sums of
+    :func:`usdbrdf.factor.system.term_gram` and its cross terms): one compiled pass where :func:`compiled`
+    says so, else sixteen bincounts."""
+    inverse = np.asarray(inverse, dtype=np.int64)
+    sw = np.ascontiguousarray(sw, dtype=np.float64)
+    if compiled(inverse.shape[0]):
+        out = np.zeros((groups, 16))
+        _kernels()[2](inverse, np.ascontiguousarray(wa, dtype=np.float64), int(col_a),
+                      np.ascontiguousarray(wb, dtype=np.float64), int(col_b), sw, out)
+        return out
+    a = np.ascontiguousarray(np.asarray(wa, dtype=np.float64)[:, col_a:col_a + 4].T) * sw
+    b = np.ascontiguousarray(np.asarray(wb, dtype=np.float64)[:, col_b:col_b + 4].T)
+    out = np.empty((groups, 16))
+    for k in range(4):
+        for l in range(4):
+            out[:, 4 * k + l] = np.bincount(inverse, a[k] * b[l], minlength=groups)
     return out
 
 
