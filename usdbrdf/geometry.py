@@ -242,11 +242,12 @@ def rusinkiewicz(wi, wo):
 
 
 def half_difference_thetas(wi, wo):
-    """(theta_h, theta_d) of :func:`rusinkiewicz` without the azimuths and rotations: theta_h of h, and theta_d
-    the angle between wi and h, as atan2(|wi × h|, wi · h) (accurate at both ends, as in the shaders)."""
+    """(theta_h, theta_d) of :func:`rusinkiewicz` without the rotation into h's frame: theta_h of h
+    (:func:`to_spherical`), and theta_d the angle between wi and h, as atan2(|wi × h|, wi · h) (accurate at
+    both ends, as in the shaders)."""
     xp = xp_of(wi, wo)
     h = half_vector(wi, wo)
-    theta_h = xp.arctan2(xp.sqrt(h[..., 0] ** 2 + h[..., 1] ** 2), h[..., 2])
+    theta_h, _ = to_spherical(h)
     c = xp.cross(wi, h)
     theta_d = xp.arctan2(xp.sqrt(dot(c, c)), dot(wi, h))
     return theta_h, theta_d

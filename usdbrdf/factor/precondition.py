@@ -19,8 +19,8 @@ Kinds (``kind``):
     LU in tens of milliseconds (the Gram matrices come with the system).
 ``"block-cross"``
     B_t = A_tᵀ Ŵ A_t + Reg_tt with A_t = Σ_{terms of t} A_k: also the cross
-    terms between a texture's own lookups (p(wo)–p(wi) for ``pqp``). Exact
-    texture block, assembled by a sparse matrix product. On data that pair
+    terms between a texture's own lookups (p(wo)–p(wi) for ``pqp``,
+    :meth:`~usdbrdf.factor.system.LogSystem.term_pair_gram`). Exact texture block. On data that pair
     directions in a structured way (a MERL grid at φ_h = 0) it saves a third
     of the iterations; on data spread over all pairs (random, or isotropic
     data rotated about the normal) the cross block is nearly dense, its LU
@@ -99,15 +99,13 @@ class Preconditioner:
         for spec in system.layout.factor_textures:
             start, r = system.offsets[spec.name]
             sl = slice(start, start + r * r)
-            cols = [c for name, c in system.term_columns() if name == spec.name]
-            if cross:
-                ti = np.concatenate([system.idx[:, c] for c in cols], axis=1) - start
-                tw = np.concatenate([system.w[:, c] for c in cols], axis=1) * np.sqrt(system.sw)[:, None]
-                n, t = ti.shape
-                a = sp.csr_matrix((tw.reshape(-1), ti.reshape(-1), np.arange(0, n * t + 1, t)), shape=(n, r * r))
-                gram = (a.T.tocsr() @ a).tocsr()
-            else:
-                gram = system.grams[spec.name]
+            gram = system.grams[spec.name]
+            if cross:  # and the cross terms between the texture's own lookups, both ways
+                own = [k for k, (name, _) in enumerate(system.term_columns()) if name == spec.name]
+                for i, a in enumerate(own):
+                    for b in own[i + 1:]:
+                        c = system.term_pair_gram(a, b).tocsr()
+                        gram = gram + c + c.T
             out.append((sl, (gram + reg[sl, sl]).tocsr()))
         return out
 

@@ -255,26 +255,24 @@ class LogSystem:
             start = self.offsets[spec.name][0]
             g = self.grams[spec.name].tocoo()
             add(g.row, g.col, g.data, start, start)
-        terms = [(self.offsets[tex], cols) for tex, cols in self.term_columns()]
-        pairs = [(a, b) for a in range(len(terms)) for b in range(a + 1, len(terms))]
-
-        def cross(pair: tuple[int, int]) -> sp.coo_matrix:
-            (a, b) = pair
-            (_, r_a), ca = terms[a]
-            (_, r_b), cb = terms[b]
-            return term_cross_gram(self.cells[a], self.w, ca.start, self.cells[b], self.w, cb.start, self.sw, r_a, r_b)
-
+        starts = [self.offsets[tex][0] for tex, _ in self.term_columns()]
+        pairs = [(a, b) for a in range(len(starts)) for b in range(a + 1, len(starts))]
         with ThreadPoolExecutor(max_workers=worker_count()) as pool:  # the pairs are independent
-            for (a, b), block in zip(pairs, pool.map(cross, pairs)):
-                (off_a, _), _ = terms[a]
-                (off_b, _), _ = terms[b]
-                add(block.row, block.col, block.data, off_a, off_b)
-                add(block.col, block.row, block.data, off_b, off_a)  # its transpose
+            for (a, b), block in zip(pairs, pool.map(lambda ab: self.term_pair_gram(*ab), pairs)):
+                add(block.row, block.col, block.data, starts[a], starts[b])
+                add(block.col, block.row, block.data, starts[b], starts[a])  # its transpose
         reg = self.regularizer.tocoo()
         add(reg.row, reg.col, reg.data, 0, 0)
         n = self.n_unknowns
         k = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
         return cast(sp.csr_matrix, k.tocsr())  # tocsr sums the duplicates
+
+    def term_pair_gram(self, a: int, b: int) -> sp.coo_matrix:
+        """A_aᵀ Ŵ A_b of multiplicative terms a and b, texture-local (R_a² × R_b², COO with duplicates):
+        :func:`term_cross_gram` on the system's cells and weights."""
+        (tex_a, ca), (tex_b, cb) = self.term_columns()[a], self.term_columns()[b]
+        return term_cross_gram(self.cells[a], self.w, ca.start, self.cells[b], self.w, cb.start, self.sw,
+                               self.offsets[tex_a][1], self.offsets[tex_b][1])
 
     def design_matrix(self) -> sp.csr_matrix:
         """A as scipy CSR (N × unknowns) sharing ``idx``/``w`` memory (duplicates allowed, unsorted)."""
@@ -284,9 +282,9 @@ class LogSystem:
                              shape=(n, self.n_unknowns), copy=False)
 
 
-def _cell_groups(idx: np.ndarray, resolution: int, offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(cells ascending, index of each lookup's cell among them) of taps ``idx`` (N, 4) of an R×R texture
-    whose first texel is unknown ``offset``.
+def _cell_groups(idx: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray]:
+    """(cells ascending, index of each lookup's cell among them) of texture-local taps ``idx`` (N, 4) of an
+    R×R texture.
 
     A cell is first tap · 4 + (i1 − i0) · 2 + (j1 − j0): the four taps of a lookup are (j0,i0), (j0,i1),
     (j1,i0), (j1,i1) with i1 − i0 and j1 − j0 in {0, 1} (0 where the border clamps), so the cell identifies
@@ -294,7 +292,6 @@ def _cell_groups(idx: np.ndarray, resolution: int, offset: int = 0) -> tuple[np.
     r = int(resolution)
     it = np.asarray(idx)
     key = it[:, 0].astype(np.intp)
-    key -= offset
     key <<= 2
     key |= (it[:, 1] - it[:, 0]) << 1
     key |= (it[:, 2] - it[:, 0]) // r
