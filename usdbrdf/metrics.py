@@ -35,6 +35,10 @@ RENDER_EPS_QUANTILE = 0.25
 
 
 def _prepare(f_hat, f, wi, weights, valid):
+    """(f̂, f) as (C, N) planes, cosθ_i and the weights as (N,), without invalid or weightless samples.
+
+    Channel planes, not (N, C) rows: a (N, C) array times an (N, 1) one runs numpy's inner loop over C
+    values per sample, about 20× slower than a plane times an (N,) vector."""
     f_hat = np.asarray(f_hat, dtype=np.float64)
     f = np.asarray(f, dtype=np.float64)
     if f_hat.ndim == 1:
@@ -48,9 +52,9 @@ def _prepare(f_hat, f, wi, weights, valid):
     m = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     m = m & np.all(np.isfinite(f), axis=1) & (w > 0)
     cos = np.clip(np.asarray(wi, dtype=np.float64)[:, 2], 0.0, 1.0)
-    if m.all():  # nothing to drop: skip four copies of the arrays
-        return f_hat, f, cos[:, None], w[:, None]
-    return f_hat[m], f[m], cos[m, None], w[m, None]
+    if not m.all():
+        f_hat, f, cos, w = f_hat[m], f[m], cos[m], w[m]
+    return np.ascontiguousarray(f_hat.T), np.ascontiguousarray(f.T), cos, w
 
 
 def log_rmse(f_hat, f, wi, weights=None, valid=None) -> float:
@@ -58,17 +62,22 @@ def log_rmse(f_hat, f, wi, weights=None, valid=None) -> float:
 
     Negative values are clamped to 0 inside the logarithm.
     """
-    fh, ft, cos, w = _prepare(f_hat, f, wi, weights, valid)
+    return _log_rmse(*_prepare(f_hat, f, wi, weights, valid))
+
+
+def _log_rmse(fh, ft, cos, w) -> float:
     if ft.size == 0:
         return float("nan")
     d = np.log1p(np.maximum(fh, 0) * cos) - np.log1p(np.maximum(ft, 0) * cos)
-    w = np.broadcast_to(w, d.shape)
-    return float(np.sqrt(np.sum(w * d * d) / np.sum(w)))
+    return float(np.sqrt(np.sum(w * d * d) / (d.shape[0] * np.sum(w))))
 
 
 def cos_nrmse(f_hat, f, wi, weights=None, valid=None) -> float:
     """sqrt(Σ w ((f̂ − f) cosθ_i)² / Σ w (f cosθ_i)²): cosine-weighted error relative to the signal."""
-    fh, ft, cos, w = _prepare(f_hat, f, wi, weights, valid)
+    return _cos_nrmse(*_prepare(f_hat, f, wi, weights, valid))
+
+
+def _cos_nrmse(fh, ft, cos, w) -> float:
     num = np.sum(w * ((fh - ft) * cos) ** 2)
     den = np.sum(w * (ft * cos) ** 2)
     return float(np.sqrt(num / den)) if den > 0 else (0.0 if num == 0 else float("inf"))
@@ -77,10 +86,13 @@ def cos_nrmse(f_hat, f, wi, weights=None, valid=None) -> float:
 def rel_rmse(f_hat, f, wi=None, weights=None, valid=None, floor: float = REL_FLOOR) -> float:
     """Weighted RMS of (f̂ − f)/f over samples with f > ``floor`` × (channel maximum)."""
     n = np.asarray(f).shape[0]
-    fh, ft, _, w = _prepare(f_hat, f, np.zeros((n, 3)) if wi is None else wi, weights, valid)
+    return _rel_rmse(*_prepare(f_hat, f, np.zeros((n, 3)) if wi is None else wi, weights, valid), floor=floor)
+
+
+def _rel_rmse(fh, ft, cos, w, floor: float = REL_FLOOR) -> float:
     if ft.size == 0:
         return float("nan")
-    keep = ft > floor * np.max(ft, axis=0, keepdims=True)
+    keep = ft > floor * np.max(ft, axis=1, keepdims=True)
     if not np.any(keep):
         return float("nan")
     r = (fh - ft) / np.where(keep, ft, 1.0)
@@ -113,10 +125,14 @@ def render_eps(f, wi, weights=None, valid=None) -> float:
     highlight's, and the body — most of the pixels — would fall below ε.
     """
     _, ft, cos, w = _prepare(f, f, wi, weights, valid)
+    return _render_eps(ft, cos, w)
+
+
+def _render_eps(ft, cos, w) -> float:
     if ft.size == 0 or not np.sum(w) > 0:
         return float("nan")
-    radiance = np.mean(np.maximum(ft, 0.0), axis=1) * cos[:, 0]
-    weight = w[:, 0]
+    radiance = np.mean(np.maximum(ft, 0.0), axis=0) * cos
+    weight = w
     order = np.argsort(radiance, kind="stable")
     cum = np.cumsum(weight[order])
     level = float(radiance[order][min(np.searchsorted(cum, RENDER_EPS_QUANTILE * cum[-1]), len(cum) - 1)])
@@ -136,14 +152,16 @@ def render_rmse(f_hat, f, wi, weights=None, valid=None, eps: float | None = None
     own brightness from counting. Weights should be :func:`render_weights`
     (the sample measure times cosθ_i cosθ_o); negative values count as 0.
     """
-    fh, ft, cos, w = _prepare(f_hat, f, wi, weights, valid)
+    return _render_rmse(*_prepare(f_hat, f, wi, weights, valid), eps=eps)
+
+
+def _render_rmse(fh, ft, cos, w, eps: float | None = None) -> float:
     if ft.size == 0:
         return float("nan")
     if eps is None:
-        eps = render_eps(f, wi, weights, valid)
+        eps = _render_eps(ft, cos, w)
     d = np.log(eps + np.maximum(fh, 0) * cos) - np.log(eps + np.maximum(ft, 0) * cos)
-    w = np.broadcast_to(w, d.shape)
-    return float(np.sqrt(np.sum(w * d * d) / np.sum(w)))
+    return float(np.sqrt(np.sum(w * d * d) / (d.shape[0] * np.sum(w))))
 
 
 def brdf_errors(f_hat, f, wi, weights=None, valid=None, wo=None, eps: float | None = None) -> dict[str, float]:
@@ -152,11 +170,8 @@ def brdf_errors(f_hat, f, wi, weights=None, valid=None, wo=None, eps: float | No
     ``render_rmse`` is included when ``wo`` is given; it weights the samples by
     :func:`render_weights` (``weights`` times cosθ_i cosθ_o).
     """
-    out = {
-        "log_rmse": log_rmse(f_hat, f, wi, weights, valid),
-        "cos_nrmse": cos_nrmse(f_hat, f, wi, weights, valid),
-        "rel_rmse": rel_rmse(f_hat, f, wi, weights, valid),
-    }
+    prepared = _prepare(f_hat, f, wi, weights, valid)  # once for the three that share the weights
+    out = {"log_rmse": _log_rmse(*prepared), "cos_nrmse": _cos_nrmse(*prepared), "rel_rmse": _rel_rmse(*prepared)}
     if wo is not None:
-        out["render_rmse"] = render_rmse(f_hat, f, wi, render_weights(wi, wo, weights), valid, eps)
+        out["render_rmse"] = _render_rmse(*_prepare(f_hat, f, wi, render_weights(wi, wo, weights), valid), eps=eps)
     return out

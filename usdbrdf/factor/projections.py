@@ -181,18 +181,21 @@ def _st_wi(wi, wo):
     return _g.parabolic_st(wi)
 
 
-def _radial(w):
-    """``w`` turned about the normal onto the +x half-plane: (sinθ, 0, cosθ), the same θ, no azimuth."""
+def _radial_st(w):
+    """parabolic_st of ``w`` turned about the normal onto the +x half-plane, (sinθ, 0, cosθ): the same θ, no
+    azimuth. Written out: s = 0.5 + 0.5 sinθ / (1 + max(cosθ, 0)), t = 0.5 (:func:`usdbrdf.geometry.to_parabolic`
+    of that direction)."""
     xp = _g.xp_of(w)
-    return xp.stack([xp.sqrt(w[..., 0] ** 2 + w[..., 1] ** 2), xp.zeros_like(w[..., 2]), w[..., 2]], axis=-1)
+    u = xp.sqrt(w[..., 0] ** 2 + w[..., 1] ** 2) / (1.0 + xp.maximum(w[..., 2], 0.0))
+    return xp.stack([0.5 + 0.5 * u, xp.full_like(u, 0.5)], axis=-1)
 
 
 def _st_wo_radial(wi, wo):
-    return _g.parabolic_st(_radial(wo))
+    return _radial_st(wo)
 
 
 def _st_wi_radial(wi, wo):
-    return _g.parabolic_st(_radial(wi))
+    return _radial_st(wi)
 
 
 def _st_h(wi, wo):
