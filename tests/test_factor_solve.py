@@ -76,8 +76,8 @@ def test_term_cross_gram_equals_explicit_product(pass_kind):
 @pytest.mark.parametrize("channels, workers", [(1, 1), (3, 1), (3, 3), (4, 2)])
 def test_the_compiled_normal_product_equals_the_two_sparse_products(channels, workers):
     """The one-pass kernel of the scipy backend against scipy's A·X then Aᵀ·Y, on one thread and with the
-    samples split between threads (each scattering into its own output)."""
-    from usdbrdf.factor._kernels import normal_data_product
+    samples split between threads (each scattering into its own output); and the Aᵀ·Y kernel alone."""
+    from usdbrdf.factor._kernels import normal_data_product, transpose_product
 
     rng = np.random.default_rng(2)
     n, taps, unknowns = 150_000, 12, 700
@@ -89,6 +89,11 @@ def test_the_compiled_normal_product_equals_the_two_sparse_products(channels, wo
     want = a.T @ (sw[:, None] * (a @ x))
     got = normal_data_product(idx, w, sw, x, unknowns, workers=workers)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    # the right-hand side's pass, Aᵀ Y alone
+    y = rng.normal(size=(n, channels))
+    want_t = a.T @ y
+    got_t = transpose_product(idx, w, y, unknowns, workers=workers)
+    np.testing.assert_allclose(got_t, want_t, rtol=1e-12, atol=1e-12 * np.abs(want_t).max())
 
 
 def test_system_rows_are_the_bilinear_taps_of_each_term(ggx_system):
@@ -273,3 +278,29 @@ def test_the_solver_assembles_k_for_pgp_and_stays_matrix_free_for_pqp_at_64():
     assert fitted["pgp"][0] <= ASSEMBLE_MAX_NNZ < fitted["pqp"][0]
     assert fitted["pgp"][1].assembled and not fitted["pqp"][1].assembled
     assert fitted["pgp"][1].converged and fitted["pqp"][1].converged
+
+
+@pytest.mark.parametrize("entries", [50, 200_000])
+def test_summed_blocks_are_the_summed_coo_entries_in_row_order(entries):
+    """Both ways of summing a block of K (a bincount over the occurring rows × columns where entries are
+    dense on it, else a sort) give scipy's summed COO, sorted by (row, column), zeros dropped."""
+    from usdbrdf.factor.system import _summed_block
+
+    rng = np.random.default_rng(5)
+    shape = (900, 400)
+    parts = []
+    for _ in range(3):
+        m = entries // 3
+        parts.append((rng.integers(0, 60, m) * 15, rng.integers(0, 400, m), rng.normal(size=m)))
+    parts.append((np.array([3, 3]), np.array([7, 7]), np.array([1.5, -1.5])))  # an entry that sums to 0
+    row, col, val = _summed_block(parts, *shape)
+    want = sp.coo_matrix((np.concatenate([p[2] for p in parts]),
+                          (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))),
+                         shape=shape).tocsr()
+    want.eliminate_zeros()
+    want = want.tocoo()
+    order = np.lexsort((col, row))
+    assert np.array_equal(order, np.arange(row.size))  # already in (row, column) order
+    assert np.array_equal(row, want.row) and np.array_equal(col, want.col)
+    np.testing.assert_allclose(val, want.data, rtol=1e-12, atol=1e-12)
+    assert not np.any((row == 3) & (col == 7))

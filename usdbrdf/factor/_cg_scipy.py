@@ -17,7 +17,7 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from ._kernels import compiled, normal_data_product
+from ._kernels import compiled, normal_data_product, transpose_product
 from .precondition import Preconditioner
 from .system import LogSystem
 
@@ -64,7 +64,10 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
     # LinearOperator.__new__ builds a matvec subclass; the checker only sees the base __init__(dtype, shape)
     op = spla.LinearOperator((n * c, n * c), matvec=kx, dtype=np.float64)  # pyright: ignore[reportCallIssue]
     mop = spla.LinearOperator((n * c, n * c), matvec=mx, dtype=np.float64)  # pyright: ignore[reportCallIssue]
-    rhs = (at @ (sw * system.b)).reshape(-1)
+    if compiled(system.num_samples):
+        rhs = transpose_product(system.idx, system.w, sw * system.b, n).reshape(-1)
+    else:
+        rhs = (at @ (sw * system.b)).reshape(-1)
     bnorm = float(np.linalg.norm(rhs))
     t1 = time.perf_counter()
     count = [0]

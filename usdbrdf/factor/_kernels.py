@@ -28,7 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["normal_data_product", "grouped_outer_sums", "compiled", "worker_count", "COMPILE_MIN_SAMPLES"]
+__all__ = ["normal_data_product", "transpose_product", "grouped_outer_sums", "compiled", "worker_count", "COMPILE_MIN_SAMPLES"]
 
 #: Sample count from which the passes run compiled (:func:`compiled`): the K·X kernel then saves about
 #: 0.15 µs a sample and iteration, so about 25 iterations repay the 1.0–1.5 s of numba from here on.
@@ -49,7 +49,7 @@ def worker_count() -> int:
 
 
 def _kernels():
-    """(three-channel K X kernel, any-channel K X kernel, grouped outer sums), compiled on first use. The
+    """(three-channel K X kernel, any-channel K X kernel, grouped outer sums, Aᵀ Y scatter), compiled on first use. The
     three-channel one keeps the lookup in scalars (registers); an array there costs about four times as much."""
     global _compiled
     with _lock:
@@ -110,6 +110,17 @@ def _compile():
                     out[j, c] += wk * y[c]
 
     @jit
+    def scatter(idx, w, y, out, lo, hi):  # pragma: no cover - compiled
+        taps = idx.shape[1]
+        channels = y.shape[1]
+        for s in range(lo, hi):
+            for k in range(taps):
+                j = idx[s, k]
+                wk = w[s, k]
+                for c in range(channels):
+                    out[j, c] += wk * y[s, c]
+
+    @jit
     def outer_sums(inverse, wa, col_a, wb, col_b, sw, out):  # pragma: no cover - compiled
         for s in range(inverse.shape[0]):
             g = inverse[s]
@@ -119,7 +130,7 @@ def _compile():
                 for l in range(4):
                     out[g, 4 * k + l] += ak * wb[s, col_b + l]
 
-    return rgb, any_channels, outer_sums
+    return rgb, any_channels, outer_sums, scatter
 
 
 def compiled(samples: int) -> bool:
@@ -154,22 +165,38 @@ def normal_data_product(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, x: np.nd
                         workers: int | None = None) -> np.ndarray:
     """Aᵀ Ŵ A X for taps ``idx`` (N, T) int32, weights ``w`` (N, T), sample weights ``sw`` (N,), X (unknowns, C),
     on ``workers`` threads (default :func:`worker_count`; fewer on small inputs)."""
-    global _pool
     x = np.ascontiguousarray(x, dtype=np.float64)
-    rgb, any_channels, _ = _kernels()
+    rgb, any_channels, _, _ = _kernels()
     kernel = rgb if x.shape[1] == 3 else any_channels
-    n = idx.shape[0]
+    return _in_chunks(lambda out, lo, hi: kernel(idx, w, sw, x, out, lo, hi), idx.shape[0], (n_unknowns, x.shape[1]),
+                      workers)
+
+
+def transpose_product(idx: np.ndarray, w: np.ndarray, y: np.ndarray, n_unknowns: int,
+                      workers: int | None = None) -> np.ndarray:
+    """Aᵀ Y (unknowns, C) for taps ``idx`` (N, T) int32, weights ``w`` (N, T) and per-sample values Y (N, C):
+    the right-hand side Aᵀ Ŵ B of the normal equations in one pass (scipy's CSC product takes 4× as long)."""
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    scatter = _kernels()[3]
+    return _in_chunks(lambda out, lo, hi: scatter(idx, w, y, out, lo, hi), idx.shape[0], (n_unknowns, y.shape[1]),
+                      workers)
+
+
+def _in_chunks(run, n: int, shape: tuple[int, int], workers: int | None) -> np.ndarray:
+    """Σ over contiguous chunks of the N samples of ``run(out, lo, hi)``, each chunk on its own thread and
+    into its own zeroed ``shape`` output, summed in chunk order."""
+    global _pool
     workers = min(worker_count() if workers is None else max(1, int(workers)), max(1, n // 50_000))
     bounds = np.linspace(0, n, workers + 1).astype(np.int64)
-    outs = [np.zeros((n_unknowns, x.shape[1])) for _ in range(workers)]
+    outs = [np.zeros(shape) for _ in range(workers)]
     if workers == 1:
-        kernel(idx, w, sw, x, outs[0], 0, n)
+        run(outs[0], 0, n)
         return outs[0]
     with _lock:
         if _pool is None or _pool._max_workers < workers:  # noqa: SLF001 - the pool's own size
             _pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="usdbrdf-kernel")
         pool = _pool
-    jobs = [pool.submit(kernel, idx, w, sw, x, outs[i], int(bounds[i]), int(bounds[i + 1])) for i in range(workers)]
+    jobs = [pool.submit(run, outs[i], int(bounds[i]), int(bounds[i + 1])) for i in range(workers)]
     for job in jobs:
         job.result()
     total = outs[0]

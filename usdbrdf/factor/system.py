@@ -135,28 +135,31 @@ def log_targets(values: np.ndarray, floor: float = DEFAULT_FLOOR) -> LogTargets:
     if not (0.0 < floor < 1.0):
         raise InputError(f"floor must lie in (0, 1), got {floor!r}")
     n, c = values.shape
-    b = np.zeros((n, c))
+    planes = np.zeros((c, n))  # b by channel: contiguous planes, transposed once at the end
     floors = np.zeros(c)
     dead = np.zeros(c, dtype=bool)
     floored = np.zeros(c, dtype=np.int64)
-    for ch in range(c):
-        v = values[:, ch]
+    for ch, v in enumerate(np.ascontiguousarray(values.T)):
         vmax = float(v.max()) if n else 0.0
         if not vmax > 0.0:
             dead[ch] = True
             continue
-        robust = float(np.quantile(v, ROBUST_QUANTILE))
+        all_positive = bool(v.min() > 0.0)
+        # one partition for both order statistics where the median is of all the values
+        median, robust = (float(q) for q in np.quantile(v, [0.5, ROBUST_QUANTILE])) if all_positive else (
+            float("nan"), float(np.quantile(v, ROBUST_QUANTILE)))
         if not robust > 0.0:
             robust = vmax
-        positive = v[v > 0.0]
         # Never above a fraction of the typical value: a sharp lobe sampled densely
         # (MERL's √θ_h cells) puts the robust maximum 1e6 above the diffuse part.
         floors[ch] = floor * robust
         if floor == DEFAULT_FLOOR:  # an explicit floor is taken literally
-            floors[ch] = min(floors[ch], MEDIAN_FLOOR * float(np.median(positive)))
-        low = v <= floors[ch]
-        floored[ch] = int(np.count_nonzero(low))
-        b[:, ch] = np.log(np.where(low, floors[ch], v))
+            if not all_positive:
+                median = float(np.median(v[v > 0.0]))
+            floors[ch] = min(floors[ch], MEDIAN_FLOOR * median)
+        floored[ch] = int(np.count_nonzero(v <= floors[ch]))
+        np.log(np.maximum(v, floors[ch]), out=planes[ch])
+    b = np.ascontiguousarray(planes.T)
     return LogTargets(b=b, floor=floors, dead=dead, floored=floored)
 
 
@@ -243,29 +246,37 @@ class LogSystem:
         two passes over the samples, worth it where K is sparse (:meth:`normal_matrix_bound`).
 
         Summed by cells, not by samples: each texture's diagonal block is its :attr:`grams` entry, and each
-        pair of terms adds :func:`term_cross_gram` and its transpose."""
-        rows, cols, vals = [], [], []
-
-        def add(row: np.ndarray, col: np.ndarray, data: np.ndarray, row0: int, col0: int) -> None:
-            rows.append(row.astype(np.int64) + row0)
-            cols.append(col.astype(np.int64) + col0)
-            vals.append(data)
-
-        for spec in self.layout.factor_textures:
-            start = self.offsets[spec.name][0]
-            g = self.grams[spec.name].tocoo()
-            add(g.row, g.col, g.data, start, start)
-        starts = [self.offsets[tex][0] for tex, _ in self.term_columns()]
-        pairs = [(a, b) for a in range(len(starts)) for b in range(a + 1, len(starts))]
+        pair of terms adds :func:`term_cross_gram` and its transpose. Each block of texture pairs is summed
+        on its own (:func:`_summed_block`) and the blocks are laid out so that CSR needs no sort."""
+        textures = [spec.name for spec in self.layout.factor_textures]
+        parts: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
+            (a, b): [] for a in textures for b in textures}
+        for name in textures:
+            start, r = self.offsets[name]
+            g = self.grams[name].tocoo()
+            reg = self.regularizer[start:start + r * r, start:start + r * r].tocoo()
+            parts[name, name] += [(g.row, g.col, g.data), (reg.row, reg.col, reg.data)]
+        names = [tex for tex, _ in self.term_columns()]
+        pairs = [(a, b) for a in range(len(names)) for b in range(a + 1, len(names))]
         with ThreadPoolExecutor(max_workers=worker_count()) as pool:  # the pairs are independent
             for (a, b), block in zip(pairs, pool.map(lambda ab: self.term_pair_gram(*ab), pairs)):
-                add(block.row, block.col, block.data, starts[a], starts[b])
-                add(block.col, block.row, block.data, starts[b], starts[a])  # its transpose
-        reg = self.regularizer.tocoo()
-        add(reg.row, reg.col, reg.data, 0, 0)
+                parts[names[a], names[b]].append((block.row, block.col, block.data))
+                parts[names[b], names[a]].append((block.col, block.row, block.data))  # its transpose
+            summed = dict(zip(parts, pool.map(
+                lambda key: _summed_block(parts[key], self.offsets[key[0]][1] ** 2, self.offsets[key[1]][1] ** 2),
+                parts)))
+        # Block columns left to right, each block sorted by (row, column): every row's columns then arrive in
+        # ascending order, so the COO → CSR conversion finds the result canonical and sorts nothing.
+        rows, cols, vals = [], [], []
+        for b in textures:
+            for a in textures:
+                r, c, v = summed[a, b]
+                rows.append(r + self.offsets[a][0])
+                cols.append(c + self.offsets[b][0])
+                vals.append(v)
         n = self.n_unknowns
         k = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-        return cast(sp.csr_matrix, k.tocsr())  # tocsr sums the duplicates
+        return cast(sp.csr_matrix, k.tocsr())
 
     def term_pair_gram(self, a: int, b: int) -> sp.coo_matrix:
         """A_aᵀ Ŵ A_b of multiplicative terms a and b, texture-local (R_a² × R_b², COO with duplicates):
@@ -325,6 +336,31 @@ def _spread(sums: np.ndarray, taps_a: np.ndarray, taps_b: np.ndarray, shape: tup
     rows = np.repeat(taps_a, 4, axis=0)  # (16, M): tap k of a for l = 0..3
     cols = np.tile(taps_b, (4, 1))
     return sp.coo_matrix((sums.T.ravel(), (rows.ravel(), cols.ravel())), shape=shape)
+
+
+def _summed_block(parts: list, rows: int, cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(row, column, value) of the entries ``parts`` (a list of COO triples, duplicates allowed) of a
+    ``rows`` × ``cols`` block, duplicates summed, exact zeros dropped, sorted by (row, column), int64.
+
+    Rows and columns are first renumbered among those that occur, and the block is summed by one bincount
+    over that compact grid where the grid has at most four cells per entry (pgp's p × g blocks: 66 × 4,096
+    cells for 1.2 M entries); otherwise (a texture's own sparse block) by a sort."""
+    if not parts:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0)
+    row = np.concatenate([np.asarray(p[0], dtype=np.int64) for p in parts])
+    col = np.concatenate([np.asarray(p[1], dtype=np.int64) for p in parts])
+    val = np.concatenate([np.asarray(p[2], dtype=np.float64) for p in parts])
+    ur, ir = _group(row, rows)
+    uc, ic = _group(col, cols)
+    if ur.size * uc.size <= min(_DENSE_GROUP_MAX, 4 * val.size):
+        dense = np.bincount(ir * uc.size + ic, val, minlength=ur.size * uc.size)
+        keys = np.flatnonzero(dense)
+        return ur[keys // uc.size], uc[keys % uc.size], dense[keys]
+    block = sp.coo_matrix((val, (row, col)), shape=(rows, cols)).tocsr()  # sums and sorts
+    block.eliminate_zeros()
+    coo = block.tocoo()
+    return coo.row.astype(np.int64), coo.col.astype(np.int64), coo.data
 
 
 def term_gram(idx: np.ndarray, w: np.ndarray, sw: np.ndarray, resolution: int) -> sp.csr_matrix:
@@ -436,9 +472,9 @@ def build_system(
         off, r = offsets[term.texture]
         ti, tw = _g.bilinear_taps(projected[term.projection].result(), r)
         groups = _cell_groups(ti, r)
-        idx[:, 4 * k:4 * k + 4] = ti
-        idx[:, 4 * k:4 * k + 4] += off
-        w[:, 4 * k:4 * k + 4] = tw
+        for j in range(4):  # tap by tap: each tap of ti, tw is contiguous (a 2D copy would loop 4 at a time)
+            np.add(ti[:, j], off, out=idx[:, 4 * k + j])
+            w[:, 4 * k + j] = tw[:, j]
         return groups, _cell_gram(groups, w, 4 * k, sw, r)
 
     # The terms are independent, and numpy and the compiled sums release the interpreter: one thread per
