@@ -11,6 +11,7 @@ from usdbrdf import analytic as an
 from usdbrdf import geometry as g
 from usdbrdf.errors import InputError
 from usdbrdf.factor import Factorization, factorize
+from usdbrdf.factor.solve import DEFAULT_RTOL
 from usdbrdf.metrics import brdf_errors, cos_nrmse, rel_rmse
 from usdbrdf.samples import MeasuredBrdf
 
@@ -211,7 +212,7 @@ def test_progress_reports_every_stage_in_order():
     fracs = [f for _, f in seen]
     assert fracs == sorted(fracs) and fracs[-1] == 1.0 and 0.0 <= fracs[0]
     d = fact.diagnostics
-    assert d["fit_seconds"] > 0 and d["iterations"] > 0 and d["residual"] < 1e-7
+    assert d["fit_seconds"] > 0 and d["iterations"] > 0 and d["residual"] <= DEFAULT_RTOL
     assert set(d["timings"]) >= {"system", "solve_iterate", "evaluate"}
 
 

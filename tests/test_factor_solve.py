@@ -139,8 +139,8 @@ def test_gauge_directions_are_exact_null_directions(ggx_system):
 
 
 def test_backends_agree(ggx_system):
-    a = solve(ggx_system, "scipy")
-    b = solve(ggx_system, "jax")
+    a = solve(ggx_system, "scipy", rtol=1e-8)  # tighter than the default, to compare the two closely
+    b = solve(ggx_system, "jax", rtol=1e-8)
     assert a.backend == "scipy" and b.backend == "jax"
     assert a.converged and b.converged
     assert a.residual < 1e-8 and b.residual < 1e-8
@@ -154,8 +154,8 @@ def test_backends_agree(ggx_system):
 
 def test_block_preconditioner_needs_few_iterations(ggx_system):
     """Measured on this system: block ≈ 26, Jacobi ≈ 225, plain CG ≈ 640 iterations to rtol 1e-8."""
-    block = solve(ggx_system, "scipy", preconditioner="block")
-    plain = solve(ggx_system, "scipy", preconditioner="none", maxiter=5000)
+    block = solve(ggx_system, "scipy", preconditioner="block", rtol=1e-8)
+    plain = solve(ggx_system, "scipy", preconditioner="none", maxiter=5000, rtol=1e-8)
     assert block.converged and plain.converged
     assert block.iterations < 60
     assert plain.iterations > 300

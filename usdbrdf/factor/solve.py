@@ -6,9 +6,15 @@ K is symmetric positive definite and shared by all channels. CG runs on the
 stacked system vec(X) (all channels at once, one step length per
 iteration), which is plain CG on K ⊗ I_C: every matrix product then serves
 all channels, and the iteration count is that of the slowest channel. It
-stops when ‖B' − K X‖_F ≤ ``rtol`` · ‖B'‖_F (B' = Aᵀ Ŵ B); ``rtol`` ≈ 1e-8
-because K's condition number is ≈ 1e6 (DESIGN.md §7). Measured: at 1e-8 the
-textures agree with those of a 1e-12 solve to 1e-6 relative.
+stops when ‖B' − K X‖_F ≤ ``rtol`` · ‖B'‖_F (B' = Aᵀ Ŵ B). The default
+:data:`DEFAULT_RTOL` = 1e-6 is where the texels have converged to about the step
+of the half-float EXRs they are written to (2^-11 ≈ 4.9e-4 relative):
+``benchmarks/bench_rtol.py`` on a MERL-size table and three measured files, pqp
+and pgp at 64², finds max |Δ ln T| against a 1e-11 solve of 2.4e-5 to 5.5e-4 (1.8e-3
+on cc_ibiza_sunset's pqp) and cos_nrmse equal to four digits in all eight fits,
+with 15 instead of 22 iterations on the MERL-size pqp; at 1e-5 one fit (pgp on
+retro-gray-tape) still sits on a plateau 1.6 away in ln T, and at 1e-8 the textures
+agree to 1e-6 but take 30–50 % more iterations.
 
 Why normal equations and CG: A has millions of rows and only 4 non-zeros per
 term and row; K·X is computed matrix-free as Aᵀ(Ŵ(A X)) + Reg X in one pass
@@ -53,7 +59,8 @@ from .system import LogSystem
 __all__ = ["SolveResult", "solve", "normal_matvec", "BACKENDS", "DEFAULT_RTOL", "DEFAULT_MAXITER", "resolve_backend"]
 
 BACKENDS = ("auto", "jax", "scipy")
-DEFAULT_RTOL = 1e-8
+#: CG's relative residual at which the solve stops (the module docstring says why 1e-6).
+DEFAULT_RTOL = 1e-6
 DEFAULT_MAXITER = 2000
 
 
