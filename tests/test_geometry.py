@@ -109,3 +109,16 @@ def test_fibonacci_is_equal_area():
     d = g.fibonacci_hemisphere(10_000)
     assert abs(d[:, 2].mean() - 0.5) < 1e-3
     assert np.isclose(np.abs(d[:, 0]).mean(), np.abs(d[:, 1]).mean(), rtol=0.02)
+
+
+def test_rotating_a_pair_about_z_is_rotating_each_and_keeps_their_angles():
+    """Closed forms: x turned by π/2 is y; a turned pair keeps its dot product and both polar angles."""
+    a = g.uniform_hemisphere(500, 6)
+    b = g.uniform_hemisphere(500, 7)
+    phi = np.random.default_rng(8).uniform(0, 2 * math.pi, 500)
+    ra, rb = g.rotate_pair_about_z(a, b, phi)
+    np.testing.assert_array_equal(ra, g.rotate_about_z(a, phi))
+    np.testing.assert_array_equal(rb, g.rotate_about_z(b, phi))
+    np.testing.assert_allclose(g.dot(ra, rb), g.dot(a, b), atol=1e-14)
+    np.testing.assert_allclose(ra[:, 2], a[:, 2], atol=0)
+    np.testing.assert_allclose(g.rotate_about_z(np.array([1.0, 0.0, 0.0]), math.pi / 2), [0.0, 1.0, 0.0], atol=1e-16)

@@ -44,6 +44,7 @@ __all__ = [
     "half_difference_thetas",
     "from_rusinkiewicz",
     "rotate_about_z",
+    "rotate_pair_about_z",
     "rotate_about_y",
     "frame_from_normal",
     "to_local",
@@ -140,7 +141,17 @@ def from_parabolic(uv):
 
 def parabolic_st(d):
     """Texture coordinates (s, t) = 0.5 + 0.5 (u, v) of the parabolic map, in [0, 1]²."""
-    return 0.5 + 0.5 * to_parabolic(d)
+    if not isinstance(d, np.ndarray) or d.ndim < 2:
+        return 0.5 + 0.5 * to_parabolic(d)
+    # numpy: the same operations per component, without the (N, 2) / (N, 1) broadcast of to_parabolic
+    # (numpy's inner loop would then run over 2 values per direction)
+    scale = 1.0 + np.maximum(d[..., 2], 0.0)
+    out = np.empty(d.shape[:-1] + (2,), dtype=np.result_type(d.dtype, np.float32))
+    for k in range(2):
+        np.divide(d[..., k], scale, out=out[..., k])
+        out[..., k] *= 0.5
+        out[..., k] += 0.5
+    return out
 
 
 def st_from_parabolic(st):
@@ -155,17 +166,22 @@ def texel_centers(n: int):
     return np.stack([s, t], axis=-1)
 
 
-def bilinear_taps(st, n: int):
+def bilinear_taps(st, n: int, out=None):
     """The four texels and weights that GL_LINEAR + CLAMP_TO_EDGE reads at (s, t) of an n×n map.
 
     Returns ``(index, weight)``, each of shape (..., 4): ``index`` is the flat
     texel index j·n + i (row j along t, column i along s), ``weight`` the
     bilinear weights (they sum to 1). Clamping happens on the texel index, as
     on a GPU: outside the centres of the border texels the border value holds.
+
+    ``out`` (numpy only): an (index, weight) pair of (M, 4) int32 and float64 arrays, M lookups, to write
+    into and return (columns of a larger array, as the log-space system keeps them).
     """
     xp = xp_of(st)
     if xp is np:
-        return _bilinear_taps_numpy(np.asarray(st), n)
+        return _bilinear_taps_numpy(np.asarray(st), n, out)
+    if out is not None:
+        raise TypeError("bilinear_taps: out= needs numpy arrays")
     x = st[..., 0] * n - 0.5
     y = st[..., 1] * n - 0.5
     x0 = xp.floor(x)
@@ -183,10 +199,9 @@ def bilinear_taps(st, n: int):
     return index, weight
 
 
-def _bilinear_taps_numpy(st: np.ndarray, n: int):
-    """:func:`bilinear_taps` on numpy, the same operations written into preallocated tap-major planes:
-    no stacks and few temporaries, 5× faster on a million lookups (each temporary there is a fresh
-    8 MB allocation)."""
+def _bilinear_taps_numpy(st: np.ndarray, n: int, out=None):
+    """:func:`bilinear_taps` on numpy, the same operations written into preallocated tap-major planes (or
+    into ``out``'s columns): no stacks and few temporaries, about 1.3× faster on a million lookups."""
     shape = st.shape[:-1]
     st = st.reshape(-1, 2)
     x = st[:, 0] * n
@@ -203,18 +218,25 @@ def _bilinear_taps_numpy(st: np.ndarray, n: int):
     i1, j1 = clipped(x0, 1), clipped(y0, 1)
     i0, j0 = clipped(x0, 0), clipped(y0, 0)
     r0, r1 = j0 * np.int32(n), j1 * np.int32(n)
-    index = np.empty((4,) + x.shape, dtype=np.int32)
-    np.add(r0, i0, out=index[0])
-    np.add(r0, i1, out=index[1])
-    np.add(r1, i0, out=index[2])
-    np.add(r1, i1, out=index[3])
+    if out is None:
+        index = np.moveaxis(np.empty((4,) + x.shape, dtype=np.int32), 0, -1)  # tap-major planes, tap-last view
+        weight = np.moveaxis(np.empty((4,) + x.shape, dtype=np.result_type(fx.dtype, np.float32)), 0, -1)
+    else:
+        index, weight = out
+        if index.shape != x.shape + (4,) or weight.shape != x.shape + (4,):
+            raise ValueError(f"bilinear_taps: out must be two ({x.shape[0]}, 4) arrays")
+    np.add(r0, i0, out=index[:, 0])
+    np.add(r0, i1, out=index[:, 1])
+    np.add(r1, i0, out=index[:, 2])
+    np.add(r1, i1, out=index[:, 3])
     gx, gy = 1 - fx, 1 - fy
-    weight = np.empty((4,) + x.shape, dtype=np.result_type(fx.dtype, np.float32))
-    np.multiply(gx, gy, out=weight[0])
-    np.multiply(fx, gy, out=weight[1])
-    np.multiply(gx, fy, out=weight[2])
-    np.multiply(fx, fy, out=weight[3])
-    return (np.moveaxis(index, 0, -1).reshape(shape + (4,)), np.moveaxis(weight, 0, -1).reshape(shape + (4,)))
+    np.multiply(gx, gy, out=weight[:, 0])
+    np.multiply(fx, gy, out=weight[:, 1])
+    np.multiply(gx, fy, out=weight[:, 2])
+    np.multiply(fx, fy, out=weight[:, 3])
+    if out is not None:
+        return index, weight
+    return index.reshape(shape + (4,)), weight.reshape(shape + (4,))
 
 
 def bilinear_lookup(texture, st):
@@ -262,9 +284,29 @@ def gather_taps(texture, index, weight):
 def rotate_about_z(v, angle):
     """Rotate vectors v (..., 3) about +z by angle (...)."""
     xp = xp_of(v, angle)
+    return _turn_about_z(xp, v, xp.cos(angle), xp.sin(angle))
+
+
+def rotate_pair_about_z(a, b, angle):
+    """(a, b) (..., 3) both rotated about +z by angle (...), with one cos and sin of it: a pair of directions
+    turned together keeps every quantity an isotropic BRDF depends on."""
+    xp = xp_of(a, b, angle)
     c, s = xp.cos(angle), xp.sin(angle)
+    return _turn_about_z(xp, a, c, s), _turn_about_z(xp, b, c, s)
+
+
+def _turn_about_z(xp, v, c, s):
+    """v rotated about +z by the angle of cosine c and sine s."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    return xp.stack([c * x - s * y, s * x + c * y, z + 0.0 * c], axis=-1)
+    if xp is not np or np.ndim(c) != np.ndim(x):
+        return xp.stack([c * x - s * y, s * x + c * y, z + 0.0 * c], axis=-1)
+    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(c)) + (3,))  # no stack: columns written in place
+    np.multiply(c, x, out=out[..., 0])
+    out[..., 0] -= s * y
+    np.multiply(s, x, out=out[..., 1])
+    out[..., 1] += c * y
+    out[..., 2] = z + 0.0 * c
+    return out
 
 
 def rotate_about_y(v, angle):

@@ -28,7 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["normal_data_product", "transpose_product", "grouped_outer_sums", "compiled", "worker_count", "COMPILE_MIN_SAMPLES"]
+__all__ = ["normal_data_product", "transpose_product", "grouped_outer_sums", "compiled", "worker_count", "quiet_blas", "COMPILE_MIN_SAMPLES"]
 
 #: Sample count from which the passes run compiled (:func:`compiled`): the K·X kernel then saves about
 #: 0.15 µs a sample and iteration, so about 25 iterations repay the 1.0–1.5 s of numba from here on.
@@ -37,6 +37,17 @@ COMPILE_MIN_SAMPLES = 400_000
 _compiled = None
 _pool: ThreadPoolExecutor | None = None
 _lock = threading.Lock()  # one set of kernels and one pool, whichever threads ask first
+
+
+def quiet_blas():
+    """A context in which BLAS runs on the calling thread (``threadpoolctl``): for code that runs its own
+    threads. OpenBLAS's workers spin for a while after each call (CG's vector dot products wake them), and
+    on a 2-CPU machine they took the CPUs of the compiled sample passes: on a MERL-size pqp solve the K·X
+    pass cost 68 ms inside CG against 38 ms alone, and the iterations 1.24 s against 0.81 s with BLAS on
+    one thread."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def worker_count() -> int:

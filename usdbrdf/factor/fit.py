@@ -36,6 +36,7 @@ from .. import geometry as _g
 from ..errors import InputError
 from ..metrics import brdf_errors
 from ..samples import MeasuredBrdf
+from ._kernels import quiet_blas
 from .gauge import apply_gauge
 from .layouts import DEFAULT_RESOLUTION, Layout, get_layout
 from .model import Factorization, combine_terms
@@ -77,7 +78,7 @@ def rotate_pairs(wi: np.ndarray, wo: np.ndarray, seed: int = 0) -> tuple[np.ndar
     reproducible from ``settings["seed"]``.
     """
     phi = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, size=np.shape(wi)[0])
-    return _g.rotate_about_z(wi, phi), _g.rotate_about_z(wo, phi)
+    return _g.rotate_pair_about_z(wi, wo, phi)
 
 
 def _report(progress: Progress | None, stage: str, fraction: float | None = None) -> None:
@@ -166,7 +167,8 @@ def factorize(
     timings["prepare"] = t - t_start
 
     _report(progress, "system")
-    system = build_system(wi, wo, values, weights, lay, smoothness, floor=floor, ridge=ridge)
+    with quiet_blas():  # build_system runs a thread per term
+        system = build_system(wi, wo, values, weights, lay, smoothness, floor=floor, ridge=ridge)
     timings["system"] = time.perf_counter() - t
 
     _report(progress, "solve")

@@ -53,6 +53,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
+from ._kernels import quiet_blas
 from .precondition import Preconditioner
 from .system import LogSystem
 
@@ -150,7 +151,8 @@ def solve(
         from ._cg_scipy import cg_scipy as run
     else:
         from ._cg_jax import cg_jax as run
-    x, iterations, converged, residual, timings = run(system, pre, float(rtol), int(maxiter), progress)
+    with quiet_blas():  # the scipy backend's sample passes run on threads of their own
+        x, iterations, converged, residual, timings = run(system, pre, float(rtol), int(maxiter), progress)
     assembled = bool(timings.pop("assembled", False))
     timings = {"precondition": t_pre, **timings}
     return SolveResult(x=np.asarray(x), iterations=int(iterations), residual=float(residual), converged=bool(converged),

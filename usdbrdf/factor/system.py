@@ -470,11 +470,12 @@ def build_system(
         """Term k's taps into its columns of idx and w; its cells and Gram."""
         term = terms[k]
         off, r = offsets[term.texture]
-        ti, tw = _g.bilinear_taps(projected[term.projection].result(), r)
-        groups = _cell_groups(ti, r)
-        for j in range(4):  # tap by tap: each tap of ti, tw is contiguous (a 2D copy would loop 4 at a time)
-            np.add(ti[:, j], off, out=idx[:, 4 * k + j])
-            w[:, 4 * k + j] = tw[:, j]
+        cols = slice(4 * k, 4 * k + 4)
+        _g.bilinear_taps(projected[term.projection].result(), r, out=(idx[:, cols], w[:, cols]))
+        groups = _cell_groups(idx[:, cols], r)  # texture-local taps, before the offset
+        if off:
+            for j in range(4):  # tap by tap: a 2D in-place add on these columns would loop 4 at a time
+                idx[:, 4 * k + j] += off
         return groups, _cell_gram(groups, w, 4 * k, sw, r)
 
     # The terms are independent, and numpy and the compiled sums release the interpreter: one thread per
