@@ -1,7 +1,7 @@
 """The scipy backend's K·X (not a test): scipy's two sparse products against the compiled one-pass kernel.
 
 Builds the log-space system of ``bench_fit.py``'s MERL-size input (1,458,000 cells, GGX) for a layout at
-64², then times, medians of ``--repeat``, the data part Aᵀ(Ŵ(A X)) of one CG product for three channels:
+64² (its pairs turned by random azimuths where :func:`~usdbrdf.factor.factorize` would turn them), then times, medians of ``--repeat``, the data part Aᵀ(Ŵ(A X)) of one CG product for three channels:
 
 * ``scipy``: A·X as a CSR product, then Aᵀ·Y as the CSC product of the same arrays (what the backend did
   before the kernel);
@@ -44,7 +44,9 @@ def main(argv=None) -> int:
     import bench_fit
     from usdbrdf.factor import _kernels
     from usdbrdf.factor._cg_scipy import ASSEMBLE_MAX_NNZ
+    from usdbrdf.factor.fit import rotate_pairs
     from usdbrdf.factor.layouts import get_layout
+    from usdbrdf.factor.projections import get_projection
     from usdbrdf.factor.system import build_system
 
     brdf = bench_fit._measurement("ggx", 1.0)
@@ -54,9 +56,13 @@ def main(argv=None) -> int:
     head = f"{'layout':8} {'samples':>9} {'scipy':>8} {'1 thread':>9} {f'{threads} threads':>10} {'assembled K':>12} {'assembly':>9}"
     print(head)
     print("-" * len(head))
+    _kernels.quiet_blas()  # the limit holds from here on, as in the fit: BLAS on the calling thread
     for name in args.layouts.split(","):
-        s = build_system(brdf.wi[keep], brdf.wo[keep], brdf.values[keep], brdf.weights[keep],
-                         get_layout(name, args.resolution), 1e-8)
+        layout = get_layout(name, args.resolution)
+        wi, wo = brdf.wi[keep], brdf.wo[keep]
+        if not all(get_projection(t.projection).isotropic for t in layout.terms):
+            wi, wo = rotate_pairs(wi, wo)  # as factorize turns isotropic data for such a layout
+        s = build_system(wi, wo, brdf.values[keep], brdf.weights[keep], layout, 1e-8)
         x = np.random.default_rng(0).normal(size=(s.n_unknowns, 3))
         a = s.design_matrix()
         at = a.T
