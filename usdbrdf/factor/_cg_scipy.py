@@ -6,7 +6,7 @@ samples scipy's A·X and Aᵀ·Y, which then cost less than compiling), unless K
 :meth:`~usdbrdf.factor.system.LogSystem.normal_matrix_bound` is at most :data:`ASSEMBLE_MAX_NNZ`, K is
 assembled once by cells (:meth:`~usdbrdf.factor.system.LogSystem.normal_matrix`) and each iteration is one
 product with it. On a MERL-size input (1.1 M valid samples) at 64², pgp's K has 0.28 M non-zeros: a product
-costs 3 ms against about 70–120 ms for a compiled pass. pqp's has 12 M, nearly every p cell paired with
+costs 1.3 ms against 37–39 ms for a compiled pass (``benchmarks/bench_kernels.py``). pqp's has 12 M, nearly every p cell paired with
 every q cell, and its bound (about 60 M) keeps it matrix-free.
 """
 

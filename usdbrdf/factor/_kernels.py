@@ -9,8 +9,8 @@ GIL), each scattering into its own output; the outputs are summed in chunk
 order, so a result depends on the thread count only by rounding.
 
 Measured by ``benchmarks/bench_kernels.py`` (``bench_fit.py``'s MERL-size input, 1,096,216 valid
-samples, 3 channels, medians of 7): pqp 64², scipy's pair of products 0.284 s, this kernel 0.140 s on one
-thread and 0.091 s on two.
+samples, 3 channels, medians of 7, BLAS held to one thread as in the fit): pqp 64², scipy's pair of
+products 0.117 s, this kernel 0.062 s on one thread and 0.033 s on two.
 
 The per-cell sums of the Gram matrices (:func:`grouped_outer_sums`) are a second kernel: one pass over the
 samples instead of sixteen bincounts.
