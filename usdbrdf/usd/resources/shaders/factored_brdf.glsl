@@ -82,6 +82,16 @@ vec3 usdbrdf_difference(vec3 wi, vec3 h)
     return vec3(h.z * r.x - sin_h * r.z, r.y, sin_h * r.x + h.z * r.z);
 }
 
+// (theta_h, theta_d) of unit wi, wo from s = wi + wo and wi - wo (usdbrdf.geometry.half_difference_thetas):
+// atan2 is scale-free, so h need not be normalised for theta_h, and |wi - wo| / |wi + wo| = tan theta_d.
+// atan forms: acos loses precision near 0 in float32, where sqrt(theta_h) is steepest. Every projection
+// of theta_h calls this one function, so a shader with several such lookups computes it once.
+vec2 usdbrdf_half_difference_thetas(vec3 wi, vec3 wo)
+{
+    vec3 s = wi + wo;
+    return vec2(atan(length(s.xy), s.z), atan(length(wi - wo), length(s)));
+}
+
 // --- projections (usdbrdf.factor.projections) --------------------------------------
 
 vec2 usdbrdf_st_wo(vec3 wi, vec3 wo) { return usdbrdf_parabolic_st(wo); }
@@ -106,11 +116,8 @@ vec2 usdbrdf_st_d(vec3 wi, vec3 wo)
 // (sqrt(theta_h / (pi/2)), theta_d / (pi/2)): MERL's square-root spacing of theta_h.
 vec2 usdbrdf_st_theta_hd(vec3 wi, vec3 wo)
 {
-    vec3 h = normalize(wi + wo);
-    // atan2 forms: acos loses precision near 0 in float32, where sqrt(theta_h) is steepest
-    float theta_h = atan(length(h.xy), h.z);
-    float theta_d = atan(length(cross(wi, h)), dot(wi, h));
-    return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(theta_d / USDBRDF_HALF_PI, 0.0, 1.0));
+    vec2 t = usdbrdf_half_difference_thetas(wi, wo);
+    return vec2(sqrt(clamp(t.x / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(t.y / USDBRDF_HALF_PI, 0.0, 1.0));
 }
 
 // (min, max) of (theta_i, theta_o) / (pi/2): a diffuse body, symmetric in wi and wo.
@@ -124,9 +131,8 @@ vec2 usdbrdf_st_theta_io(vec3 wi, vec3 wo)
 // (sqrt(theta_h / (pi/2)), min(|phi_d|, pi - |phi_d|) / (pi/2)).
 vec2 usdbrdf_st_theta_h_phi_d(vec3 wi, vec3 wo)
 {
-    vec3 h = normalize(wi + wo);
-    float theta_h = atan(length(h.xy), h.z);
-    vec3 d = usdbrdf_difference(wi, h);
+    float theta_h = usdbrdf_half_difference_thetas(wi, wo).x;
+    vec3 d = usdbrdf_difference(wi, normalize(wi + wo));
     float a = abs(atan(d.y, d.x));
     a = min(a, USDBRDF_PI - a);
     return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(a / USDBRDF_HALF_PI, 0.0, 1.0));
@@ -135,20 +141,17 @@ vec2 usdbrdf_st_theta_h_phi_d(vec3 wi, vec3 wo)
 // (sqrt(theta_h / (pi/2)), |phi_d| / pi): phi_d without assuming reciprocity.
 vec2 usdbrdf_st_theta_h_abs_phi_d(vec3 wi, vec3 wo)
 {
-    vec3 h = normalize(wi + wo);
-    float theta_h = atan(length(h.xy), h.z);
-    vec3 d = usdbrdf_difference(wi, h);
+    float theta_h = usdbrdf_half_difference_thetas(wi, wo).x;
+    vec3 d = usdbrdf_difference(wi, normalize(wi + wo));
     return vec2(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(abs(atan(d.y, d.x)) / USDBRDF_PI, 0.0, 1.0));
 }
 
 // (sqrt(theta_h / (pi/2)), theta_d / (pi/2), |phi_d| / pi): the residual table's cell coordinates.
 vec3 usdbrdf_table_uvw(vec3 wi, vec3 wo)
 {
-    vec3 h = normalize(wi + wo);
-    float theta_h = atan(length(h.xy), h.z);
-    float theta_d = atan(length(cross(wi, h)), dot(wi, h));
-    vec3 d = usdbrdf_difference(wi, h);
-    return vec3(sqrt(clamp(theta_h / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(theta_d / USDBRDF_HALF_PI, 0.0, 1.0),
+    vec2 t = usdbrdf_half_difference_thetas(wi, wo);
+    vec3 d = usdbrdf_difference(wi, normalize(wi + wo));
+    return vec3(sqrt(clamp(t.x / USDBRDF_HALF_PI, 0.0, 1.0)), clamp(t.y / USDBRDF_HALF_PI, 0.0, 1.0),
                 clamp(abs(atan(d.y, d.x)) / USDBRDF_PI, 0.0, 1.0));
 }
 
