@@ -41,6 +41,17 @@ def test_parabolic_closed_forms():
     assert np.isclose(g.to_parabolic(d)[0], math.tan(math.pi / 8))
 
 
+def test_parabolic_of_many_directions_is_the_closed_form_of_each():
+    """The array path (component by component) against (x, y) / (1 + max(z, 0)) per direction, below the
+    horizon included, and parabolic_st = 0.5 + 0.5 · to_parabolic."""
+    d = g.normalize(np.random.default_rng(8).normal(size=(500, 3)))
+    want = np.array([[x / (1.0 + max(z, 0.0)), y / (1.0 + max(z, 0.0))] for x, y, z in d])
+    np.testing.assert_allclose(g.to_parabolic(d), want, rtol=1e-15, atol=0.0)
+    np.testing.assert_allclose(g.parabolic_st(d), 0.5 + 0.5 * want, rtol=1e-15, atol=0.0)
+    np.testing.assert_allclose(g.parabolic_st(d.reshape(25, 20, 3)), (0.5 + 0.5 * want).reshape(25, 20, 2),
+                               rtol=1e-15, atol=0.0)
+
+
 def test_texel_centres_and_clamp():
     n = 4
     tex = np.arange(n * n, dtype=float).reshape(n, n)  # value = j*n + i, asymmetric

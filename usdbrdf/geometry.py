@@ -120,8 +120,15 @@ def to_parabolic(d):
     the result always lies in the closed unit disk.
     """
     xp = xp_of(d)
-    z = xp.maximum(d[..., 2], 0.0)
-    return xp.stack([d[..., 0], d[..., 1]], axis=-1) / (1.0 + z)[..., None]
+    scale = 1.0 + xp.maximum(d[..., 2], 0.0)
+    if xp is not np or d.ndim < 2:
+        return xp.stack([d[..., 0], d[..., 1]], axis=-1) / scale[..., None]
+    # numpy: component by component, without the (N, 2) / (N, 1) broadcast (numpy's inner loop would then
+    # run over 2 values per direction)
+    out = np.empty(d.shape[:-1] + (2,), dtype=np.result_type(d.dtype, np.float32))
+    for k in range(2):
+        np.divide(d[..., k], scale, out=out[..., k])
+    return out
 
 
 def from_parabolic(uv):
@@ -141,17 +148,12 @@ def from_parabolic(uv):
 
 def parabolic_st(d):
     """Texture coordinates (s, t) = 0.5 + 0.5 (u, v) of the parabolic map, in [0, 1]²."""
-    if not isinstance(d, np.ndarray) or d.ndim < 2:
-        return 0.5 + 0.5 * to_parabolic(d)
-    # numpy: the same operations per component, without the (N, 2) / (N, 1) broadcast of to_parabolic
-    # (numpy's inner loop would then run over 2 values per direction)
-    scale = 1.0 + np.maximum(d[..., 2], 0.0)
-    out = np.empty(d.shape[:-1] + (2,), dtype=np.result_type(d.dtype, np.float32))
-    for k in range(2):
-        np.divide(d[..., k], scale, out=out[..., k])
-        out[..., k] *= 0.5
-        out[..., k] += 0.5
-    return out
+    uv = to_parabolic(d)
+    if isinstance(uv, np.ndarray) and uv.ndim >= 2:  # an array of its own: scaled in place
+        uv *= 0.5
+        uv += 0.5
+        return uv
+    return 0.5 + 0.5 * uv
 
 
 def st_from_parabolic(st):
