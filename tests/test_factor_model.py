@@ -63,6 +63,17 @@ def test_projection_values_at_known_configurations():
     np.testing.assert_allclose(get_projection("theta_hd")(x, z), [[math.sqrt(0.5), 0.5]], atol=1e-12)
 
 
+def test_radial_projections_are_the_parabolic_radius_of_theta_alone():
+    """wi_radial / wo_radial: (0.5 + 0.5 tan(θ/2), 0.5), the parabolic map of the direction turned to
+    azimuth 0, whatever its azimuth (directions of the upper hemisphere)."""
+    wi, wo = _pairs(2000, 4)
+    for name, w in (("wi_radial", wi), ("wo_radial", wo)):
+        theta = np.arccos(np.clip(w[:, 2], -1.0, 1.0))
+        s = 0.5 + 0.5 * np.tan(theta / 2.0)
+        np.testing.assert_allclose(get_projection(name)(wi, wo), np.stack([s, np.full_like(s, 0.5)], axis=-1),
+                                   atol=1e-12, err_msg=name)
+
+
 def test_projection_swap_partners_are_consistent():
     wi, wo = _pairs(1000, 3)
     for name, proj in registered_projections().items():
