@@ -38,12 +38,13 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
     shape = (n, c)
 
     assembled = system.normal_matrix_bound() <= ASSEMBLE_MAX_NNZ
+    fast = compiled(system.num_samples)  # the compiled sample passes, for K·X and the right-hand side
     if assembled:
         k = system.normal_matrix()
 
         def kx(v):
             return (k @ v.reshape(shape)).reshape(-1)
-    elif compiled(system.num_samples):
+    elif fast:
         def kx(v):
             x = v.reshape(shape)
             out = normal_data_product(system.idx, system.w, system.sw, x, n)
@@ -64,7 +65,7 @@ def cg_scipy(system: LogSystem, pre: Preconditioner, rtol: float, maxiter: int, 
     # LinearOperator.__new__ builds a matvec subclass; the checker only sees the base __init__(dtype, shape)
     op = spla.LinearOperator((n * c, n * c), matvec=kx, dtype=np.float64)  # pyright: ignore[reportCallIssue]
     mop = spla.LinearOperator((n * c, n * c), matvec=mx, dtype=np.float64)  # pyright: ignore[reportCallIssue]
-    if compiled(system.num_samples):
+    if fast:
         rhs = transpose_product(system.idx, system.w, sw * system.b, n).reshape(-1)
     else:
         rhs = (at @ (sw * system.b)).reshape(-1)
