@@ -216,3 +216,21 @@ def test_staged_solve_fits_an_exact_product_at_least_as_well_as_the_plain_solve(
     for name in ("p", "g"):
         assert np.array_equal(again.textures[name], alone.textures[name])
         assert np.array_equal(again.textures[name], cache[next(iter(cache))].textures[name])
+
+
+def test_flip_of_black_and_flat_references_is_defined():
+    """FLIP's library ends the process when a reference gives it an empty exposure range (black, or flat):
+    ``flip`` scores those too. Identical images score 0, a black test against a lit reference (and the
+    reverse) nearly 1, and a flat reference against a test off by 2x far above a test off by 1 %."""
+    from usdbrdf.verify.compare import flip
+
+    rng = np.random.default_rng(5)
+    black = np.zeros((24, 24, 3))
+    flat = np.full((24, 24, 3), 0.4)
+    lit = rng.uniform(0.05, 2.0, size=(24, 24, 3))
+    assert flip(black, black)[1] == 0.0
+    assert flip(flat, flat)[1] == 0.0
+    assert flip(np.full((24, 24, 3), 1e-42), np.full((24, 24, 3), 1e-42))[1] == 0.0  # denormal: black
+    assert flip(black, lit)[1] > 0.9 and flip(lit, black)[1] > 0.9
+    near, far = flip(flat, flat * 1.01)[1], flip(flat, flat * 2.0)[1]
+    assert near < 0.02 and far > 5 * near

@@ -49,6 +49,13 @@ def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
         if not (isinstance(exposures, (int, np.integer)) and exposures >= 2):
             raise ValueError(f"exposures must be an integer >= 2, got {exposures!r}")
         parameters["numExposures"] = int(exposures)
+    if mode == "HDR":
+        explicit = _degenerate_exposures(ref, tst)
+        if explicit is None:  # both images black: no error anywhere
+            err = np.zeros(ref.shape[:2])
+            m = np.ones(err.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+            return err, 0.0
+        parameters.update(explicit)
     err, _, _ = flip_evaluator.evaluate(
         np.ascontiguousarray(ref, dtype=np.float32), np.ascontiguousarray(tst, dtype=np.float32), mode,
         applyMagma=False, computeMeanError=False, parameters=parameters,
@@ -58,6 +65,36 @@ def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
         err = err[..., 0]
     m = np.ones(err.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     return err, float(err[m].mean()) if m.any() else 0.0
+
+
+#: Luminance weights and the ACES curve's input at output 0.85 (pre-exposure 0.6 folded in): how FLIP derives
+#: its HDR exposure range from the reference (Andersson et al. 2021, "Visualizing errors in rendered HDR images").
+_FLIP_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+_ACES = (0.6 * 0.6 * 2.51, 0.6 * 0.03, 0.0, 0.6 * 0.6 * 2.43, 0.6 * 0.59, 0.14)
+
+
+def _aces_input(t: float) -> float:
+    k0, k1, k2, k3, k4, k5 = _ACES
+    c0 = (k1 - k4 * t) / (k0 - k3 * t)
+    c1 = (k2 - k5 * t) / (k0 - k3 * t)
+    return -0.5 * c0 + float(np.sqrt((0.5 * c0) ** 2 - c1))
+
+
+def _degenerate_exposures(ref: np.ndarray, tst: np.ndarray) -> dict | None:
+    """FLIP's HDR exposure range runs from log2(x / max Y) to log2(x / median Y) of the reference; where that
+    is empty (a black or constant reference) FLIP's library ends the process. Returns {} where FLIP's own
+    range is sound, None where both images are black, else an explicit range: the stops around the brighter
+    image's maximum, so that a black or flat reference still scores what differs from it."""
+    y_ref = np.asarray(ref, dtype=np.float32) @ _FLIP_LUMINANCE.astype(np.float32)
+    hi, median = float(y_ref.max(initial=0.0)), float(np.median(y_ref)) if y_ref.size else 0.0
+    if hi > 0.0 and median < hi and np.isfinite(hi) and hi > np.finfo(np.float32).tiny:
+        return {}
+    y_tst = np.asarray(tst, dtype=np.float32) @ _FLIP_LUMINANCE.astype(np.float32)
+    top = max(hi, float(y_tst.max(initial=0.0)))
+    if not top > np.finfo(np.float32).tiny:
+        return None
+    start = float(np.log2(_aces_input(0.85) / top))
+    return {"startExposure": start - 1.0, "stopExposure": start + 1.0, "numExposures": 3}
 
 
 def psnr(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None) -> float:
