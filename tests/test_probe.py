@@ -232,5 +232,6 @@ def test_flip_of_black_and_flat_references_is_defined():
     assert flip(flat, flat)[1] == 0.0
     assert flip(np.full((24, 24, 3), 1e-42), np.full((24, 24, 3), 1e-42))[1] == 0.0  # denormal: black
     assert flip(black, lit)[1] > 0.9 and flip(lit, black)[1] > 0.9
+    assert flip(black, lit * 1e-6)[1] < 0.01  # invisibly dim against black, at the caller's exposure 1
     near, far = flip(flat, flat * 1.01)[1], flip(flat, flat * 2.0)[1]
     assert near < 0.02 and far > 5 * near

@@ -28,8 +28,10 @@ Choices, and why:
   inside the logarithm, as in the metric.
 * **Constraints by reparameterisation**, so the problem is unconstrained and
   plain LBFGS applies: k_d = sigmoid(u) and F0 = sigmoid(v) in (0, 1) per
-  channel; α = α_min + softplus(t) with α_min = 1e-3 (a GGX lobe narrower
-  than that is a mirror; no α upper bound is needed, the model turns flat).
+  channel; α = α_min + (1 − α_min) sigmoid(t) with α_min = 1e-3 (a GGX lobe
+  narrower than that is a mirror) and 1 the most UsdPreviewSurface's
+  roughness √α can say (an unbounded α ran to 9.6 on black data: roughness
+  3.1 written, a model no renderer draws).
 * **Solver.** jaxopt's ScipyMinimize (scipy's L-BFGS-B driving a jitted JAX
   value-and-gradient) in float64 on the 2C + 1 parameters, the sample arrays
   passed as arguments (not closed over). On this 7-parameter problem it
@@ -54,11 +56,14 @@ from .errors import InputError
 from .metrics import brdf_errors
 from .samples import MeasuredBrdf
 
-__all__ = ["GgxFit", "fit_ggx", "ggx_jax", "ggx_geometry", "ggx_from_geometry", "ALPHA_MIN", "ALPHA_STARTS", "LOSSES",
+__all__ = ["GgxFit", "fit_ggx", "ggx_jax", "ggx_geometry", "ggx_from_geometry", "ALPHA_MIN", "ALPHA_MAX", "ALPHA_STARTS", "LOSSES",
            "MODELS"]
 
 #: Smallest roughness the reparameterisation can reach.
 ALPHA_MIN = 1e-3
+#: Largest: UsdPreviewSurface's roughness √α lies in [0, 1] (a fit beyond it would be written clamped, so the
+#: fitted model would not be the one drawn).
+ALPHA_MAX = 1.0
 #: Roughnesses the multi-start fit begins from.
 ALPHA_STARTS = (0.03, 0.15, 0.5)
 #: The losses :func:`fit_ggx` can minimise.
@@ -207,15 +212,16 @@ def _logit(p):
     return np.log(p / (1.0 - p))
 
 
-def _inv_softplus(y):
-    return float(np.log(np.expm1(y)))
+def _alpha_param(alpha: float) -> float:
+    """The unconstrained parameter of roughness α: the inverse of :func:`_unpack`'s map onto (ALPHA_MIN, ALPHA_MAX)."""
+    return float(_logit((alpha - ALPHA_MIN) / (ALPHA_MAX - ALPHA_MIN)))
 
 
 def _unpack(theta, channels: int):
     jax, jnp = _jax()
     kd = jax.nn.sigmoid(theta[:channels])
     f0 = jax.nn.sigmoid(theta[channels : 2 * channels])
-    alpha = ALPHA_MIN + jax.nn.softplus(theta[2 * channels])
+    alpha = ALPHA_MIN + (ALPHA_MAX - ALPHA_MIN) * jax.nn.sigmoid(theta[2 * channels])
     return kd, f0, alpha
 
 
@@ -307,7 +313,7 @@ def fit_ggx(
     starts = []
     best = None
     for a0 in alpha_starts:
-        theta0 = jnp.asarray(np.concatenate([_logit(kd0), _logit(f00), [_inv_softplus(max(a0 - ALPHA_MIN, 1e-6))]]))
+        theta0 = jnp.asarray(np.concatenate([_logit(kd0), _logit(f00), [_alpha_param(a0)]]))
         params, state = solver.run(theta0, geometry, cos, f, w)
         value = float(objective(params, geometry, cos, f, w))
         starts.append({"alpha_start": a0, "loss": value, "iterations": int(state.iter_num)})

@@ -30,6 +30,7 @@ def tone_map(img: np.ndarray, exposure: float) -> np.ndarray:
 def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None, mode: str = "HDR",
          exposure: float = 1.0, exposures: int | None = None) -> tuple[np.ndarray, float]:
     """(error map (H, W) in [0, 1], mean over ``mask``) of FLIP; LDR mode tone-maps with ``exposure`` first.
+    HDR mode uses it only for a black reference (:func:`_degenerate_exposures`).
 
     HDR mode takes the per-pixel maximum of LDR-FLIP over exposures bracketing
     the range FLIP derives from the reference, one per stop (14–18 on the
@@ -50,7 +51,7 @@ def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
             raise ValueError(f"exposures must be an integer >= 2, got {exposures!r}")
         parameters["numExposures"] = int(exposures)
     if mode == "HDR":
-        explicit = _degenerate_exposures(ref, tst)
+        explicit = _degenerate_exposures(ref, tst, exposure if exposure > 0 and np.isfinite(exposure) else 1.0)
         if explicit is None:  # both images black: no error anywhere
             err = np.zeros(ref.shape[:2])
             m = np.ones(err.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
@@ -80,20 +81,22 @@ def _aces_input(t: float) -> float:
     return -0.5 * c0 + float(np.sqrt((0.5 * c0) ** 2 - c1))
 
 
-def _degenerate_exposures(ref: np.ndarray, tst: np.ndarray) -> dict | None:
+def _degenerate_exposures(ref: np.ndarray, tst: np.ndarray, exposure: float) -> dict | None:
     """FLIP's HDR exposure range runs from log2(x / max Y) to log2(x / median Y) of the reference; where that
-    is empty (a black or constant reference) FLIP's library ends the process. Returns {} where FLIP's own
-    range is sound, None where both images are black, else an explicit range: the stops around the brighter
-    image's maximum, so that a black or flat reference still scores what differs from it."""
-    y_ref = np.asarray(ref, dtype=np.float32) @ _FLIP_LUMINANCE.astype(np.float32)
-    hi, median = float(y_ref.max(initial=0.0)), float(np.median(y_ref)) if y_ref.size else 0.0
-    if hi > 0.0 and median < hi and np.isfinite(hi) and hi > np.finfo(np.float32).tiny:
+    is empty (a black or flat reference) FLIP's library ends the process. Returns {} where FLIP's own range
+    is sound, None where both images are black, else an explicit range of three stops around the
+    reference's maximum, or, for a black reference, around 1 / ``exposure`` (the caller's scale of a
+    visible radiance): a black reference then scores what a viewer would see of the test, not its noise."""
+    tiny = float(np.finfo(np.float32).tiny)
+    lum = _FLIP_LUMINANCE.astype(np.float32)
+    y_ref = np.asarray(ref, dtype=np.float32) @ lum
+    hi = float(y_ref.max(initial=0.0))
+    if hi > tiny and np.isfinite(hi) and float(np.median(y_ref)) < hi:
         return {}
-    y_tst = np.asarray(tst, dtype=np.float32) @ _FLIP_LUMINANCE.astype(np.float32)
-    top = max(hi, float(y_tst.max(initial=0.0)))
-    if not top > np.finfo(np.float32).tiny:
+    if hi <= tiny and not float((np.asarray(tst, dtype=np.float32) @ lum).max(initial=0.0)) > tiny:
         return None
-    start = float(np.log2(_aces_input(0.85) / top))
+    anchor = hi if hi > tiny else 1.0 / exposure
+    start = float(np.log2(_aces_input(0.85) / anchor))
     return {"startExposure": start - 1.0, "stopExposure": start + 1.0, "numExposures": 3}
 
 
