@@ -24,7 +24,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["SourceInfo", "MeasuredBrdf", "Evaluator", "file_sha256", "NEGATIVE_POLICY", "as_evaluator", "rgb_columns",
-           "divide_by_cosine", "seeded_subset", "GRAZING_INVALID_COS", "GRAZING_DIVIDE_COS"]
+           "divide_by_cosine", "seeded_subset", "GRAZING_INVALID_COS", "GRAZING_DIVIDE_COS", "MAX_VALUE", "VALUE_FLOOR"]
 
 #: Maps (wi (N,3), wo (N,3)) in the local frame to values (N, C) in 1/sr.
 Evaluator = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -120,6 +120,13 @@ def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+#: Largest |value| a measurement may hold, 1/sr: a mirror's unit albedo spread over a cone of 0.02° is 1e7 /sr;
+#: beyond it a file is in other units or broken, and a fit to it cannot be written in float (usd) scales.
+MAX_VALUE = 1e7
+#: Nonzero |values| below this are read as 0 (denormals and the like: a fit in log space to them overflows).
+VALUE_FLOOR = 1e-30
+
+
 @dataclass(frozen=True)
 class SourceInfo:
     """Where a measurement came from."""
@@ -184,6 +191,14 @@ class MeasuredBrdf:
         bad = self.valid & ~np.all(np.isfinite(self.values), axis=1)
         if np.any(bad):
             raise InputError(f"MeasuredBrdf: {int(bad.sum())} valid samples have non-finite values")
+        big = self.valid & np.any(np.abs(np.where(self.valid[:, None], self.values, 0.0)) > MAX_VALUE, axis=1)
+        if np.any(big):
+            top = float(np.abs(self.values[big]).max())
+            raise InputError(f"MeasuredBrdf: {int(big.sum())} samples exceed {MAX_VALUE:.0e} /sr (largest {top:.4g}): "
+                             "not a BRDF in 1/sr; check the file's units and scale")
+        tiny = (self.values != 0) & (np.abs(self.values) < VALUE_FLOOR)
+        if np.any(tiny):  # below any instrument's noise and float32's normal range: zero, as the shader sees it
+            object.__setattr__(self, "values", np.where(tiny, 0.0, self.values))
 
     # --- facts ------------------------------------------------------------------------
 

@@ -18,6 +18,7 @@ the caller keeps texels in range with a per-channel scale
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ __all__ = [
     "HALF_MIN_SUBNORMAL",
     "to_image_rows",
     "half_range_scale",
+    "scale_problem",
     "write_factor_texture",
     "read_factor_texture",
     "MAX_TEXTURE_BYTES",
@@ -53,6 +55,25 @@ class TextureError(UsdBrdfError):
 def to_image_rows(texels: np.ndarray) -> np.ndarray:
     """Flip between factor-map rows (row 0 at t = 0) and image rows (top row first); its own inverse."""
     return np.ascontiguousarray(texels[::-1])
+
+
+def scale_problem(values) -> str | None:
+    """What is wrong with an asset's colour scale (``usdbrdf:scale``, ``inputs:add<a>Scale``), or None: each
+    value finite, >= 0 and within half-float range (:data:`usdbrdf.textures.HALF_MAX`). A fit whose scale
+    leaves that range has diverged where its data is silent; the one check the writer, ``validate`` and the
+    readers share."""
+    v = [float(x) for x in values]
+    if not v:
+        return "no values"
+    if not all(math.isfinite(x) and x >= 0 for x in v):
+        return f"must be finite and >= 0, got {_fmt(v)}"
+    if max(v) > HALF_MAX:
+        return f"{_fmt(v)} beyond half-float range ({HALF_MAX:g}): the fit diverged"
+    return None
+
+
+def _fmt(values) -> str:
+    return "[" + ", ".join(f"{x:.4g}" for x in values) + "]"
 
 
 def half_range_scale(texels: np.ndarray) -> np.ndarray:

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..atomic import atomic_dir, atomic_path
 from ..errors import InputError
-from ..textures import DOME_TABLE_FORMAT, read_factor_texture, write_factor_texture
+from ..textures import DOME_TABLE_FORMAT, read_factor_texture, scale_problem, write_factor_texture
 from . import _plugin
 from .shader import (
     DOME_TABLE_INPUT,
@@ -188,8 +188,10 @@ def _prepare_lod(fac, name: str) -> _Lod:
             additive[spec.name] = np.asarray(base, dtype=np.float64) * s
         else:
             scale = scale * s ** layout.multiplicity(spec.name)
-    if not np.all(np.isfinite(scale)):
-        raise InputError("the material scale overflows: factor textures span too wide a range")
+    for what, values in [("scale", scale)] + [(f"additive scale of {k!r}", v) for k, v in additive.items()]:
+        problem = scale_problem(values)
+        if problem:
+            raise InputError(f"{name}: the {what} {problem}; the asset is not written")
     return _Lod(f"r{resolution}", resolution, files, stored, tscale, scale, additive)
 
 
@@ -461,6 +463,7 @@ def write_material_asset(
                 written_texels[rel] = lod.stored[spec.name]
                 textures.append(rel)
         _author_layer(tmp / layer_name, name, factorization, prepared, preview, source, color_space, errors, up_axis)
+        _refuse_invalid(tmp / layer_name, name)
     _forget_layers(out_dir / layer_name)
     main = prepared[0]
     return {
@@ -477,6 +480,20 @@ def write_material_asset(
         "source": {"path": source[0], "sha256": source[1]},
         "color_space": color_space,
     }
+
+
+def _refuse_invalid(layer: Path, name: str) -> None:
+    """Run ``usdbrdf validate``'s checks on the layer just written (still under its temporary name) and refuse,
+    with its first error, an asset that they would refuse: nothing the tool writes fails its own validate."""
+    from .validate import validate_asset
+
+    report = validate_asset(layer)
+    _forget_layers(layer)
+    if report.errors:
+        first = report.errors[0]
+        more = f" (and {len(report.errors) - 1} more)" if len(report.errors) > 1 else ""
+        raise InputError(f"{name}: the asset would not validate: {first.name}: {first.message}{more}; nothing was "
+                         "written")
 
 
 def _forget_layers(path: Path) -> None:
@@ -589,6 +606,8 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     node = UsdShade.Shader(source.GetPrim()) if source else None
     if not node or node.GetShaderId() != _plugin.NODE_ID or not names or channels not in (1, 3):
         raise InputError(f"{path}: {prim.GetPath()} is not a complete factored material (run usdbrdf validate)")
+    if scale_problem(scale):
+        raise InputError(f"{path}: {prim.GetPath()}: usdbrdf:scale {scale_problem(scale)}")
     codes = {v: k for k, v in PROJECTION_CODES.items()}
 
     def terms(prefix, count):
@@ -617,7 +636,10 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
         channel_names = channel_names or meta.get("channels")
     additive_scale = {}
     for a, term in enumerate(additive):
-        additive_scale.setdefault(term.texture, np.asarray(_input_value(node, f"add{a}Scale"), dtype=np.float64)[:channels])
+        add_scale = np.asarray(_input_value(node, f"add{a}Scale"), dtype=np.float64).reshape(-1)[:channels]
+        if scale_problem(add_scale):
+            raise InputError(f"{path}: {node.GetPath()}: inputs:add{a}Scale {scale_problem(add_scale)}")
+        additive_scale.setdefault(term.texture, add_scale)
     # which textures keep their size at every resolution: as the registered layout of that name says, and
     # the residual table's always
     try:

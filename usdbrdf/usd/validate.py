@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from . import _plugin
+from ..textures import scale_problem
 from .shader import MAX_ADDITIVE, MAX_TERMS, MAX_TEXTURES, PROJECTION_CODES, RENDER_CONTEXT
 
 __all__ = ["Issue", "ValidationReport", "validate_asset", "VALIDATOR_NAME"]
@@ -111,8 +112,10 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         except InputError as exc:
             add("error", "UnknownLayout", f"usdbrdf:layout: {exc}")
     scale = list(attr("scale") or [])
-    if len(scale) not in (1, 3) or not all(math.isfinite(s) and s >= 0 for s in scale):
-        add("error", "BadScale", f"usdbrdf:scale must be 1 or 3 finite values >= 0, got {scale}")
+    if len(scale) not in (1, 3):
+        add("error", "BadScale", f"usdbrdf:scale must hold 1 or 3 values, got {scale}")
+    elif scale_problem(scale):
+        add("error", "BadScale", f"usdbrdf:scale {scale_problem(scale)}")
     names = list(attr("textureNames") or [])
     if not 1 <= len(names) <= MAX_TEXTURES:
         add("error", "BadTextureNames", f"usdbrdf:textureNames must name 1..{MAX_TEXTURES} textures, got {names}")
@@ -152,6 +155,13 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
                 used.add(slot)
             if proj not in codes:
                 add("error", "BadProjection", f"{prefix}{k}Projection = {proj} is no projection code", node)
+            if prefix == "add":
+                inp = node.GetInput(f"add{k}Scale")
+                producers = inp.GetValueProducingAttributes() if inp else []
+                v = producers[0].Get() if producers else None
+                problem = "is missing" if v is None else scale_problem(list(v))
+                if problem:
+                    add("error", "BadScale", f"inputs:add{k}Scale {problem}", node)
     opened: set[str] = set()
     for slot in sorted(used):
         inp = node.GetInput(f"tex{slot}")

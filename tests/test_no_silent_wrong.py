@@ -1,0 +1,119 @@
+"""No silent wrong result: degenerate and out-of-range data, blown-up fits, and what the writer refuses.
+
+Every output the tool writes must be one its own readers accept; everything else is one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import usdbrdf.usd as uu
+from usdbrdf.errors import InputError
+from usdbrdf.factor import Factorization, get_layout
+from usdbrdf.samples import MAX_VALUE, MeasuredBrdf
+from usdbrdf.textures import HALF_MAX
+
+R = 8
+
+
+def _csv(path, values: np.ndarray, seed: int = 0):
+    """A scattered CSV of len(values) random direction pairs with those RGB values."""
+    rng = np.random.default_rng(seed)
+
+    def dirs(n):
+        v = rng.normal(size=(n, 3))
+        v[:, 2] = np.abs(v[:, 2]) + 0.05
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    wi, wo = dirs(len(values)), dirs(len(values))
+    rows = ["wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,r,g,b"]
+    rows += [",".join(repr(float(x)) for x in (*a, *b, *c)) for a, b, c in zip(wi, wo, values)]
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    return path
+
+
+def _pqp(scale) -> Factorization:
+    rng = np.random.default_rng(1)
+    return Factorization(get_layout("pqp", R), {"p": np.exp(rng.normal(0, 0.3, (R, R, 3))),
+                                                "q": np.exp(rng.normal(0, 0.3, (R, R, 3)))}, np.asarray(scale, float))
+
+
+def test_a_value_beyond_any_brdf_is_refused_naming_the_bound():
+    wi = wo = np.tile([[0.0, 0.0, 1.0]], (3, 1))
+    values = np.array([[0.1, 0.1, 0.1], [2.0 * MAX_VALUE, 0.1, 0.1], [0.2, 0.2, 0.2]])
+    with pytest.raises(InputError, match=r"1 samples exceed 1e\+07 /sr \(largest 2e\+07\)"):
+        MeasuredBrdf(wi, wo, values, np.ones(3), np.ones(3, bool))
+    ok = MeasuredBrdf(wi, wo, values / 100.0, np.ones(3), np.ones(3, bool))  # 2e5 /sr: a sharp mirror, kept
+    assert ok.values[1, 0] == pytest.approx(2e5)
+
+
+def test_denormal_values_read_as_zero():
+    wi = wo = np.tile([[0.0, 0.0, 1.0]], (2, 1))
+    brdf = MeasuredBrdf(wi, wo, np.array([[1e-310, 1e-35, 0.5], [1e-29, 0.0, -1e-40]]), np.ones(2), np.ones(2, bool))
+    assert brdf.values.tolist() == [[0.0, 0.0, 0.5], [1e-29, 0.0, 0.0]]
+
+
+@pytest.mark.parametrize("scale", [[0.3, 1.0e14, 7.4e9], [5.2e61, 1.0e37, 7.8e67], [0.3, 2.0 * HALF_MAX, 0.3]])
+def test_the_writer_refuses_a_diverged_scale_and_writes_nothing(tmp_path, scale):
+    """The two blown-up fits of the sparse paint and lacquer reports, and a scale just past half-float range."""
+    out = tmp_path / "asset"
+    with pytest.raises(InputError, match=r"^Blown: the scale .*(beyond half-float range|finite).*not written$"):
+        uu.write_material_asset(_pqp(scale), out, "Blown", dome_table=np.zeros((3, 32, 3)))
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_validate_and_the_reader_refuse_a_scale_past_half_float(tmp_path):
+    """An asset edited (or written by an older tool) to a diverged scale: validate reports BadScale, verify's reader
+    refuses it with one line; at the bound itself both accept it."""
+    from pxr import Usd, Vt
+
+    from usdbrdf.usd.validate import validate_asset
+
+    out = tmp_path / "asset"
+    uu.write_material_asset(_pqp([0.3, 0.3, 0.3]), out, "Edited", dome_table=np.zeros((3, 32, 3)))
+    layer = out / "Edited.usda"
+    for value, ok in ((HALF_MAX, True), (1.0e14, False)):
+        stage = Usd.Stage.Open(str(layer))
+        stage.GetPrimAtPath("/Edited/Looks/Edited").GetAttribute("usdbrdf:scale").Set(Vt.FloatArray([0.3, value, 0.3]))
+        stage.GetRootLayer().Save()
+        report = validate_asset(layer)
+        assert any(i.name == "BadScale" for i in report.errors) is not ok
+        if ok:
+            uu.read_material_asset(layer)
+        else:
+            with pytest.raises(InputError, match="usdbrdf:scale .*beyond half-float range"):
+                uu.read_material_asset(layer)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["zero", "negative", "denormal"])
+def test_black_data_converts_to_a_black_asset_that_validates_and_verifies(tmp_path, run_cli, kind):
+    """All-zero, negative-only (noise around zero) and denormal data: the black asset they imply. Its fallback is
+    black too (roughness within UsdPreviewSurface's [0, 1]) and verify scores both against the black reference."""
+    import json
+
+    n = 400
+    values = {"zero": np.zeros((n, 3)), "negative": -np.random.default_rng(2).random((n, 3)),
+              "denormal": np.full((n, 3), 1e-310)}[kind]
+    src = _csv(tmp_path / f"{kind}.csv", values)
+    code, _, err = run_cli("convert", src, "-o", tmp_path / "a", "--layout", "pqp", "--resolution", "8", "--no-refine",
+                           "--judge", "held-out")
+    assert code == 0, err
+    code, _, err = run_cli("validate", tmp_path / "a")
+    assert code == 0, err
+    text = (tmp_path / "a" / f"{kind}.usda").read_text(encoding="utf-8")
+    assert "usdbrdf:scale = [0, 0, 0]" in text
+    roughness = float(text.split("inputs:roughness = ")[1].split()[0])
+    assert 0.0 <= roughness <= 1.0
+    code, _, err = run_cli("verify", tmp_path / "a", "--size", "48", "-o", tmp_path / "v")
+    assert code == 0, err
+    report = json.loads((tmp_path / "v" / "report.json").read_text(encoding="utf-8"))
+    assert report["flip_factored"] == 0.0 and report["flip_fallback"] < 0.02
+
+
+def test_huge_values_are_one_line_and_exit_2(tmp_path, run_cli):
+    src = _csv(tmp_path / "huge.csv", np.full((50, 3), 1e300))
+    code, out, err = run_cli("convert", src, "-o", tmp_path / "a")
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "huge.csv" in err and "exceed 1e+07 /sr" in err and not (tmp_path / "a").exists()
