@@ -117,3 +117,60 @@ def test_huge_values_are_one_line_and_exit_2(tmp_path, run_cli):
     code, out, err = run_cli("convert", src, "-o", tmp_path / "a")
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "huge.csv" in err and "exceed 1e+07 /sr" in err and not (tmp_path / "a").exists()
+
+
+# --- outputs never replace what the tool did not write -------------------------------------------------------
+
+
+def test_file_outputs_replace_only_their_own_files_and_never_an_input(tmp_path, run_cli, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("synth", "lambert", "-o", "m.csv", "--samples", "300")[0] == 0
+    assert run_cli("synth", "lambert", "-o", "m.csv", "--samples", "300")[0] == 0  # its own file: replaced
+    (tmp_path / "user.csv").write_text("mine\n", encoding="utf-8")
+    (tmp_path / "user.binary").write_bytes(b"\0" * 12)
+    (tmp_path / "p.csv").write_bytes((tmp_path / "m.csv").read_bytes())
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    cases = [
+        (("synth", "lambert", "-o", "user.csv", "--samples", "10"), "user.csv: an existing file that usdbrdf did not write"),
+        (("synth", "lambert", "-o", "user.binary"), "user.binary: an existing file that usdbrdf did not write"),
+        (("sample", "m.csv", "--at", "p.csv", "-o", "p.csv"), "p.csv: is the input p.csv"),
+        (("sample", "m.csv", "--at", "p.csv", "-o", "m.csv"), "m.csv: is the input m.csv"),
+    ]
+    for args, message in cases:
+        code, _, err = run_cli(*args)
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (args, err)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+    assert run_cli("fit", "m.csv", "-o", "m.npz", "--resolution", "8")[0] == 0
+    code, _, err = run_cli("fit", "m.npz", "-o", "m.npz")
+    assert code == 2 and "m.npz: is the input m.npz" in err
+
+
+@pytest.mark.slow
+def test_usdz_replaces_its_own_package_but_not_a_users(tmp_path, run_cli, monkeypatch):
+    from pxr import Usd
+
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("synth", "lambert", "-o", "m.csv", "--samples", "400")[0] == 0
+    args = ("--usdz", "--layout", "pqp", "--resolution", "8", "--no-refine", "--judge", "held-out")
+    assert run_cli("convert", "m.csv", "-o", "pw", *args)[0] == 0
+    assert run_cli("convert", "m.csv", "-o", "pw", *args)[0] == 0  # the tool's own package: replaced
+    assert Usd.Stage.Open(str(tmp_path / "pw.usdz")).GetDefaultPrim().GetName() == "m"
+    (tmp_path / "mine.usdz").write_bytes(b"not ours")
+    code, _, err = run_cli("convert", "m.csv", "-o", "mine", *args)
+    assert code == 2 and "mine.usdz: an existing file that usdbrdf did not write" in err
+    assert (tmp_path / "mine.usdz").read_bytes() == b"not ours" and not (tmp_path / "mine").exists()
+
+
+def test_outputs_that_cannot_be_made_are_refused_before_any_work(tmp_path, run_cli, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("synth", "lambert", "-o", "m.csv", "--samples", "50")[0] == 0
+    long_name = "a" * 245
+    code, _, err = run_cli("convert", "m.csv", "-o", long_name)
+    assert code == 2 and "choose a shorter name" in err
+    code, _, err = run_cli("convert", "m.csv", "-o", "m.csv/x")
+    assert code == 2 and "is a file, not a folder" in err
+    odd = tmp_path / "bad\udcffname.csv"  # a file name that is not UTF-8 (surrogate escape of the byte 0xff)
+    odd.write_bytes((tmp_path / "m.csv").read_bytes())
+    code, _, err = run_cli("convert", odd, "-o", "x")
+    assert code == 2 and "name is not valid UTF-8" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != odd.name) == ["m.csv"]

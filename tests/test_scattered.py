@@ -67,7 +67,7 @@ def test_output_is_deterministic(tmp_path, ext):
 def test_csv_layout(tmp_path):
     p = write_scattered(tmp_path / "a.csv", [[0.0, 0.0, 1.0]], [[0.6, 0.0, 0.8]], [[0.1, 0.25, 1e-300]],
                         ("R", "G", "B"), [2.0])
-    assert p.read_text() == f"{HEADER},r,g,b,weight\n0.0,0.0,1.0,0.6,0.0,0.8,0.1,0.25,1e-300,2.0\n"
+    assert p.read_text() == f"# written by usdbrdf\n{HEADER},r,g,b,weight\n0.0,0.0,1.0,0.6,0.0,0.8,0.1,0.25,1e-300,2.0\n"
 
 
 def test_measurement_registry_writes_valid_samples_and_npz_keeps_metadata(tmp_path):

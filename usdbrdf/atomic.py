@@ -34,8 +34,8 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "mark_output", "publish_modes", "OUTPUT_MARKER",
-           "TEMP_OWNER"]
+__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "check_output_file", "mark_output", "mark_file",
+           "publish_modes", "OUTPUT_MARKER", "FILE_MARK", "TEMP_OWNER"]
 
 #: File in every folder :func:`atomic_dir` writes: the mark of a folder the tool may replace.
 OUTPUT_MARKER = ".usdbrdf-output"
@@ -50,6 +50,7 @@ def check_output_dir(path: str | Path) -> None:
         raise InputError(f"output folder {str(path)!r}: name a folder to write, not the current one")
     if path.is_symlink():
         raise InputError(f"{path}: the output is a symbolic link; name a real folder (it is not followed or replaced)")
+    _check_place(path)
     if not path.exists():
         return
     if not path.is_dir():
@@ -63,6 +64,78 @@ def check_output_dir(path: str | Path) -> None:
     if any(path.iterdir()):
         raise InputError(f"{path}: an existing folder that usdbrdf did not write (no {OUTPUT_MARKER}); it is not "
                          "replaced: choose a new or empty folder")
+
+
+#: Bytes the temporaries beside an output add to its name (``.NAME.<8 random>.tmp`` and a suffix such as ``.usdz``).
+_TEMP_NAME_OVERHEAD = 24
+
+
+def _check_place(path: Path) -> None:
+    """Refuse, before any work, an output that cannot be made: a parent that is a file, or a name too long for the
+    file system once the temporary beside it adds its prefix and suffix."""
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{path}: {parent} is a file, not a folder; choose another output")
+    try:
+        limit = os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):
+        limit = 255
+    if len(os.fsencode(path.name)) + _TEMP_NAME_OVERHEAD > limit:
+        raise InputError(f"{path.name[:40]}…: an output name of {len(os.fsencode(path.name))} bytes; this file system "
+                         f"takes {limit}, and the tool needs {_TEMP_NAME_OVERHEAD} of them for its temporary: "
+                         "choose a shorter name")
+
+
+#: How a single file the tool writes says so: the archive comment of a zip (.npz, .usdz), the first line of a CSV
+#: after "# ". A file without it is the user's and is never replaced (a MERL .binary has no room for it).
+FILE_MARK = "written by usdbrdf"
+
+
+def mark_file(path: str | Path) -> None:
+    """Put :data:`FILE_MARK` into a zip archive just written (its comment: no member moves, so a usdz keeps its
+    alignment); CSV writers put it in their first line themselves."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "a") as archive:
+        archive.comment = FILE_MARK.encode("ascii")
+
+
+def _is_marked(path: Path) -> bool:
+    import zipfile
+
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as archive:
+                return archive.comment == FILE_MARK.encode("ascii")
+        with open(path, "rb") as f:
+            return f.readline(256).rstrip(b"\r\n") == f"# {FILE_MARK}".encode("ascii")
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def check_output_file(path: str | Path, inputs=()) -> None:
+    """Refuse (``InputError``), before any work, a file output that would replace an input (``inputs``: paths
+    the command reads) or a file the tool did not write (:data:`FILE_MARK`), a folder, or a symbolic link."""
+    path = Path(path)
+    if path.is_symlink():
+        raise InputError(f"{path}: the output is a symbolic link; name a real file (it is not followed or replaced)")
+    _check_place(path)
+    if not path.exists():
+        return
+    if path.is_dir():
+        raise InputError(f"{path}: an existing folder, not a file; choose another output")
+    for source in inputs:
+        try:
+            same = Path(source).exists() and os.path.samefile(source, path)
+        except OSError:
+            same = False
+        if same:
+            raise InputError(f"{path}: is the input {source}; write the output to another file")
+    if not _is_marked(path):
+        raise InputError(f"{path}: an existing file that usdbrdf did not write; it is not replaced: choose another "
+                         "output or remove it")
 
 
 def mark_output(folder: str | Path, note: str = "replaced whole by the next run into this folder") -> None:

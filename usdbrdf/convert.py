@@ -99,8 +99,11 @@ def usdz_path_for(out_dir: Path) -> Path:
 
 def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
     """Refuse, before any work, outputs that would replace what the tool did not write (one line each)."""
-    from .atomic import check_output_dir
+    from .atomic import check_output_dir, check_output_file
+    from .errors import check_utf8_path
 
+    check_utf8_path(source, "input file")
+    check_utf8_path(out_dir.absolute(), "output folder")
     check_output_dir(out_dir)
     try:
         inside = source.resolve().is_relative_to(out_dir.resolve())
@@ -109,9 +112,8 @@ def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
     if inside:
         raise InputError(f"{out_dir}: holds the input {source}; the output folder is replaced whole, so write it "
                          "elsewhere")
-    pkg = usdz_path_for(out_dir)
-    if usdz and (pkg.is_symlink() or pkg.is_dir()):
-        raise InputError(f"{pkg}: exists and is not a package file; choose another -o")
+    if usdz:
+        check_output_file(usdz_path_for(out_dir), inputs=[source])
 
 
 #: What ``convert_measurement(judge=...)`` ranks candidates and refinements by.

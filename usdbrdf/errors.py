@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-__all__ = ["UsdBrdfError", "InputError", "BrdfFormatError", "about_file"]
+__all__ = ["UsdBrdfError", "InputError", "BrdfFormatError", "about_file", "check_utf8_path"]
 
 
 class UsdBrdfError(Exception):
@@ -41,6 +41,25 @@ def about_file(path: str | Path):
     try:
         yield
     except UsdBrdfError as exc:
-        if str(path) in str(exc):
-            raise
+        if str(path) in str(exc) or _not_utf8(str(path)):
+            raise  # named already, or a name that only the message's own rendering of it can show
         raise InputError(f"{path}: {exc}") from exc
+
+
+def _not_utf8(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
+
+
+def check_utf8_path(path: str | Path, what: str) -> None:
+    """Refuse a path whose name is not valid UTF-8 (bytes the file system allows, kept by Python as surrogate
+    escapes): USD stores every path and string as UTF-8, so such a path could be neither recorded in an asset nor
+    opened by one."""
+    text = str(path)
+    if _not_utf8(text):
+        shown = text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+        raise InputError(f"{shown}: the {what} name is not valid UTF-8, which USD needs for every path it records; "
+                         "rename it") from None

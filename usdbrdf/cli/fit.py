@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from ..atomic import check_output_file
 from ..convert import largest_map_texels
 from ..reports import FitReport
 from ..errors import InputError, about_file
@@ -64,6 +65,7 @@ def fit(
 
     if not output.name.endswith(".npz"):
         raise InputError(f"{output}: the factorization is written as .npz")
+    check_output_file(output, inputs=[file])
     if layout == "auto" and budget is None:
         raise InputError("--layout auto needs --budget BYTES")
     check_memory(largest_map_texels(layout, resolution), file, f"fitting {file}")

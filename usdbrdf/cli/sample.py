@@ -23,9 +23,11 @@ def sample(
     tables) are interpolated with usdbrdf.interpolate (k-nearest neighbours).
     """
     from .. import read
+    from ..atomic import check_output_file
     from ..formats.scattered import read_direction_pairs, write_scattered
     from ..interpolate import with_interpolator
 
+    check_output_file(output, inputs=[file, at])
     with about_file(file):
         brdf = with_interpolator(read(file, format=format))
     wi, wo = read_direction_pairs(at)

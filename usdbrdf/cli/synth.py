@@ -32,8 +32,10 @@ def synth(
 ) -> None:
     """Evaluate an analytic model and write it as MERL .binary or as scattered samples."""
     from ..analytic import as_measurement, make_model, sample_pairs
+    from ..atomic import check_output_file
     from ..formats import write_measurement
 
+    check_output_file(output)
     brdf_model = make_model(model, **parse_params(param))
     suffix = output.name.lower()
     if suffix.endswith(".binary"):

@@ -41,7 +41,7 @@ from typing import Mapping
 import numpy as np
 
 from .. import geometry as _g
-from ..atomic import atomic_path
+from ..atomic import atomic_path, mark_file
 from ..errors import InputError
 from ..jsonable import to_jsonable
 from .layouts import Layout
@@ -246,6 +246,7 @@ class Factorization:
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:  # a file object: numpy must not append ".npz" to the temp name
                 np.savez(f, **arrays)
+            mark_file(tmp)
         return path
 
     @classmethod

@@ -21,7 +21,10 @@ non-finite ones and those below the horizon by more than :data:`Z_TOL`
 or non-finite weights, naming the line (CSV) or row (NPZ). Negative values
 are kept (measurement noise, :data:`usdbrdf.samples.NEGATIVE_POLICY`).
 
-Writing goes through :func:`usdbrdf.atomic.atomic_path` and is deterministic:
+Writing goes through :func:`usdbrdf.atomic.atomic_path` and is deterministic, and
+marks the file as the tool's (:data:`usdbrdf.atomic.FILE_MARK`: a CSV's first
+line ``# written by usdbrdf``, an NPZ's archive comment), so that a later run
+may replace it and never a file it did not write:
 floats are written with ``repr`` (the shortest string that reads back to the
 same double), and NPZ members carry a fixed timestamp. Only valid samples are
 written. A CSV does not record the colour space or isotropy (reader options
@@ -39,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import FILE_MARK, atomic_path
 from ..errors import BrdfFormatError, InputError
 from ..samples import MeasuredBrdf, SourceInfo, file_sha256, read_measurement_bytes
 from . import FormatSpec, register_format
@@ -495,7 +498,7 @@ def write_scattered_csv(path, wi, wo, values, channels, weights=None) -> Path:
     columns = list(DIRECTION_COLUMNS) + _value_columns(channels) + (["weight"] if weights is not None else [])
     parts = [wi, wo, values] + ([weights[:, None]] if weights is not None else [])
     table = np.concatenate(parts, axis=1).tolist()
-    text = ",".join(columns) + "\n" + "".join(",".join(map(repr, row)) + "\n" for row in table)
+    text = f"# {FILE_MARK}\n" + ",".join(columns) + "\n" + "".join(",".join(map(repr, row)) + "\n" for row in table)
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8", newline="\n")
     return path
@@ -531,6 +534,7 @@ def write_scattered_npz(path, wi, wo, values, channels, weights=None, *, wavelen
         with zipfile.ZipFile(tmp, "w") as zf:
             for name, array in members.items():
                 _npz_member(zf, name, array)
+            zf.comment = FILE_MARK.encode("ascii")
     return path
 
 

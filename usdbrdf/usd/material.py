@@ -45,7 +45,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..atomic import atomic_dir, atomic_path
+from ..atomic import atomic_dir, atomic_path, mark_file
 from ..errors import InputError
 from ..textures import DOME_TABLE_FORMAT, read_factor_texture, scale_problem, write_factor_texture
 from . import _plugin
@@ -719,4 +719,5 @@ def write_usdz(asset: str | Path, usdz_path: str | Path) -> Path:
     with atomic_path(usdz_path) as tmp:
         if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(asset)), str(tmp)):
             raise InputError(f"{asset}: could not be packaged as usdz")
+        mark_file(tmp)
     return usdz_path
