@@ -174,3 +174,57 @@ def test_outputs_that_cannot_be_made_are_refused_before_any_work(tmp_path, run_c
     code, _, err = run_cli("convert", odd, "-o", "x")
     assert code == 2 and "name is not valid UTF-8" in err and len(err.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir() if p.name != odd.name) == ["m.csv"]
+
+
+def test_batch_names_are_unique_across_all_inputs():
+    """The report's collision: a/pw.bsdf and b/pw.bsdf beside pw_2.csv gave two inputs named pw_2."""
+    from pathlib import Path
+
+    from usdbrdf.pipeline.batch import BatchInput, _unique_names
+
+    items = [BatchInput(Path(p)) for p in ("a/pw.bsdf", "b/pw.bsdf", "pw_2.csv", "PW.csv", "c/pw.bsdf")]
+    names = _unique_names(items)
+    assert names == ["pw", "pw_3", "pw_2", "PW_4", "pw_5"]
+    assert len({n.lower() for n in names}) == len(names)
+
+
+# --- every option checked before any work, one line and exit 2 -----------------------------------------------
+
+
+@pytest.mark.parametrize("args, message", [
+    (("synth", "lambert", "-o", "s.csv", "--seed", "-1"), "'--seed'"),
+    (("synth", "lambert", "-o", "s.csv", "--samples", "200000000"), "'--samples'"),
+    (("fit", "m.csv", "-o", "f.npz", "--budget", "0"), "--budget: expected a positive number of bytes, got 0"),
+    (("fit", "m.csv", "-o", "f.npz", "--loss", "l2"), "--loss: expected one of"),
+    (("fit", "m.csv", "-o", "f.npz", "--loss", "cos"), "add --refine"),
+    (("fit", "m.csv", "-o", "f.npz", "--backend", "gpu"), "--backend: expected one of auto, jax, scipy"),
+    (("convert", "m.csv", "-o", "c", "--layout", "bogus"), "--layout: unknown layout 'bogus'"),
+    (("convert", "m.csv", "-o", "c", "--usd-format", "usdz"), "--usd-format: expected one of usda, usdc"),
+    (("convert", "m.csv", "-o", "c", "--color-space", "srgb"), "--color-space: expected one of"),
+    (("convert", "m.csv", "-o", "c", "--smoothness", "nan"), "--smoothness: expected a finite number >= 0"),
+    (("batch", "m.csv", "-o", "b", "--layout", "bogus"), "--layout: unknown layout 'bogus'"),
+    (("batch", "m.csv", "-o", "b", "--scheduler", "bogus"), "--scheduler: expected a Dask scheduler address"),
+    (("batch", "m.csv", "-o", "b", "--cache-dir", "m.csv"), "--cache-dir is not a folder"),
+    (("bench", "--suite", "abc-merl", "--out", "o", "--layouts", "bogus"), "--layouts: unknown layout 'bogus'"),
+    (("bench", "--suite", "abc-merl", "--out", "o", "--resolutions", "0"), "--resolutions: expected integers"),
+    (("bench", "--suite", "abc-merl", "--out", "o", "--materials", "-1"), "--materials: expected a count >= 1"),
+    (("bench", "m.csv", "--out", "o", "--materials", "3"), "--materials: applies to --suite abc-merl only"),
+])
+def test_a_bad_option_is_one_line_exit_2_and_nothing_is_written(tmp_path, run_cli, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    _csv(tmp_path / "m.csv", np.full((40, 3), 0.2))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    code, _, err = run_cli(*args)
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_scene_checks_its_scheduler_and_cache_before_opening_the_scene(tmp_path):
+    from usdbrdf.pipeline.scene import convert_scene
+
+    (tmp_path / "cache").write_text("a file\n", encoding="utf-8")
+    with pytest.raises(InputError, match="--scheduler: expected a Dask scheduler address"):
+        convert_scene(tmp_path / "missing.usda", tmp_path / "o", scheduler="bogus")
+    with pytest.raises(InputError, match="--cache-dir is not a folder"):
+        convert_scene(tmp_path / "missing.usda", tmp_path / "o", cache_dir=tmp_path / "cache")
+    assert not (tmp_path / "o").exists()

@@ -150,7 +150,7 @@ def test_convert_refuses_an_unknown_judge(tmp_path):
     from usdbrdf.convert import convert_measurement
     from usdbrdf.errors import InputError
 
-    with pytest.raises(InputError, match="judge must be one of probe, held-out"):
+    with pytest.raises(InputError, match="--judge: expected one of probe, held-out, got 'flip'"):
         convert_measurement(tmp_path / "missing.binary", tmp_path / "out", judge="flip")
 
 

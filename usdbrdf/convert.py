@@ -116,8 +116,6 @@ def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
         check_output_file(usdz_path_for(out_dir), inputs=[source])
 
 
-#: What ``convert_measurement(judge=...)`` ranks candidates and refinements by.
-JUDGES = ("probe", "held-out")
 
 
 def convert_measurement(
@@ -167,8 +165,6 @@ def convert_measurement(
                                 budget=budget, judge=judge)
     layout, refine, judge = settings.layout, settings.refine, settings.judge
     color_space, file_format = settings.color_space, settings.file_format
-    if judge not in JUDGES:
-        raise InputError(f"judge must be one of {', '.join(JUDGES)}, got {judge!r}")
     progress = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     name = name or asset_name_for(source)

@@ -15,9 +15,22 @@ of a conversion cache key that changes an asset's bytes
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import asdict, dataclass, fields, replace
 
-__all__ = ["ConvertSettings", "convert_settings"]
+from .errors import InputError
+
+__all__ = ["ConvertSettings", "convert_settings", "JUDGES", "USD_FORMATS", "SETTING_FLAGS"]
+
+#: What ranks auto's candidates and keeps a refinement (``judge``).
+JUDGES = ("probe", "held-out")
+#: Layer formats of an asset (``file_format``).
+USD_FORMATS = ("usda", "usdc")
+#: The command-line flag of each setting, named in its error messages (the same in every command).
+SETTING_FLAGS = {"name": "--name", "layout": "--layout", "resolution": "--resolution", "refine": "--refine",
+                 "smoothness": "--smoothness", "loss": "--loss", "color_space": "--color-space",
+                 "file_format": "--usd-format", "format": "--format", "budget": "--budget", "judge": "--judge"}
 
 
 @dataclass(frozen=True)
@@ -39,6 +52,49 @@ class ConvertSettings:
     budget: int | None = None
     #: ``probe`` (HDR-FLIP of a small render of the verifier's default scene) or ``held-out``.
     judge: str = "probe"
+
+    def __post_init__(self):
+        """Every setting checked once, here, for every command that takes it: InputError naming its flag."""
+        from .color import WORKING_SPACES
+        from .factor.layouts import MAX_RESOLUTION, get_layout
+        from .factor.refine import LOSSES
+        from .formats import formats
+
+        def bad(field: str, expected: str):
+            raise InputError(f"{SETTING_FLAGS[field]}: expected {expected}, got {getattr(self, field)!r}")
+
+        def is_int(v) -> bool:
+            return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+        if self.name is not None and not (isinstance(self.name, str) and self.name):
+            bad("name", "a non-empty name")
+        if not isinstance(self.layout, str):
+            bad("layout", "a layout name")
+        if self.layout not in ("auto", "recommended"):
+            try:
+                get_layout(self.layout)
+            except InputError as exc:
+                raise InputError(f"--layout: {exc}") from None
+        if self.resolution is not None and not (is_int(self.resolution) and 2 <= self.resolution <= MAX_RESOLUTION):
+            bad("resolution", f"an integer in [2, {MAX_RESOLUTION}]")
+        if not isinstance(self.refine, bool):
+            bad("refine", "true or false")
+        if self.smoothness is not None and not (isinstance(self.smoothness, (int, float)) and
+                                                not isinstance(self.smoothness, bool) and
+                                                math.isfinite(self.smoothness) and self.smoothness >= 0):
+            bad("smoothness", "a finite number >= 0")
+        if self.loss not in LOSSES:
+            bad("loss", f"one of {', '.join(LOSSES)}")
+        if self.color_space not in WORKING_SPACES:
+            bad("color_space", f"one of {', '.join(WORKING_SPACES)}")
+        if self.file_format not in USD_FORMATS:
+            bad("file_format", f"one of {', '.join(USD_FORMATS)}")
+        if self.format is not None and self.format not in formats():
+            bad("format", f"one of {', '.join(sorted(formats()))}")
+        if self.budget is not None and not (is_int(self.budget) and self.budget >= 1):
+            bad("budget", "a positive number of bytes")
+        if self.judge not in JUDGES:
+            bad("judge", f"one of {', '.join(JUDGES)}")
 
     def to_dict(self) -> dict:
         """Plain dict (JSON-serialisable, stable key order)."""

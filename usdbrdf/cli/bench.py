@@ -25,6 +25,33 @@ def parse_list(text: str | None, cast=str) -> list:
         raise InputError(f"cannot parse {text!r}: {exc}") from exc
 
 
+def check_bench_options(resolutions: list, layouts: list, methods: list, backend: str, suite: str | None,
+                        materials: str | None) -> None:
+    """Every option of ``bench`` checked before any work (one line, exit 2), so a typo never runs the default bench."""
+    from ..bench.runner import METHODS
+    from ..factor.layouts import MAX_RESOLUTION, get_layout
+    from ..factor.solve import BACKENDS
+
+    if not resolutions or any(not 2 <= r <= MAX_RESOLUTION for r in resolutions):
+        raise InputError(f"--resolutions: expected integers in [2, {MAX_RESOLUTION}], got {resolutions}")
+    if not layouts:
+        raise InputError("--layouts: expected at least one layout")
+    for lay in layouts:
+        try:
+            get_layout(lay)
+        except InputError as exc:
+            raise InputError(f"--layouts: {exc}") from None
+    unknown = [m for m in methods if m not in METHODS]
+    if not methods or unknown:
+        raise InputError(f"--methods: expected some of {', '.join(METHODS)}, got {methods}")
+    if backend not in BACKENDS:
+        raise InputError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if materials is not None:
+        if suite != "abc-merl":
+            raise InputError("--materials: applies to --suite abc-merl only")
+        text = materials.strip()
+        if text.lstrip("+-").isdigit() and int(text) < 1:
+            raise InputError(f"--materials: expected a count >= 1 or material names, got {materials!r}")
 
 
 def _stiff_rows(out: Path, progress) -> tuple[list[dict], list[str]]:
@@ -78,7 +105,9 @@ def bench(
         return
 
     if suite is not None and suite not in SUITES:
-        raise InputError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
+        raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
+    check_bench_options(parse_list(resolutions, int), parse_list(layouts), parse_list(methods), backend, suite,
+                        materials)
     if not inputs and suite is None:
         raise InputError("give measurement files or --suite abc-merl|rgl|stiff")
     out.mkdir(parents=True, exist_ok=True)

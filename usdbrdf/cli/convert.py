@@ -56,8 +56,6 @@ def convert(
     Options left out take the defaults of usdbrdf.settings.ConvertSettings."""
     from ..convert import convert_measurement
 
-    if usd_format is not None and usd_format not in ("usda", "usdc"):
-        raise InputError(f"--usd-format must be usda or usdc, got {usd_format!r}")
     with about_file(file), stage_progress(enabled=not as_json) as progress:
         report = convert_measurement(
             file, output, name=name, layout=layout, resolution=resolution, smoothness=smoothness,

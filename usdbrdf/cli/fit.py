@@ -9,6 +9,8 @@ import typer
 
 from ..atomic import check_output_file
 from ..convert import largest_map_texels
+from ..factor.solve import BACKENDS
+from ..settings import convert_settings
 from ..reports import FitReport
 from ..errors import InputError, about_file
 from ..factor.layouts import MAX_RESOLUTION
@@ -66,6 +68,12 @@ def fit(
     if not output.name.endswith(".npz"):
         raise InputError(f"{output}: the factorization is written as .npz")
     check_output_file(output, inputs=[file])
+    convert_settings(layout=layout, resolution=resolution, smoothness=smoothness, loss=loss, budget=budget,
+                     format=format)  # each option checked as convert checks it
+    if loss != "log" and not refine:
+        raise InputError(f"--loss {loss}: the loss is the refinement's; add --refine (or leave --loss out)")
+    if backend not in BACKENDS:
+        raise InputError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
     if layout == "auto" and budget is None:
         raise InputError("--layout auto needs --budget BYTES")
     check_memory(largest_map_texels(layout, resolution), file, f"fitting {file}")

@@ -10,6 +10,10 @@ from ..errors import InputError
 from .app import app, console
 
 
+#: Most samples ``synth`` writes: 10 million rows are about 1.3 GB of CSV, more than any measurement holds.
+MAX_SYNTH_SAMPLES = 10_000_000
+
+
 def parse_params(items: list[str] | None) -> dict[str, str]:
     """``["k=v", ...]`` → ``{"k": "v"}`` with a clear error for a malformed item."""
     params: dict[str, str] = {}
@@ -26,9 +30,10 @@ def synth(
     model: str = typer.Argument(..., help="Model name: lambert, ggx, beckmann, ashikhmin-shirley, ward, blinn-phong, abc."),
     output: Path = typer.Option(..., "-o", "--output", help="Output file: .binary (MERL table) or .csv/.npz (scattered)."),
     param: list[str] = typer.Option(None, "--param", help="Model parameter KEY=VALUE (repeatable); rgb as r,g,b."),
-    samples: int = typer.Option(100_000, "--samples", min=1, help="Number of scattered samples (.csv/.npz only)."),
+    samples: int = typer.Option(100_000, "--samples", min=1, max=MAX_SYNTH_SAMPLES,
+                                help=f"Number of scattered samples (.csv/.npz only; at most {MAX_SYNTH_SAMPLES:,})."),
     scheme: str = typer.Option("uniform", "--scheme", help="Scattered sampling: uniform, random or fibonacci."),
-    seed: int = typer.Option(0, "--seed", help="Seed for random sampling."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed for random sampling (>= 0)."),
 ) -> None:
     """Evaluate an analytic model and write it as MERL .binary or as scattered samples."""
     from ..analytic import as_measurement, make_model, sample_pairs

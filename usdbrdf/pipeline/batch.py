@@ -41,7 +41,7 @@ from ..errors import InputError, UsdBrdfError
 from ..factor.layouts import MAX_RESOLUTION
 from ..reports import BatchReport
 from ..settings import ConvertSettings
-from .cache import Cache, materialize
+from .cache import Cache, cache_root, materialize
 
 __all__ = [
     "BatchInput",
@@ -211,6 +211,16 @@ def convert_task(task: dict) -> dict:
         return result
 
 
+def check_scheduler(address: str | None) -> None:
+    """Refuse, before any work, a ``--scheduler`` that is no Dask address: ``[tcp|tls|inproc|ucx]://host:port``."""
+    import re
+
+    if address is None:
+        return
+    if not re.fullmatch(r"(?:(?:tcp|tls|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+?\]?:\d{1,5}", str(address)):
+        raise InputError(f"--scheduler: expected a Dask scheduler address such as tcp://host:8786, got {address!r}")
+
+
 def _dask_client(address: str):
     try:
         from dask.distributed import Client
@@ -220,8 +230,8 @@ def _dask_client(address: str):
         ) from None
     try:
         return Client(address, timeout="20s")
-    except (OSError, TimeoutError) as exc:
-        raise InputError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"cannot reach the Dask scheduler at {address!r}: {' '.join(str(exc).split())}") from None
 
 
 def execute(tasks: Sequence[dict], workers: int = 1, scheduler: str | None = None,
@@ -278,15 +288,22 @@ def execute(tasks: Sequence[dict], workers: int = 1, scheduler: str | None = Non
 
 
 def _unique_names(items: list[BatchInput]) -> list[str]:
+    """One asset name per input, distinct across all of them (case-insensitively, for file systems that fold
+    case): a repeated base name gets the first free ``_2``, ``_3``, … that no other input's name takes
+    (``a/pw``, ``b/pw`` and ``pw_2`` become pw, pw_3 and pw_2)."""
     from ..convert import asset_name_for
 
-    seen: dict[str, int] = {}
+    bases = [item.settings.get("name") or asset_name_for(item.path) for item in items]
+    taken = {b.lower() for b in bases}
+    used: set[str] = set()
     names = []
-    for item in items:
-        base = item.settings.get("name") or asset_name_for(item.path)
-        n = seen.get(base, 0) + 1
-        seen[base] = n
-        names.append(base if n == 1 else f"{base}_{n}")
+    for base in bases:
+        name, n = base, 1
+        while name.lower() in used or (n > 1 and name.lower() in taken):
+            n += 1
+            name = f"{base}_{n}"
+        used.add(name.lower())
+        names.append(name)
     return names
 
 
@@ -313,9 +330,10 @@ def run_batch(
     from ..samples import file_sha256
 
     t0 = time.perf_counter()
+    check_scheduler(scheduler)
     progress = progress or (lambda stage, fraction: None)
     out_dir = Path(out_dir).absolute()
-    cache = Path(cache_dir).absolute() if cache_dir else out_dir / ".cache"
+    cache = cache_root(cache_dir, out_dir)
     items = [i for i in inputs if isinstance(i, BatchInput)]
     if len(items) < len(inputs):
         items = collect_inputs(i for i in inputs if not isinstance(i, BatchInput))
@@ -323,6 +341,7 @@ def run_batch(
         raise InputError("no inputs")
     # a default left None is no setting: the ConvertSettings field's own default applies
     base = {k: parse_setting(k, v, "defaults") for k, v in (defaults or {}).items() if v is not None}
+    ConvertSettings(**base)  # a bad option is refused before any work, as convert refuses it
     names = _unique_names(items)
     rows: list[dict] = []
     tasks, task_rows = [], []

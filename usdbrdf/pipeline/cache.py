@@ -38,10 +38,19 @@ from ..atomic import atomic_dir, publish_modes
 from ..errors import InputError
 from ..settings import ConvertSettings
 
-__all__ = ["CACHE_FORMAT", "ConvertSettings", "Cache", "cache_key", "materialize", "trees_equal"]
+__all__ = ["CACHE_FORMAT", "ConvertSettings", "Cache", "cache_key", "materialize", "trees_equal", "cache_root"]
 
 #: Version of the entry layout; part of every key.
 CACHE_FORMAT = 1
+
+
+def cache_root(cache_dir: str | Path | None, out_dir: Path) -> Path:
+    """The cache folder of a run: ``cache_dir`` (absolute) or ``out_dir/.cache``; refused before any work when it
+    exists and is not a folder."""
+    root = Path(cache_dir).absolute() if cache_dir else out_dir / ".cache"
+    if root.is_symlink() or (root.exists() and not root.is_dir()):
+        raise InputError(f"{root}: --cache-dir is not a folder; name a folder (new or a previous cache)")
+    return root
 
 
 def cache_key(measurement_sha256: str, settings: ConvertSettings) -> str:

@@ -674,17 +674,16 @@ def convert_scene(
 
     from .. import __version__
     from ..settings import convert_settings
-    from .batch import execute
+    from .batch import check_scheduler, execute
     from .cache import _forget_layer, materialize
+    from .cache import cache_root as cache_folder
 
     t0 = time.perf_counter()
     progress = progress or (lambda stage, fraction: None)
     if budget is not None and resolution is not None:
         raise InputError("give --resolution or --budget, not both")
-    if budget is not None and budget <= 0:
-        raise InputError(f"--budget must be a positive number of bytes, got {budget}")
-    if resolution is not None and not 2 <= resolution <= MAX_RESOLUTION:
-        raise InputError(f"--resolution must be in [2, {MAX_RESOLUTION}], got {resolution}")
+    convert_settings(budget=budget, resolution=resolution, refine=refine)  # checked as convert checks them
+    check_scheduler(scheduler)
     if verify:
         try:
             from ..verify import verify as run_verify
@@ -697,7 +696,7 @@ def convert_scene(
     out_layer_path = out_dir / f"{scene.stem}.usda"
     if out_layer_path == scene:
         raise InputError(f"{out_dir}: would overwrite the scene itself; choose another output folder")
-    cache_root = Path(cache_dir).absolute() if cache_dir else out_dir / ".cache"
+    cache_root = cache_folder(cache_dir, out_dir)
     _claim_output_dir(out_dir)
 
     progress("scan scene", 0.0)
