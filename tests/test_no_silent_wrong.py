@@ -228,3 +228,59 @@ def test_scene_checks_its_scheduler_and_cache_before_opening_the_scene(tmp_path)
     with pytest.raises(InputError, match="--cache-dir is not a folder"):
         convert_scene(tmp_path / "missing.usda", tmp_path / "o", cache_dir=tmp_path / "cache")
     assert not (tmp_path / "o").exists()
+
+
+# --- validate sees what would render wrong -------------------------------------------------------------------
+
+
+@pytest.fixture
+def good_asset(tmp_path):
+    out = tmp_path / "asset"
+    uu.write_material_asset(_pqp([0.3, 0.3, 0.3]), out, "Good", dome_table=np.zeros((3, 32, 3)),
+                            preview={"diffuseColor": (0.2, 0.2, 0.2), "roughness": 0.4})
+    return out
+
+
+def _errors(path) -> set[str]:
+    from usdbrdf.usd.validate import validate_asset
+
+    return {i.name for i in validate_asset(path).errors}
+
+
+def test_a_written_asset_validates_clean(good_asset):
+    assert _errors(good_asset) == set()
+
+
+@pytest.mark.parametrize("breakage, error", [
+    ("no outputs:surface", "MissingFallback"),
+    ("outputs:surface to a missing prim", "MissingFallback"),
+    ("a PNG named .exr", "BadTextureFile"),
+    ("a 16² texture where the 8² one belongs", "WrongTextureResolution"),
+])
+def test_validate_refuses_the_broken_assets_it_passed(good_asset, breakage, error):
+    """The four assets that validated with 0 errors (and that verify then drew wrong)."""
+    import OpenImageIO as oiio
+    from pxr import Sdf, Usd
+
+    layer = good_asset / "Good.usda"
+    material = "/Good/Looks/Good"
+    if breakage.startswith("no outputs") or breakage.startswith("outputs:surface"):
+        stage = Usd.Stage.Open(str(layer))
+        out = stage.GetPrimAtPath(material).GetAttribute("outputs:surface")
+        out.ClearConnections()
+        if breakage.startswith("outputs:surface"):
+            out.AddConnection(Sdf.Path(f"{material}/Nowhere.outputs:surface"))
+        stage.GetRootLayer().Save()
+    else:
+        tex = sorted((good_asset / "textures").glob("Good_q_r8.exr"))[0]
+        side = 16 if "16" in breakage else 8
+        pixels = np.full((side, side, 3), 0.5, dtype=np.float32)
+        if "PNG" in breakage:
+            out = oiio.ImageOutput.create("png")
+            out.open(str(tex), oiio.ImageSpec(side, side, 3, "uint8"))
+        else:
+            out = oiio.ImageOutput.create(str(tex))
+            out.open(str(tex), oiio.ImageSpec(side, side, 3, "half"))
+        out.write_image(pixels)
+        out.close()
+    assert error in _errors(good_asset)

@@ -209,7 +209,7 @@ def read_factor_texture(path: str | Path, square: bool = True) -> tuple[np.ndarr
     (``square=False``, or a dome table by its metadata: an (H, W, C) table, each side in [1, ``MAX_RESOLUTION``]).
 
     Refused with :class:`TextureError` naming the file: not a regular file,
-    larger than :data:`MAX_TEXTURE_BYTES`, unreadable, not square, not 1, 3 or
+    larger than :data:`MAX_TEXTURE_BYTES`, unreadable, not OpenEXR, not square, not 1, 3 or
     4 channels, larger than ``MAX_RESOLUTION`` texels per side, non-finite or
     negative texels (factors are positive), or metadata that is not JSON.
     """
@@ -218,6 +218,9 @@ def read_factor_texture(path: str | Path, square: bool = True) -> tuple[np.ndarr
     path = Path(path)
     inp = open_image(path, MAX_TEXTURE_BYTES, "texture", "a factor texture is an EXR file", TextureError)
     try:
+        if inp.format_name() != "openexr":  # OpenImageIO reads by content: a PNG named .exr would pass as one
+            raise TextureError(f"{path}: a {inp.format_name()} image, not OpenEXR; factor textures are EXR (half or "
+                               "float)")
         spec = inp.spec()
         raw = spec.getattribute("usdbrdf:metadata")
         if square and _metadata_format(raw) == DOME_TABLE_FORMAT:

@@ -121,6 +121,10 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         add("error", "BadTextureNames", f"usdbrdf:textureNames must name 1..{MAX_TEXTURES} textures, got {names}")
     if (attr("resolution") or 0) <= 0:
         add("error", "BadResolution", "usdbrdf:resolution must be positive")
+    fallback = material.ComputeSurfaceSource()[0]
+    if not fallback or fallback.GetShaderId() != "UsdPreviewSurface":
+        add("error", "MissingFallback", "outputs:surface does not lead to a UsdPreviewSurface shader: a renderer "
+            "without this plugin draws the material as nothing")
     if not is_ours or node is None:  # is_ours implies a node
         add("error", "MissingFactoredSurface", f"outputs:{RENDER_CONTEXT}:surface does not lead to a {_plugin.NODE_ID} shader")
         return out
@@ -162,6 +166,7 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
                 problem = "is missing" if v is None else scale_problem(list(v))
                 if problem:
                     add("error", "BadScale", f"inputs:add{k}Scale {problem}", node)
+    expected = _expected_resolutions(str(layout or ""), attr("resolution"))
     opened: set[str] = set()
     for slot in sorted(used):
         inp = node.GetInput(f"tex{slot}")
@@ -188,13 +193,31 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         elif asset.resolvedPath not in opened:
             opened.add(asset.resolvedPath)
             try:  # the texels themselves: a file that resolves may still be truncated, empty or not a map
-                _read_resolved_texture(asset.resolvedPath)
+                side = _read_resolved_texture(asset.resolvedPath)
             except TextureError as exc:
                 add("error", "BadTextureFile", f"{asset.path}: {str(exc).split(': ', 1)[-1]}", tex)
+            else:
+                want = expected.get(names[slot]) if slot < len(names) else None
+                if want is not None and side != want:
+                    add("error", "WrongTextureResolution", f"{asset.path}: {side}² texels where the layout's "
+                        f"{names[slot]!r} at usdbrdf:resolution has {want}²", tex)
     return out
 
 
-def _read_resolved_texture(resolved: str) -> None:
+def _expected_resolutions(layout: str, resolution) -> dict[str, int]:
+    """Texels per side of each texture of ``layout`` at ``resolution`` (fixed-size ones keep theirs); {} when the
+    layout or resolution is unknown (reported on its own)."""
+    from ..factor import get_layout
+
+    if not isinstance(resolution, int) or isinstance(resolution, bool) or resolution <= 0:
+        return {}
+    try:
+        return {t.name: t.resolution for t in get_layout(layout, resolution).textures}
+    except InputError:
+        return {}
+
+
+def _read_resolved_texture(resolved: str) -> int:
     """Read a texture the resolver found: a file, or a member of a package (copied to a scratch file that is
     deleted right after, since OpenImageIO reads files only)."""
     import tempfile
@@ -204,8 +227,7 @@ def _read_resolved_texture(resolved: str) -> None:
     from ..textures import MAX_TEXTURE_BYTES, TextureError, read_factor_texture
 
     if not Ar.IsPackageRelativePath(resolved):
-        read_factor_texture(resolved)
-        return
+        return int(read_factor_texture(resolved)[0].shape[0])
     asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
     if asset is None:
         raise TextureError(f"{resolved}: cannot open the packaged texture")
@@ -216,7 +238,7 @@ def _read_resolved_texture(resolved: str) -> None:
         path = Path(scratch) / Path(Ar.SplitPackageRelativePathInner(resolved)[1]).name
         path.write_bytes(data)
         try:
-            read_factor_texture(path)
+            return int(read_factor_texture(path)[0].shape[0])
         except TextureError as exc:
             raise TextureError(str(exc).replace(str(path), resolved)) from None
 
