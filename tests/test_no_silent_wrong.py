@@ -284,3 +284,40 @@ def test_validate_refuses_the_broken_assets_it_passed(good_asset, breakage, erro
         out.write_image(pixels)
         out.close()
     assert error in _errors(good_asset)
+
+
+def test_validate_reports_an_unreadable_layer_behind_an_unselected_variant(tmp_path, run_cli):
+    """Issue reproducer: a validator opening every layer the stage reaches raised pxr.Tf.ErrorException."""
+    (tmp_path / "bad.usda").write_text("this is not usd\n", encoding="utf-8")
+    (tmp_path / "s.usda").write_text('''#usda 1.0
+(
+    defaultPrim = "World"
+    upAxis = "Y"
+)
+
+def Xform "World" (
+    variants = {
+        string look = "a"
+    }
+    prepend variantSets = "look"
+)
+{
+    variantSet "look" = {
+        "a" {
+            def Sphere "S"
+            {
+            }
+        }
+        "b" {
+            def "R" (
+                prepend references = @./bad.usda@
+            )
+            {
+            }
+        }
+    }
+}
+''', encoding="utf-8")
+    code, out, err = run_cli("validate", tmp_path / "s.usda")
+    assert code == 1 and "Traceback" not in err + out
+    assert "UnreadableLayer" in err + out and "bad.usda> is not a valid usda layer" in err + out

@@ -304,6 +304,13 @@ def _layer_of(path: Path) -> Path:
     return path
 
 
+def _tf_reason(exc) -> str:
+    """The last quoted reason of a ``pxr.Tf.ErrorException`` (its text is one line per diagnostic, with C++
+    file names), as one line."""
+    reasons = re.findall(r": '(.*)'\s*$", str(exc).strip(), flags=re.M)
+    return " ".join((reasons[-1] if reasons else str(exc)).split())
+
+
 def validate_asset(path: str | Path) -> ValidationReport:
     """Run all registered validators on the asset at ``path`` (a layer, a .usdz or an asset folder).
 
@@ -317,13 +324,23 @@ def validate_asset(path: str | Path) -> ValidationReport:
     try:
         stage = Usd.Stage.Open(str(path))
     except Tf.ErrorException as exc:
-        detail = re.findall(r": '(.*)'\s*$", str(exc).strip(), flags=re.M)
-        raise InputError(f"{path}: not a readable USD layer" + (f" ({detail[-1]})" if detail else "")) from None
+        raise InputError(f"{path}: not a readable USD layer ({_tf_reason(exc)})") from None
     if stage is None:
         raise InputError(f"{path}: not a readable USD layer")
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    errors = UsdValidation.ValidationContext(validators).Validate(stage)
     report = ValidationReport(str(path))
+    try:
+        errors = list(UsdValidation.ValidationContext(validators).Validate(stage))
+    except Tf.ErrorException:
+        # a validator that opens what the stage reaches (an unselected variant's reference, say) met a layer
+        # that does not parse: run them one by one, so that one such layer costs its own finding, not the report
+        errors = []
+        for validator in validators:
+            try:
+                errors += list(UsdValidation.ValidationContext([validator]).Validate(stage))
+            except Tf.ErrorException as exc:
+                report.issues.append(Issue(severity="error", validator=validator.GetMetadata().name,
+                                           name="UnreadableLayer", message=_tf_reason(exc)))
     for err in errors:
         if err.HasNoError():
             continue
