@@ -116,3 +116,55 @@ def test_a_damaged_cache_entry_is_converted_again(tmp_path, inputs):
     assert second.results[0]["status"] == "converted"
     third = bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults={"resolution": 8, "refine": False})
     assert third.results[0]["status"] == "reused"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("damage", ["truncated exr", "zeroed exr", "broken usda", "entry without asset",
+                                    "entry.json not json"])
+def test_every_damaged_entry_is_proved_bad_recomputed_and_said_so(tmp_path, inputs, damage):
+    """The report's cache classes: a truncated or zeroed EXR and a broken cached .usda were reused (validate then
+    failed, or every later scene died); an entry without its asset key failed the material instead of recomputing."""
+    import json
+
+    from usdbrdf.usd.validate import validate_asset
+
+    out = tmp_path / "out"
+    settings = {"resolution": 8, "refine": False}
+    first = bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults=settings)
+    key = first.results[0]["key"]
+    entry_dir = out / ".cache" / key[:2] / key
+    exr = sorted((entry_dir / "asset" / "textures").glob("*_p_*.exr"))[0]
+    if damage == "truncated exr":
+        exr.write_bytes(exr.read_bytes()[:100])
+    elif damage == "zeroed exr":
+        exr.write_bytes(b"\0" * exr.stat().st_size)
+    elif damage == "broken usda":
+        next((entry_dir / "asset").glob("*.usda")).write_text("#usda 1.0\n(\n garbage", encoding="utf-8")
+    else:
+        meta = entry_dir / "entry.json"
+        doc = json.loads(meta.read_text(encoding="utf-8"))
+        doc.pop("asset")
+        meta.write_text(json.dumps(doc) if damage == "entry without asset" else "{not json", encoding="utf-8")
+    second = bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults=settings)
+    row = second.results[0]
+    assert row["status"] == "converted" and "was damaged" in row["note"], row
+    assert validate_asset(out / row["name"]).ok
+    assert bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults=settings).results[0]["status"] == "reused"
+
+
+def test_temporaries_of_killed_conversions_are_removed_by_the_next(tmp_path):
+    import subprocess
+    import sys
+
+    from usdbrdf.atomic import TEMP_OWNER, owner_line, remove_dead_temporaries
+
+    ended = subprocess.Popen([sys.executable, "-c", "pass"])
+    ended.wait()
+    dead, alive, foreign = tmp_path / ".k1.abc.tmp", tmp_path / ".k2.def.tmp", tmp_path / ".k3.ghi.tmp"
+    for d in (dead, alive, foreign):
+        d.mkdir()
+    host = owner_line().split()[0]
+    (dead / TEMP_OWNER).write_text(f"{host} {ended.pid}\n", encoding="utf-8")
+    (alive / TEMP_OWNER).write_text(owner_line(), encoding="utf-8")  # this process: alive
+    remove_dead_temporaries(tmp_path)
+    assert not dead.exists() and alive.exists() and foreign.exists()  # no owner file: not ours to remove

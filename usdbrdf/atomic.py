@@ -35,7 +35,7 @@ from pathlib import Path
 from .errors import InputError
 
 __all__ = ["atomic_path", "atomic_dir", "check_output_dir", "check_output_file", "mark_output", "mark_file",
-           "publish_modes", "OUTPUT_MARKER", "FILE_MARK", "TEMP_OWNER"]
+           "publish_modes", "OUTPUT_MARKER", "FILE_MARK", "TEMP_OWNER", "owner_line", "remove_dead_temporaries"]
 
 #: File in every folder :func:`atomic_dir` writes: the mark of a folder the tool may replace.
 OUTPUT_MARKER = ".usdbrdf-output"
@@ -154,7 +154,16 @@ def publish_modes(path: str | Path) -> None:
             p.chmod((0o777 if p.is_dir() else 0o666) & ~mask)
 
 
-def _owner_line() -> str:
+def remove_dead_temporaries(folder: Path, pattern: str = ".*.tmp") -> None:
+    """Remove the ``pattern`` folders in ``folder`` whose writer (:data:`TEMP_OWNER`) ran on this host and has ended:
+    what killed runs left behind. A temporary without an owner file, or of a live writer, is left alone."""
+    for tmp in Path(folder).glob(pattern):
+        if tmp.is_dir() and not tmp.is_symlink() and _writer_gone(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def owner_line() -> str:
+    """What a temporary's :data:`TEMP_OWNER` file holds: this writer's host and process id."""
     return f"{socket.gethostname()} {os.getpid()}\n"
 
 
@@ -187,9 +196,7 @@ def _recover(path: Path) -> None:
     if not path.exists() and not path.is_symlink() and old.is_dir() and not old.is_symlink() \
             and (old / OUTPUT_MARKER).is_file():
         os.rename(old, path)
-    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
-        if tmp.is_dir() and not tmp.is_symlink() and _writer_gone(tmp):
-            shutil.rmtree(tmp, ignore_errors=True)
+    remove_dead_temporaries(path.parent, f".{path.name}.*.tmp")
 
 
 _RENAME_EXCHANGE = 2
@@ -243,7 +250,7 @@ def atomic_dir(path: str | Path):
     _recover(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
-        (tmp / TEMP_OWNER).write_text(_owner_line(), encoding="utf-8")
+        (tmp / TEMP_OWNER).write_text(owner_line(), encoding="utf-8")
         yield tmp
         (tmp / TEMP_OWNER).unlink()
         mark_output(tmp)
@@ -251,7 +258,7 @@ def atomic_dir(path: str | Path):
         check_output_dir(path)  # again: the target may have changed while the output was made
         if path.exists():
             # the previous output, once swapped out to the temporary name, is this writer's to remove
-            (path / TEMP_OWNER).write_text(_owner_line(), encoding="utf-8")
+            (path / TEMP_OWNER).write_text(owner_line(), encoding="utf-8")
             if not _exchange(tmp, path):
                 old = _old_path(path)
                 if old.exists():

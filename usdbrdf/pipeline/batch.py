@@ -212,12 +212,15 @@ def convert_task(task: dict) -> dict:
 
 
 def check_scheduler(address: str | None) -> None:
-    """Refuse, before any work, a ``--scheduler`` that is no Dask address: ``[tcp|tls|inproc|ucx]://host:port``."""
+    """Refuse, before any work, a ``--scheduler`` that is no Dask address: ``[tcp|tls|ucx]://host:port`` or an
+    in-process ``inproc://…`` one."""
     import re
 
     if address is None:
         return
-    if not re.fullmatch(r"(?:(?:tcp|tls|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+?\]?:\d{1,5}", str(address)):
+    ok = re.fullmatch(r"(?:(?:tcp|tls|ucx)://)?\[?[A-Za-z0-9_.:-]+?\]?:\d{1,5}/?", str(address)) or \
+        re.fullmatch(r"inproc://\S+", str(address))
+    if not ok:
         raise InputError(f"--scheduler: expected a Dask scheduler address such as tcp://host:8786, got {address!r}")
 
 
@@ -393,6 +396,8 @@ def run_batch(
             fitted_layout=entry["fit"].get("layout"),
             resolution=entry["asset"].get("resolution", row.get("resolution")),
         )
+        if entry.get("repaired"):
+            row["note"] = entry["repaired"]
     def count(status: str) -> int:
         return sum(r["status"] == status for r in rows)
 

@@ -12,11 +12,15 @@ the measurement file's bytes, every setting that changes the asset's bytes
 texture files) and the package version. The measurement's *path* is not in
 the key: moving or renaming a file does not invalidate its conversion.
 
-Entries are immutable. A new one is written into a temporary folder beside
+Entries are immutable and prove themselves: ``entry.json`` holds the SHA-256
+of every file of the asset, checked on every reuse; an entry that fails the
+check (a file edited, truncated or deleted, an ``entry.json`` that does not
+parse or lacks a field) is converted again and replaced, and the run says so
+(``entry["repaired"]``). A new entry is written into a temporary folder beside
 its place and renamed into place only when complete; when two writers race,
 the first rename wins and the second discards its copy. So a reader sees an
-entry whole or not at all, and an interrupted conversion leaves only a
-``.*.tmp`` folder that the next write of that key ignores.
+entry whole or not at all; the temporaries of killed conversions are removed
+by the next conversion beside them (:func:`usdbrdf.atomic.remove_dead_temporaries`).
 
 :func:`materialize` copies an entry into an output folder (atomically, via
 :func:`usdbrdf.atomic.atomic_dir`) and sets the recorded source path to the
@@ -34,14 +38,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..atomic import atomic_dir, publish_modes
+from ..atomic import TEMP_OWNER, atomic_dir, owner_line, publish_modes, remove_dead_temporaries
 from ..errors import InputError
 from ..settings import ConvertSettings
 
 __all__ = ["CACHE_FORMAT", "ConvertSettings", "Cache", "cache_key", "materialize", "trees_equal", "cache_root"]
 
-#: Version of the entry layout; part of every key.
-CACHE_FORMAT = 1
+#: Version of the entry layout; part of every key (2: entries carry the hashes of their files).
+CACHE_FORMAT = 2
 
 
 def cache_root(cache_dir: str | Path | None, out_dir: Path) -> Path:
@@ -78,21 +82,33 @@ class Cache:
         return self.root / key[:2] / key
 
     def lookup(self, key: str) -> dict | None:
-        """The entry's ``entry.json`` (with ``asset_dir`` added), or None when absent or incomplete."""
+        """The entry's ``entry.json`` (with ``asset_dir`` added), or None when absent or damaged (:meth:`check`)."""
+        entry, _ = self.check(key)
+        return entry
+
+    def check(self, key: str) -> tuple[dict | None, str | None]:
+        """(entry, None) for a sound entry; (None, None) when there is none; (None, why) when it is damaged: its
+        ``entry.json`` unreadable or incomplete, or a file of the asset missing or not the bytes it recorded."""
         entry_dir = self.entry_dir(key)
         meta = entry_dir / "entry.json"
-        if not meta.is_file():
-            return None
+        if not entry_dir.exists():
+            return None, None
         try:
             entry = json.loads(meta.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return None
+            files = dict(entry["files"])
+            asset = entry["asset"]
+            listed = [asset["layer"], *asset["textures"]]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            return None, f"entry.json unreadable or incomplete ({type(exc).__name__})"
         asset_dir = entry_dir / "asset"
-        files = [entry["asset"]["layer"], *entry["asset"]["textures"]]
-        if not all((asset_dir / f).is_file() for f in files):
-            return None  # damaged (files deleted by hand): converted again and replaced
+        if not set(listed) <= set(files):
+            return None, "entry.json lists files it has no hash of"
+        for rel, digest in files.items():
+            path = asset_dir / rel
+            if not path.is_file() or _sha256(path) != digest:
+                return None, f"{rel} is missing or not the bytes the entry recorded"
         entry["asset_dir"] = str(asset_dir)
-        return entry
+        return entry, None
 
     def get_or_convert(self, source: str | Path, settings: ConvertSettings, sha256: str | None = None,
                        progress=None) -> tuple[dict, bool]:
@@ -101,18 +117,23 @@ class Cache:
 
         sha256 = sha256 or file_sha256(source)
         key = cache_key(sha256, settings)
-        entry = self.lookup(key)
+        entry, damaged = self.check(key)
         if entry is not None:
             return entry, True
-        return self._convert(Path(source), settings, sha256, key, progress), False
+        entry = self._convert(Path(source), settings, sha256, key, progress)
+        if damaged:
+            entry["repaired"] = f"cache entry {key[:12]} was damaged ({damaged}): converted again"
+        return entry, False
 
     def _convert(self, source: Path, settings: ConvertSettings, sha256: str, key: str, progress) -> dict:
         from ..convert import convert_measurement
 
         final = self.entry_dir(key)
         final.parent.mkdir(parents=True, exist_ok=True)
+        remove_dead_temporaries(final.parent)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", suffix=".tmp", dir=final.parent))
         try:
+            (tmp / TEMP_OWNER).write_text(owner_line(), encoding="utf-8")
             t0 = time.perf_counter()
             report = convert_measurement(
                 source, tmp / "asset", name=settings.name, layout=settings.layout,
@@ -133,6 +154,10 @@ class Cache:
                 "preview": {k: v for k, v in report.preview.to_dict().items() if k != "inputs"},
                 "seconds": time.perf_counter() - t0,
             }
+            asset_root = tmp / "asset"
+            entry["files"] = {p.relative_to(asset_root).as_posix(): _sha256(p)
+                              for p in sorted(asset_root.rglob("*")) if p.is_file()}
+            (tmp / TEMP_OWNER).unlink()
             (tmp / "entry.json").write_text(json.dumps(entry, indent=2, sort_keys=True) + "\n", encoding="utf-8")
             publish_modes(tmp)  # a cache shared by a team is read by all of it
             try:
@@ -141,7 +166,8 @@ class Cache:
                 # Another writer committed this key first (entries are immutable: use theirs),
                 # or the entry there is damaged: move it aside and put this one in its place.
                 if self.lookup(key) is None:
-                    trash = final.with_name(f".{key}.{os.getpid()}.damaged.tmp")
+                    trash = final.with_name(f".{key}.{os.getpid()}.damaged.tmp")  # ours: no writer file, so only we
+                    # remove it
                     os.rename(final, trash)
                     os.rename(tmp, final)
                     shutil.rmtree(trash, ignore_errors=True)
@@ -152,6 +178,12 @@ class Cache:
         if entry is None:
             raise InputError(f"{final}: cache entry vanished right after it was written")
         return entry
+
+
+def _sha256(path: Path) -> str:
+    from ..samples import file_sha256
+
+    return file_sha256(path)
 
 
 def _forget_layer(path: Path) -> None:
@@ -188,7 +220,7 @@ def materialize(entry: dict, dest: str | Path, source_path: str | None = None) -
     ``dir``, ``layer_path`` and ``written`` (False when ``dest`` already held
     exactly these bytes).
     """
-    from pxr import Sdf
+    from pxr import Sdf, Tf
 
     dest = Path(dest)
     asset = dict(entry["asset"])
@@ -199,7 +231,12 @@ def materialize(entry: dict, dest: str | Path, source_path: str | None = None) -
     try:
         shutil.copytree(entry["asset_dir"], staging, dirs_exist_ok=True)
         if source_path is not None:
-            layer = Sdf.Layer.FindOrOpen(str(staging / layer_name))
+            try:
+                layer = Sdf.Layer.FindOrOpen(str(staging / layer_name))
+            except Tf.ErrorException:
+                layer = None
+            if layer is None:
+                raise InputError(f"{entry['asset_dir']}: the cached layer {layer_name} does not open")
             spec = layer.GetAttributeAtPath(Sdf.Path(asset["material"]).AppendProperty("usdbrdf:source:path"))
             if spec is None:
                 raise InputError(f"{entry['asset_dir']}: cached asset has no usdbrdf:source:path")

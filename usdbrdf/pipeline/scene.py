@@ -752,6 +752,8 @@ def convert_scene(
                              layout=j.layout, fitted_layout=entry["fit"].get("layout"), key=entry["key"],
                              asset=str(Path(asset["layer_path"]).relative_to(out_dir)),
                              texture_bytes=asset["texture_bytes"], fit=_summary_of(entry))
+                if n == 0 and entry.get("repaired"):
+                    reason = entry["repaired"]
                 if reason:
                     j.row["reason"] = reason
                 if n == 0 and not result["cached"]:
