@@ -5,6 +5,8 @@ Every output the tool writes must be one its own readers accept; everything else
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from usdbrdf.samples import MAX_VALUE, MeasuredBrdf
 from usdbrdf.textures import HALF_MAX
 
 R = 8
+PAPER = Path(__file__).resolve().parents[1] / "examples" / "data" / "paper_white_rgb.bsdf"
 
 
 def _csv(path, values: np.ndarray, seed: int = 0):
@@ -178,8 +181,6 @@ def test_outputs_that_cannot_be_made_are_refused_before_any_work(tmp_path, run_c
 
 def test_batch_names_are_unique_across_all_inputs():
     """The report's collision: a/pw.bsdf and b/pw.bsdf beside pw_2.csv gave two inputs named pw_2."""
-    from pathlib import Path
-
     from usdbrdf.pipeline.batch import BatchInput, _unique_names
 
     items = [BatchInput(Path(p)) for p in ("a/pw.bsdf", "b/pw.bsdf", "pw_2.csv", "PW.csv", "c/pw.bsdf")]
@@ -321,3 +322,52 @@ def Xform "World" (
     code, out, err = run_cli("validate", tmp_path / "s.usda")
     assert code == 1 and "Traceback" not in err + out
     assert "UnreadableLayer" in err + out and "bad.usda> is not a valid usda layer" in err + out
+
+
+# --- leniency: what a reader accepts is what the format says -------------------------------------------------
+
+
+def test_a_huge_but_finite_direction_normalises_instead_of_collapsing(tmp_path):
+    from usdbrdf.formats.scattered import read_scattered_csv
+
+    p = tmp_path / "a.csv"
+    p.write_text("wi_x,wi_y,wi_z,wo_x,wo_y,wo_z,r,g,b\n1e308,0,1e308,0,3e200,4e200,0.1,0.1,0.1\n", encoding="utf-8")
+    brdf = read_scattered_csv(p)
+    assert np.allclose(brdf.wi, [[2 ** -0.5, 0.0, 2 ** -0.5]]) and np.allclose(brdf.wo, [[0.0, 0.6, 0.8]])
+
+
+def test_npz_isotropic_must_be_a_boolean(tmp_path):
+    from usdbrdf.errors import BrdfFormatError
+    from usdbrdf.formats.scattered import read_scattered_npz
+
+    arrays = dict(wi=np.array([[0, 0, 1.0]]), wo=np.array([[0, 0, 1.0]]), f=np.array([[0.1, 0.1, 0.1]]))
+    np.savez(tmp_path / "yes.npz", **arrays, isotropic=np.array(True))
+    assert read_scattered_npz(tmp_path / "yes.npz").isotropic is True
+    np.savez(tmp_path / "maybe.npz", **arrays, isotropic=np.array("maybe"))
+    with pytest.raises(BrdfFormatError, match=r"maybe.npz \(isotropic\): array 'isotropic' must hold a boolean"):
+        read_scattered_npz(tmp_path / "maybe.npz")
+
+
+@pytest.mark.parametrize("authored", ['custom string usdbrdf:measurement:resolution = "32"',
+                                      "custom float usdbrdf:measurement:resolution = 32.5"])
+def test_a_scene_resolution_of_the_wrong_type_is_one_failed_row(tmp_path, authored):
+    import shutil
+
+    from pxr import Sdf, Usd, UsdShade
+
+    from test_scene import _sphere
+    from usdbrdf.pipeline import scene as sc
+
+    shutil.copyfile(PAPER, tmp_path / "paper.bsdf")
+    path = tmp_path / "s.usda"
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.ImportFromString('#usda 1.0\n(\n defaultPrim = "World"\n)\ndef Xform "World" {\n'
+                           ' def Material "M" (prepend apiSchemas = ["UsdBrdfMeasuredMaterialAPI"]) {\n'
+                           f'  asset usdbrdf:measurement = @./paper.bsdf@\n  {authored}\n }}\n}}\n')
+    layer.Save()
+    stage = Usd.Stage.Open(str(path))
+    _sphere(stage, "/World/Ball", UsdShade.Material(stage.GetPrimAtPath("/World/M")))
+    stage.GetRootLayer().Save()
+    report = sc.convert_scene(path, tmp_path / "out", resolution=8, refine=False)
+    row = report.materials[0]
+    assert report.failed == 1 and row["status"] == "failed" and "must be an int in [2, 1024]" in row["reason"]

@@ -81,6 +81,9 @@ def _check_directions(path, wi, wo, where):
             i = int(np.argmin(finite))
             raise BrdfFormatError(path, f"{label} has a NaN or infinite component; expected a finite direction",
                                   where(i))
+        big = np.abs(vec).max(axis=1) > 1e150  # the squares would overflow: scale such rows first (exact powers of 2)
+        if big.any():
+            vec[big] = np.ldexp(vec[big], -np.frexp(np.abs(vec[big]).max(axis=1))[1][:, None])
         norm = np.sqrt((vec * vec).sum(axis=1))
         zero = norm < 1e-12
         if zero.any():
@@ -352,7 +355,12 @@ def _npz_scalar(path, arrays, key, kind):
     a = arrays[key]
     if a.size != 1:
         raise BrdfFormatError(path, f"array {key!r} must hold one value, got shape {a.shape}", key)
-    return kind(a.reshape(-1)[0])
+    value = a.reshape(-1)[0]
+    if kind is bool:  # bool("maybe") is True: take a boolean, or 0 / 1, and nothing else
+        if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, np.integer)) and value in (0, 1)):
+            return bool(value)
+        raise BrdfFormatError(path, f"array {key!r} must hold a boolean, got {value.item()!r}", key)
+    return kind(value)
 
 
 def read_scattered_npz(

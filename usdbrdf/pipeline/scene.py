@@ -342,15 +342,21 @@ def _plan(prim, resolution_cli: int | None) -> _Job:
     layout = _DEFAULT_LAYOUT
     attr = prim.GetAttribute("usdbrdf:measurement:layout")
     if attr and attr.HasAuthoredValue():
-        layout = str(attr.Get())
+        value = attr.Get()
+        if not isinstance(value, str):
+            raise InputError(f"usdbrdf:measurement:layout must be a token or string, got {value!r} "
+                             f"({attr.GetTypeName()})")
+        layout = value
         if layout not in ("recommended", "auto"):
             get_layout(layout)  # InputError for an unknown name
     pinned = None
     attr = prim.GetAttribute("usdbrdf:measurement:resolution")
     if attr and attr.HasAuthoredValue():
-        pinned = int(attr.Get())
-        if not 2 <= pinned <= MAX_RESOLUTION:
-            raise InputError(f"usdbrdf:measurement:resolution must be in [2, {MAX_RESOLUTION}], got {pinned}")
+        value = attr.Get()
+        if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= MAX_RESOLUTION:
+            raise InputError(f"usdbrdf:measurement:resolution must be an int in [2, {MAX_RESOLUTION}], got "
+                             f"{value!r} ({attr.GetTypeName()})")
+        pinned = value
     try:
         sha = file_sha256(source)
     except OSError as exc:
