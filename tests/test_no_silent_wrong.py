@@ -371,3 +371,18 @@ def test_a_scene_resolution_of_the_wrong_type_is_one_failed_row(tmp_path, author
     report = sc.convert_scene(path, tmp_path / "out", resolution=8, refine=False)
     row = report.materials[0]
     assert report.failed == 1 and row["status"] == "failed" and "must be an int in [2, 1024]" in row["reason"]
+
+
+def test_a_layer_that_cannot_be_saved_is_one_line_naming_it(tmp_path):
+    """What a full disk gave: 30 lines of USD diagnostics and a pxr.Tf.ErrorException."""
+    from pxr import Sdf
+
+    from usdbrdf.usd.material import save_layer
+
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "x.usda"))
+    layer.comment = "changed, so Save writes"
+    (tmp_path / "x.usda").unlink()
+    (tmp_path / "x.usda" / "sub").mkdir(parents=True)  # the rename of USD's temporary onto it fails
+    with pytest.raises(InputError, match=r"x.usda: could not be written \(") as info:
+        save_layer(layer)
+    assert "\n" not in str(info.value)

@@ -222,6 +222,8 @@ def materialize(entry: dict, dest: str | Path, source_path: str | None = None) -
     """
     from pxr import Sdf, Tf
 
+    from ..usd.material import save_layer
+
     dest = Path(dest)
     asset = dict(entry["asset"])
     layer_name = asset["layer"]
@@ -242,7 +244,7 @@ def materialize(entry: dict, dest: str | Path, source_path: str | None = None) -
                 raise InputError(f"{entry['asset_dir']}: cached asset has no usdbrdf:source:path")
             if spec.default != source_path:
                 spec.default = source_path
-                layer.Save()
+                save_layer(layer)
             del layer, spec
         if not trees_equal(staging, dest):
             with atomic_dir(dest) as tmp:

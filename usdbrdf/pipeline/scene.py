@@ -583,6 +583,8 @@ def _write_root_layer(out_layer_path: Path, stage, out_dir: Path, scene: Path, c
     re-author what the scene still overrides, and rename it into place; returns its text."""
     from pxr import Sdf, Usd
 
+    from ..usd.material import save_layer
+
     with atomic_path(out_layer_path) as tmp:
         layer = Sdf.Layer.CreateNew(str(tmp), args={"format": "usda"})
         _author_root(layer, stage.GetRootLayer(), out_dir, scene)
@@ -594,7 +596,7 @@ def _write_root_layer(out_layer_path: Path, stage, out_dir: Path, scene: Path, c
                                        asset_stages[asset["layer_path"]], stage)
             if blocked:
                 j.row["blocked_outputs"] = blocked
-        layer.Save()
+        save_layer(layer)
         out_stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
         for round_ in range(2):
             fixes = {}
@@ -609,7 +611,7 @@ def _write_root_layer(out_layer_path: Path, stage, out_dir: Path, scene: Path, c
             for j, entry, asset in converted:
                 if j.path in fixes:
                     j.row["reauthored"] = fixes[j.path]
-            layer.Save()
+            save_layer(layer)
         del out_stage, asset_stages
         text = layer.ExportToString()
         del layer

@@ -360,7 +360,7 @@ def _author_layer(path: Path, name: str, fac, lods: list[_Lod], preview, source,
             with vset.GetVariantEditContext():
                 _set_lod_values(material, prim, lod, texture_names, layout.additive, channels)
         vset.SetVariantSelection(lods[0].variant)
-    stage.GetRootLayer().Save()
+    save_layer(stage.GetRootLayer())
 
 
 def write_material_asset(
@@ -480,6 +480,21 @@ def write_material_asset(
         "source": {"path": source[0], "sha256": source[1]},
         "color_space": color_space,
     }
+
+
+def save_layer(layer) -> None:
+    """``layer.Save()``, or one :class:`InputError` naming the file and USD's reason (a full disk, a folder gone)
+    instead of USD's diagnostics and a ``pxr.Tf.ErrorException``."""
+    from pxr import Tf
+
+    from .validate import tf_reason
+
+    try:
+        saved = layer.Save()
+    except Tf.ErrorException as exc:
+        raise InputError(f"{layer.realPath or layer.identifier}: could not be written ({tf_reason(exc)})") from None
+    if not saved:
+        raise InputError(f"{layer.realPath or layer.identifier}: could not be written (is the disk full?)")
 
 
 def _refuse_invalid(layer: Path, name: str) -> None:

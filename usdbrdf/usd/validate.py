@@ -304,7 +304,7 @@ def _layer_of(path: Path) -> Path:
     return path
 
 
-def _tf_reason(exc) -> str:
+def tf_reason(exc) -> str:
     """The last quoted reason of a ``pxr.Tf.ErrorException`` (its text is one line per diagnostic, with C++
     file names), as one line."""
     reasons = re.findall(r": '(.*)'\s*$", str(exc).strip(), flags=re.M)
@@ -324,7 +324,7 @@ def validate_asset(path: str | Path) -> ValidationReport:
     try:
         stage = Usd.Stage.Open(str(path))
     except Tf.ErrorException as exc:
-        raise InputError(f"{path}: not a readable USD layer ({_tf_reason(exc)})") from None
+        raise InputError(f"{path}: not a readable USD layer ({tf_reason(exc)})") from None
     if stage is None:
         raise InputError(f"{path}: not a readable USD layer")
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
@@ -340,7 +340,7 @@ def validate_asset(path: str | Path) -> ValidationReport:
                 errors += list(UsdValidation.ValidationContext([validator]).Validate(stage))
             except Tf.ErrorException as exc:
                 report.issues.append(Issue(severity="error", validator=validator.GetMetadata().name,
-                                           name="UnreadableLayer", message=_tf_reason(exc)))
+                                           name="UnreadableLayer", message=tf_reason(exc)))
     for err in errors:
         if err.HasNoError():
             continue
