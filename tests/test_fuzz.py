@@ -254,3 +254,39 @@ def test_print_counts():
     """Last in the file: the counts of the cases above (``pytest -s`` shows them)."""
     print("\nfuzz counts: " + ", ".join(f"{k} {v}" for k, v in COUNTS.items()))
     assert COUNTS["tracebacks"] == 0 and COUNTS["files lost"] == 0
+
+
+# --- every option at hostile values: exit 0 with an asset that validates, or one line and exit 2 --------------
+
+_HOSTILE = st.sampled_from(["0", "-1", "1e308", "nan", "inf", "-inf", "", "bogus", "999999999999", "2", "1", "8"])
+_CONVERT_OPTIONS = ["--resolution", "--smoothness", "--budget", "--layout", "--color-space", "--usd-format",
+                    "--judge", "--format", "--lods", "--name"]
+
+
+@pytest.mark.slow
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(option=st.sampled_from(_CONVERT_OPTIONS), value=_HOSTILE)
+def test_any_convert_option_value_converts_to_a_valid_asset_or_is_one_line(tmp_path_factory, run_cli, option, value):
+    from usdbrdf.usd.validate import validate_asset
+
+    root = tmp_path_factory.mktemp("opt")
+    src = root / "s.csv"
+    src.write_bytes(_seeds(tmp_path_factory.mktemp("seed"))["s.csv"])
+    before = src.read_bytes()
+    fixed = {"--layout": "pqp", "--resolution": "8", "--judge": "held-out"}
+    fixed.pop(option, None)
+    args = ["convert", src, "-o", root / "out", "--no-refine", *[x for kv in fixed.items() for x in kv], option, value]
+    code, out, err = run_cli(*args)
+    COUNTS["cases"] += 1
+    assert "Traceback" not in out + err, err
+    assert src.read_bytes() == before
+    assert sorted(p.name for p in root.iterdir()) in (["s.csv"], ["out", "s.csv"])  # nothing beside DIR
+    if code == 0:
+        COUNTS["accepted"] += 1
+        assert validate_asset(root / "out").ok
+    else:
+        COUNTS["clear errors"] += 1
+        lines = err.strip().splitlines()  # progress lines of the work done before a late refusal come first
+        assert code == 2 and lines[-1].startswith("usdbrdf: error: ") and sum("error" in ln for ln in lines) == 1, err
+        assert option in lines[-1] or "s.csv" in lines[-1] or "'--" in lines[-1], err
+        assert not (root / "out").exists()

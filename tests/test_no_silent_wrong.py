@@ -202,7 +202,7 @@ def test_batch_names_are_unique_across_all_inputs():
     (("convert", "m.csv", "-o", "c", "--layout", "bogus"), "--layout: unknown layout 'bogus'"),
     (("convert", "m.csv", "-o", "c", "--usd-format", "usdz"), "--usd-format: expected one of usda, usdc"),
     (("convert", "m.csv", "-o", "c", "--color-space", "srgb"), "--color-space: expected one of"),
-    (("convert", "m.csv", "-o", "c", "--smoothness", "nan"), "--smoothness: expected a finite number >= 0"),
+    (("convert", "m.csv", "-o", "c", "--smoothness", "nan"), "--smoothness: expected a number in (0, 1e+06]"),
     (("batch", "m.csv", "-o", "b", "--layout", "bogus"), "--layout: unknown layout 'bogus'"),
     (("batch", "m.csv", "-o", "b", "--scheduler", "bogus"), "--scheduler: expected a Dask scheduler address"),
     (("batch", "m.csv", "-o", "b", "--cache-dir", "m.csv"), "--cache-dir is not a folder"),

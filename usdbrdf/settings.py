@@ -15,7 +15,6 @@ of a conversion cache key that changes an asset's bytes
 
 from __future__ import annotations
 
-import math
 import numbers
 from dataclasses import asdict, dataclass, fields, replace
 
@@ -56,6 +55,7 @@ class ConvertSettings:
     def __post_init__(self):
         """Every setting checked once, here, for every command that takes it: InputError naming its flag."""
         from .color import WORKING_SPACES
+        from .factor.fit import MAX_SMOOTHNESS
         from .factor.layouts import MAX_RESOLUTION, get_layout
         from .factor.refine import LOSSES
         from .formats import formats
@@ -81,8 +81,8 @@ class ConvertSettings:
             bad("refine", "true or false")
         if self.smoothness is not None and not (isinstance(self.smoothness, (int, float)) and
                                                 not isinstance(self.smoothness, bool) and
-                                                math.isfinite(self.smoothness) and self.smoothness >= 0):
-            bad("smoothness", "a finite number >= 0")
+                                                0 < self.smoothness <= MAX_SMOOTHNESS):
+            bad("smoothness", f"a number in (0, {MAX_SMOOTHNESS:g}]")
         if self.loss not in LOSSES:
             bad("loss", f"one of {', '.join(LOSSES)}")
         if self.color_space not in WORKING_SPACES:

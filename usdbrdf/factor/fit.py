@@ -55,6 +55,9 @@ __all__ = ["factorize", "rotate_pairs", "DEFAULT_SMOOTHNESS"]
 #: lobes (cos_nrmse 0.12 → 0.29); 1e-9 and below fit noise on the sparse
 #: measurements and need 2–4× more CG iterations.
 DEFAULT_SMOOTHNESS = 1e-8
+#: Largest λ taken: 1e14 × the default already leaves the data term nothing to say (a constant fit); at 1e308
+#: the normal equations are singular in float64.
+MAX_SMOOTHNESS = 1e6
 
 Progress = Callable[[str, float], None]
 
@@ -142,11 +145,11 @@ def factorize(
     if preconditioner not in PRECONDITIONERS:
         raise InputError(f"preconditioner must be one of {PRECONDITIONERS}, got {preconditioner!r}")
     try:
-        ok = math.isfinite(float(smoothness)) and float(smoothness) > 0
+        ok = 0 < float(smoothness) <= MAX_SMOOTHNESS
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise InputError(f"smoothness must be a finite number > 0, got {smoothness!r}")
+        raise InputError(f"smoothness must be a number in (0, {MAX_SMOOTHNESS:g}], got {smoothness!r}")
     smoothness = float(smoothness)
     if lay.table_textures:
         raise InputError(f"layout {lay.name!r} has a residual table lobe, which the log-space solve does not fit; "
