@@ -355,12 +355,20 @@ def _npz_scalar(path, arrays, key, kind):
     a = arrays[key]
     if a.size != 1:
         raise BrdfFormatError(path, f"array {key!r} must hold one value, got shape {a.shape}", key)
-    value = a.reshape(-1)[0]
-    if kind is bool:  # bool("maybe") is True: take a boolean, or 0 / 1, and nothing else
-        if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, np.integer)) and value in (0, 1)):
-            return bool(value)
-        raise BrdfFormatError(path, f"array {key!r} must hold a boolean, got {value.item()!r}", key)
-    return kind(value)
+    return kind(a.reshape(-1)[0])
+
+
+def _npz_bool(path, arrays, key) -> bool | None:
+    """A boolean scalar member, or None when absent: True / False or 0 / 1, nothing else (bool("maybe") is True)."""
+    if key not in arrays:
+        return None
+    a = arrays[key]
+    if a.size != 1:
+        raise BrdfFormatError(path, f"array {key!r} must hold one value, got shape {a.shape}", key)
+    value = a.reshape(-1)[0].item()
+    if isinstance(value, bool) or (isinstance(value, int) and value in (0, 1)):
+        return bool(value)
+    raise BrdfFormatError(path, f"array {key!r} must hold a boolean, got {value!r}", key)
 
 
 def read_scattered_npz(
@@ -397,7 +405,7 @@ def read_scattered_npz(
     stored_space = _npz_scalar(path, arrays, "color_space", str)
     space = color_space or stored_space or "lin_rec709"
     _check_space(space)
-    stored_iso = _npz_scalar(path, arrays, "isotropic", bool)
+    stored_iso = _npz_bool(path, arrays, "isotropic")
     iso = bool(isotropic) if isotropic is not None else bool(stored_iso)
     extra: dict = {"container": "npz"}
     if "wavelengths" in arrays:

@@ -40,7 +40,7 @@ from typing import Callable, Iterable, Sequence
 from ..errors import InputError, UsdBrdfError
 from ..factor.layouts import MAX_RESOLUTION
 from ..reports import BatchReport
-from ..settings import ConvertSettings
+from ..settings import ConvertSettings, convert_settings
 from .cache import Cache, cache_root, materialize
 
 __all__ = [
@@ -344,7 +344,7 @@ def run_batch(
         raise InputError("no inputs")
     # a default left None is no setting: the ConvertSettings field's own default applies
     base = {k: parse_setting(k, v, "defaults") for k, v in (defaults or {}).items() if v is not None}
-    ConvertSettings(**base)  # a bad option is refused before any work, as convert refuses it
+    convert_settings(**base)  # a bad option is refused before any work, as convert refuses it
     names = _unique_names(items)
     rows: list[dict] = []
     tasks, task_rows = [], []
