@@ -4,10 +4,9 @@ RGL file itself, its ``envmap`` emitter the lat-long EXR) on the same sphere, ca
 For each RGL file: ``usdbrdf verify`` of a default-converted asset lit only by the dome (the CPU reference,
 ``--dome-rounds`` rounds), and Mitsuba's ``direct`` integrator (emitter and BSDF sampling, MIS) at ``--spp``
 samples a pixel on the very triangles the verifier draws (its UV sphere, written as an OBJ with its normals),
-through a camera built from the verifier's. Prints one Markdown row per material: HDR-FLIP of Mitsuba against
-the reference over the pixels both cover and over the inner 80 % of the disc, and the mean ratio there.
-Mitsuba's envmap and Storm's DomeLight read a lat-long image alike (+Y the pole, the image centre towards +Z;
-checked by the sun's highlight), so no rotation is applied.
+through a camera built from the verifier's (:mod:`usdbrdf.verify.independent`). Prints one Markdown row per
+material: HDR-FLIP of Mitsuba against the reference over the pixels both cover and over the inner 80 % of the
+disc, and the mean ratio there.
 
     .venv/bin/pip install mitsuba
     .venv/bin/python benchmarks/bench_mitsuba_dome.py OUT [--size 128] [--spp 1024] [--dome-rounds 256] [RGL ...]
@@ -27,39 +26,6 @@ REPO = Path(__file__).resolve().parents[1]
 SKY = REPO / "examples" / "data" / "sky_sun.exr"
 
 
-def write_obj(mesh, path: Path) -> Path:
-    """The verifier's unindexed triangles with their per-corner normals as an OBJ."""
-    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.positions]
-    lines += [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.normals]
-    lines += [f"f {3 * k + 1}//{3 * k + 1} {3 * k + 2}//{3 * k + 2} {3 * k + 3}//{3 * k + 3}"
-              for k in range(len(mesh.positions) // 3)]
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-def render_mitsuba(bsdf: Path, obj: Path, camera, size: int, spp: int, out: Path) -> np.ndarray:
-    import mitsuba as mi
-
-    mi.set_variant("scalar_rgb")
-    eye = [float(x) for x in camera.eye]
-    fov = math.degrees(2.0 * math.atan(1.0 / float(np.asarray(camera.projection)[1, 1])))
-    scene = mi.load_dict({
-        "type": "scene",
-        "integrator": {"type": "direct", "hide_emitters": True},
-        "sensor": {"type": "perspective", "fov": fov, "fov_axis": "y",
-                   "to_world": mi.ScalarTransform4f().look_at(origin=eye, target=[0, 0, 0], up=[0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": size, "height": size, "rfilter": {"type": "box"},
-                            "pixel_format": "rgb"},
-                   "sampler": {"type": "multijitter", "sample_count": spp}},
-        "ball": {"type": "obj", "filename": str(obj), "face_normals": False,
-                 "bsdf": {"type": "measured", "filename": str(bsdf)}},
-        "env": {"type": "envmap", "filename": str(SKY)},
-    })
-    img = np.asarray(mi.render(scene), dtype=np.float64)[..., :3]
-    mi.util.write_bitmap(str(out), img.astype(np.float32))
-    return img
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("out", type=Path)
@@ -69,7 +35,8 @@ def main(argv=None) -> int:
     parser.add_argument("--dome-rounds", type=int, default=256)
     args = parser.parse_args(argv)
     from usdbrdf.verify import compare
-    from usdbrdf.verify.report import exposure_for, read_exr
+    from usdbrdf.verify.independent import render_mitsuba, write_obj
+    from usdbrdf.verify.report import exposure_for, read_exr, write_exr
     from usdbrdf.verify.scene import load_scene
 
     files = args.files or sorted((REPO.parent / "shared" / "data" / "rgl").glob("*.bsdf"))
@@ -86,7 +53,8 @@ def main(argv=None) -> int:
         scene = load_scene(asset)
         obj = write_obj(scene.meshes[0], args.out / f"{f.stem}.obj")
         ours = read_exr(ver / "reference.exr")
-        theirs = render_mitsuba(f, obj, scene.camera, args.size, args.spp, args.out / f"{f.stem}_mitsuba.exr")
+        theirs = render_mitsuba(f, obj, scene.camera, args.size, args.spp, SKY)
+        write_exr(args.out / f"{f.stem}_mitsuba.exr", theirs)
         both = (ours.sum(-1) > 0) & (theirs.sum(-1) > 0)
         yy, xx = np.mgrid[:ours.shape[0], :ours.shape[1]]
         centre = np.array([yy[both].mean(), xx[both].mean()])

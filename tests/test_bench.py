@@ -66,7 +66,9 @@ def test_bench_command_writes_every_output(tmp_path, run_cli):
 def test_verified_rows_carry_their_write_and_verify_seconds(tmp_path, run_cli, gl):
     import time
 
-    files = _tiny_files(tmp_path)[:1]
+    # the Lambertian file: pqp at 8² on 600 GGX samples diverges where the data is silent (scale 3.5e5), an
+    # asset the writer refuses (a row with status "error")
+    files = _tiny_files(tmp_path)[1:]
     out = tmp_path / "bench"
     t0 = time.perf_counter()
     code, _, stderr = run_cli("bench", *files, "--out", out, "--resolutions", "8", "--methods", "homomorphic",

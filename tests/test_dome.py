@@ -319,3 +319,50 @@ def test_storm_shades_the_factored_node_under_the_dome_as_the_verifier_does(conv
     assert st.flip_factored_vs_moderngl <= 0.03
     assert st.flip_fallback_vs_moderngl <= 0.03
     assert st.flip_factored < st.flip_fallback
+
+
+@pytest.mark.slow
+def test_the_dome_reference_agrees_with_mitsuba_rendering_the_file(tmp_path, gl):
+    """Issue bound: the verifier's dome reference of white paper against an independent renderer's image of the same
+    file under the same sky, Mitsuba 3's ``measured`` BSDF and ``envmap`` emitter, on the same triangles and camera:
+    HDR-FLIP <= 0.03 at 128² (measured 0.027, Mitsuba 3.9.1; each renderer's own noise 0.005-0.01 here). Read with
+    the light on the file's incidence grid instead (RglBrdf.eval rather than .viewed), the same pair differs by
+    0.068 on the measurement's non-reciprocity, so the test also holds the convention."""
+    pytest.importorskip("mitsuba")
+    import usdbrdf.usd as uu
+    from conftest import SHARED_DATA
+    from usdbrdf.formats import read_measurement
+    from usdbrdf.verify import compare
+    from usdbrdf.verify.dome_reference import shade_dome
+    from usdbrdf.verify.independent import render_mitsuba, write_obj
+    from usdbrdf.verify.reference import PreviewGgx
+    from usdbrdf.verify.render import MaterialGpu, Renderer
+    from usdbrdf.verify.report import exposure_for
+    from usdbrdf.verify.scene import dome_from_file, load_scene
+
+    paper = SHARED_DATA / "rgl" / "paper_white_rgb.bsdf"
+    if not paper.is_file():
+        pytest.skip(f"no {paper}")
+    size = 128
+    layer = _write_lambert_asset(tmp_path, np.array([0.8, 0.8, 0.8]))  # only its sphere and camera are used
+    dome = dome_from_file(SKY)
+    scene = load_scene(layer, dome=dome)
+    fac = uu.read_material_asset(layer)
+    preview = PreviewGgx.from_inputs({"diffuseColor": (0.8, 0.8, 0.8), "roughness": 1.0})
+    renderer = Renderer(scene, {scene.materials[0]: MaterialGpu(fac, preview, None, uu.read_dome_table(layer))},
+                        size, ctx=gl)
+    try:
+        gbuf = renderer.gbuffer()
+    finally:
+        renderer.release()
+    mask = gbuf.covered
+    brdf = read_measurement(paper)
+    ours = np.zeros((size, size, 3))
+    ours[mask] = shade_dome(brdf.evaluate, gbuf, mask, dome, scene.camera.eye, 0.3, 256, 1).radiance
+    theirs = render_mitsuba(paper, write_obj(scene.meshes[0], tmp_path / "ball.obj"), scene.camera, size, 256, SKY)
+    both = mask & (theirs.sum(-1) > 0)
+    exposure = exposure_for(ours, both)
+    _, agreement = compare.flip(ours, theirs, both, "HDR", exposure)
+    assert agreement <= 0.03, agreement
+    ratio = theirs[both].mean(axis=0) / ours[both].mean(axis=0)
+    np.testing.assert_allclose(ratio, 1.0, atol=0.01)

@@ -14,7 +14,7 @@ import usdbrdf.usd as uu
 from usdbrdf.errors import InputError
 from usdbrdf.factor import Factorization, get_layout
 from usdbrdf.samples import MAX_VALUE, MeasuredBrdf
-from usdbrdf.textures import HALF_MAX
+from usdbrdf.textures import SCALE_MAX
 
 R = 8
 PAPER = Path(__file__).resolve().parents[1] / "examples" / "data" / "paper_white_rgb.bsdf"
@@ -45,10 +45,10 @@ def _pqp(scale) -> Factorization:
 def test_a_value_beyond_any_brdf_is_refused_naming_the_bound():
     wi = wo = np.tile([[0.0, 0.0, 1.0]], (3, 1))
     values = np.array([[0.1, 0.1, 0.1], [2.0 * MAX_VALUE, 0.1, 0.1], [0.2, 0.2, 0.2]])
-    with pytest.raises(InputError, match=r"1 samples exceed 1e\+07 /sr \(largest 2e\+07\)"):
+    with pytest.raises(InputError, match=r"1 samples exceed 1e\+12 /sr \(largest 2e\+12\)"):
         MeasuredBrdf(wi, wo, values, np.ones(3), np.ones(3, bool))
-    ok = MeasuredBrdf(wi, wo, values / 100.0, np.ones(3), np.ones(3, bool))  # 2e5 /sr: a sharp mirror, kept
-    assert ok.values[1, 0] == pytest.approx(2e5)
+    ok = MeasuredBrdf(wi, wo, values / 1e4, np.ones(3), np.ones(3, bool))  # 2e8 /sr: data in other units, kept
+    assert ok.values[1, 0] == pytest.approx(2e8)
 
 
 def test_denormal_values_read_as_zero():
@@ -57,16 +57,16 @@ def test_denormal_values_read_as_zero():
     assert brdf.values.tolist() == [[0.0, 0.0, 0.5], [1e-29, 0.0, 0.0]]
 
 
-@pytest.mark.parametrize("scale", [[0.3, 1.0e14, 7.4e9], [5.2e61, 1.0e37, 7.8e67], [0.3, 2.0 * HALF_MAX, 0.3]])
+@pytest.mark.parametrize("scale", [[0.3, 1.0e14, 7.4e9], [5.2e61, 1.0e37, 7.8e67], [0.3, 2.0 * SCALE_MAX, 0.3]])
 def test_the_writer_refuses_a_diverged_scale_and_writes_nothing(tmp_path, scale):
     """The two blown-up fits of the sparse paint and lacquer reports, and a scale just past half-float range."""
     out = tmp_path / "asset"
-    with pytest.raises(InputError, match=r"^Blown: the scale .*(beyond half-float range|finite).*not written$"):
+    with pytest.raises(InputError, match=r"^Blown: the scale .*(the fit diverged|finite).*not written$"):
         uu.write_material_asset(_pqp(scale), out, "Blown", dome_table=np.zeros((3, 32, 3)))
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
-def test_validate_and_the_reader_refuse_a_scale_past_half_float(tmp_path):
+def test_validate_and_the_reader_refuse_a_diverged_scale(tmp_path):
     """An asset edited (or written by an older tool) to a diverged scale: validate reports BadScale, verify's reader
     refuses it with one line; at the bound itself both accept it."""
     from pxr import Usd, Vt
@@ -76,7 +76,7 @@ def test_validate_and_the_reader_refuse_a_scale_past_half_float(tmp_path):
     out = tmp_path / "asset"
     uu.write_material_asset(_pqp([0.3, 0.3, 0.3]), out, "Edited", dome_table=np.zeros((3, 32, 3)))
     layer = out / "Edited.usda"
-    for value, ok in ((HALF_MAX, True), (1.0e14, False)):
+    for value, ok in ((SCALE_MAX, True), (1.0e14, False)):
         stage = Usd.Stage.Open(str(layer))
         stage.GetPrimAtPath("/Edited/Looks/Edited").GetAttribute("usdbrdf:scale").Set(Vt.FloatArray([0.3, value, 0.3]))
         stage.GetRootLayer().Save()
@@ -85,7 +85,7 @@ def test_validate_and_the_reader_refuse_a_scale_past_half_float(tmp_path):
         if ok:
             uu.read_material_asset(layer)
         else:
-            with pytest.raises(InputError, match="usdbrdf:scale .*beyond half-float range"):
+            with pytest.raises(InputError, match="usdbrdf:scale .*the fit diverged"):
                 uu.read_material_asset(layer)
 
 
@@ -119,7 +119,7 @@ def test_huge_values_are_one_line_and_exit_2(tmp_path, run_cli):
     src = _csv(tmp_path / "huge.csv", np.full((50, 3), 1e300))
     code, out, err = run_cli("convert", src, "-o", tmp_path / "a")
     assert code == 2 and len(err.strip().splitlines()) == 1, err
-    assert "huge.csv" in err and "exceed 1e+07 /sr" in err and not (tmp_path / "a").exists()
+    assert "huge.csv" in err and "exceed 1e+12 /sr" in err and not (tmp_path / "a").exists()
 
 
 # --- outputs never replace what the tool did not write -------------------------------------------------------
@@ -386,3 +386,22 @@ def test_a_layer_that_cannot_be_saved_is_one_line_naming_it(tmp_path):
     with pytest.raises(InputError, match=r"x.usda: could not be written \(") as info:
         save_layer(layer)
     assert "\n" not in str(info.value)
+
+
+def test_a_fit_that_diverges_where_the_data_is_silent_is_refused():
+    """A factor texel no sample touches blown up to 1e8 (as the sparse paint's fit did): the model reaches far
+    past the measurement's largest value, and convert refuses it; the same model without the blown texel passes."""
+    from usdbrdf.convert import check_fit_range
+
+    wi = np.tile([[0.0, 0.0, 1.0]], (20, 1))
+    wo = np.tile([[0.0, 0.0, 1.0]], (20, 1))
+    brdf = MeasuredBrdf(wi, wo, np.full((20, 3), 0.1), np.ones(20), np.ones(20, bool))
+    p, q = np.ones((R, R, 3)), np.ones((R, R, 3))
+    calm = Factorization(get_layout("pqp", R), {"p": p, "q": q}, np.full(3, 0.1))
+    check_fit_range(calm, brdf, "m.csv")
+    q = q.copy()
+    q[0, 0] = 1e8  # a corner of the half-vector map, grazing h: no sample of this data is there
+    wild = Factorization(get_layout("pqp", R), {"p": p, "q": q}, np.full(3, 0.1))
+    with pytest.raises(InputError, match=r"^m.csv: the fit diverged where the data is silent: it reaches .* the "
+                                         r"measurement at most 0.1 /sr"):
+        check_fit_range(wild, brdf, "m.csv")

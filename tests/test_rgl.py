@@ -238,7 +238,9 @@ def test_evaluation_matches_mitsuba(measured, name):
     wi, wo, ref = _pairs(MITSUBA[name])
     # Mitsuba keeps negative (out-of-gamut) values; powitacq_rgb and we clamp them
     np.testing.assert_allclose(rgl.eval_cos(wi, wo), np.maximum(ref, 0.0), rtol=2e-4, atol=1e-7)
-    np.testing.assert_allclose(brdf.evaluate(wi, wo) * wo[:, 2:3], np.maximum(ref, 0.0), rtol=2e-4, atol=1e-7)
+    # Mitsuba's eval(si.wi towards the camera, wo towards the light) includes the light's cosine: the measurement
+    # read with the viewer on the file's incidence grid (RglBrdf.viewed), f(light = wo, viewer = wi)
+    np.testing.assert_allclose(brdf.evaluate(wo, wi) * wo[:, 2:3], np.maximum(ref, 0.0), rtol=2e-4, atol=1e-7)
 
 
 def test_evaluation_is_zero_below_the_horizon(measured):
@@ -281,13 +283,13 @@ def test_sample_counts_and_validity_agree_with_the_files_own_mask(measured, name
     # The file's `valid` bit mask (MSB first, [phi_i, theta_i, y, x]) marks the nodes whose outgoing
     # direction is above the horizon; its polarity differs between files, so take the majority.
     bits = np.unpackbits(read_tensor_file(BY_NAME[name])["valid"]).astype(bool)
-    above = brdf.wo[:, 2] > 0
+    above = brdf.wi[:, 2] > 0  # the sampled direction: the light (the viewer sits on the incidence grid)
     agree = np.mean(bits == above)
     assert max(agree, 1 - agree) > 0.999
     file_above = bits if agree > 0.5 else ~bits
     assert abs(int(file_above.sum()) - int(above.sum())) <= 4
     # valid = above the horizon and not grazing
-    np.testing.assert_array_equal(brdf.valid, brdf.wo[:, 2] > GRAZING_COS)
+    np.testing.assert_array_equal(brdf.valid, brdf.wi[:, 2] > GRAZING_COS)
     assert 0.85 * brdf.count < brdf.valid_count < brdf.count
     assert brdf.source.extra["file_valid_mask"]["agreement_with_horizon"] > 0.999
 
@@ -299,9 +301,9 @@ def test_sample_directions_values_and_weights(measured, name):
     assert np.all(np.isfinite(v)) and v.max() > 0
     np.testing.assert_allclose(np.linalg.norm(brdf.wi, axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(brdf.wo, axis=1), 1.0, atol=1e-12)
-    assert np.all(brdf.wi[:, 2] >= 0)
-    # incidences sit exactly on the file's grid
-    theta_i = np.degrees(np.arccos(np.clip(brdf.wi[:, 2], -1, 1))).reshape(8, -1)
+    assert np.all(brdf.wo[:, 2] >= 0)
+    # the file's incidences (the viewer) sit exactly on its grid
+    theta_i = np.degrees(np.arccos(np.clip(brdf.wo[:, 2], -1, 1))).reshape(8, -1)
     np.testing.assert_allclose(theta_i, np.repeat(np.degrees(rgl.theta_i)[:, None], 1024, 1), atol=1e-6)
     # weights: dω_i dω_o; per incidence the dω_o cover the upper hemisphere (2π sr)
     w = brdf.weights
@@ -467,9 +469,9 @@ def test_anisotropic_file_round_trips_through_its_samples(tmp_path):
     fields = _synthetic_fields(rng, np.linspace(-math.pi, math.pi, 5), np.radians([0, 20, 45, 70]))
     brdf = read_measurement(write_tensor_file(tmp_path / "aniso.bsdf", fields))
     assert not brdf.isotropic and brdf.count == 5 * 4 * 12 * 12
-    _, phi = to_spherical(brdf.wi)
-    # wi sits on the azimuth grid (its pole incidence θ_i = 0 has no azimuth)
-    on_pole = brdf.wi[:, 2] > 1 - 1e-12
+    _, phi = to_spherical(brdf.wo)
+    # the viewer sits on the incidence's azimuth grid (its pole incidence θ_i = 0 has no azimuth)
+    on_pole = brdf.wo[:, 2] > 1 - 1e-12
     grid = np.repeat(np.linspace(-math.pi, math.pi, 5), 4 * 144)
     np.testing.assert_allclose(np.cos(phi[~on_pole]), np.cos(grid[~on_pole]), atol=1e-6)
     # off the warp's pole column x = 0, where every row maps to the normal and φ_m is undefined

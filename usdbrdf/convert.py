@@ -97,6 +97,33 @@ def usdz_path_for(out_dir: Path) -> Path:
     return out_dir.parent / f"{out_dir.name}.usdz"
 
 
+#: A fit whose largest value over the hemisphere² exceeds the measurement's largest by this factor has diverged
+#: where the data says nothing (the sparse paint of the reports reached 1e14 with data of at most 28 /sr); it is
+#: refused rather than written. Generous on purpose: a measurement that misses a lobe's peak is no divergence.
+DIVERGENCE_FACTOR = 1e3
+#: Direction pairs, uniform over the hemisphere², on which that largest value is looked for (besides the data's).
+DIVERGENCE_PAIRS = 20_000
+
+
+def check_fit_range(fac, brdf: MeasuredBrdf, source) -> None:
+    """Refuse (one InputError) a factorization that reaches far beyond its measurement (:data:`DIVERGENCE_FACTOR`)."""
+    import numpy as np
+
+    from .geometry import uniform_hemisphere
+
+    data = np.abs(brdf.values[brdf.valid]) if brdf.valid.any() else np.zeros((1, brdf.num_channels))
+    top = float(np.max(data, initial=0.0))
+    wi = np.concatenate([uniform_hemisphere(DIVERGENCE_PAIRS, 11), brdf.wi[brdf.valid]])
+    wo = np.concatenate([uniform_hemisphere(DIVERGENCE_PAIRS, 12), brdf.wo[brdf.valid]])
+    with np.errstate(all="ignore"):
+        model = np.asarray(fac.evaluate(wi, wo), dtype=np.float64)
+    reach = float(np.max(np.where(np.isfinite(model), model, np.inf), initial=0.0))
+    if reach > DIVERGENCE_FACTOR * top and reach > 0.0:
+        raise InputError(f"{source}: the fit diverged where the data is silent: it reaches {reach:.4g} /sr, the "
+                         f"measurement at most {top:.4g} /sr; not written (try a lower --resolution or a named "
+                         "--layout)")
+
+
 def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
     """Refuse, before any work, outputs that would replace what the tool did not write (one line each)."""
     from .atomic import check_output_dir, check_output_file
@@ -205,6 +232,7 @@ def convert_measurement(
             resolution = recommended_resolution(brdf)
         fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend, judge=scorer,
                            progress=fit_progress)
+    check_fit_range(fac, brdf, source)
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()
     progress("preview surface fit", 1.0)

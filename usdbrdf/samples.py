@@ -120,9 +120,10 @@ def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-#: Largest |value| a measurement may hold, 1/sr: a mirror's unit albedo spread over a cone of 0.02° is 1e7 /sr;
-#: beyond it a file is in other units or broken, and a fit to it cannot be written in float (usd) scales.
-MAX_VALUE = 1e7
+#: Largest |value| a measurement may hold, 1/sr: a mirror's unit albedo spread over a cone of 0.02° is 1e7 /sr,
+#: so this leaves five decades for data in other units (a stiff case scales Lambert by 1e9); beyond it the
+#: asset's float scales could not hold a fit (:data:`usdbrdf.textures.SCALE_MAX`).
+MAX_VALUE = 1e12
 #: Nonzero |values| below this are read as 0 (denormals and the like: a fit in log space to them overflows).
 VALUE_FLOOR = 1e-30
 

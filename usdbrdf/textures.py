@@ -32,6 +32,7 @@ __all__ = [
     "to_image_rows",
     "half_range_scale",
     "scale_problem",
+    "SCALE_MAX",
     "write_factor_texture",
     "read_factor_texture",
     "MAX_TEXTURE_BYTES",
@@ -57,18 +58,22 @@ def to_image_rows(texels: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(texels[::-1])
 
 
+#: Largest colour scale of an asset: with every stored texel at most HALF_TARGET_MAX and at most six terms, the
+#: shader's float product scale × texels stays below float's 3.4e38 (1e13 × 16384⁶ ≈ 2e38).
+SCALE_MAX = 1e13
+
+
 def scale_problem(values) -> str | None:
     """What is wrong with an asset's colour scale (``usdbrdf:scale``, ``inputs:add<a>Scale``), or None: each
-    value finite, >= 0 and within half-float range (:data:`usdbrdf.textures.HALF_MAX`). A fit whose scale
-    leaves that range has diverged where its data is silent; the one check the writer, ``validate`` and the
-    readers share."""
+    value finite, >= 0 and at most :data:`SCALE_MAX`. A fit whose scale leaves that range has diverged where its
+    data is silent (the reports' 1e14 and 1e61); the one check the writer, ``validate`` and the readers share."""
     v = [float(x) for x in values]
     if not v:
         return "no values"
     if not all(math.isfinite(x) and x >= 0 for x in v):
         return f"must be finite and >= 0, got {_fmt(v)}"
-    if max(v) > HALF_MAX:
-        return f"{_fmt(v)} beyond half-float range ({HALF_MAX:g}): the fit diverged"
+    if max(v) > SCALE_MAX:
+        return f"{_fmt(v)} beyond {SCALE_MAX:g} (the shader's product would overflow float): the fit diverged"
     return None
 
 

@@ -110,7 +110,7 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         try:
             get_layout(str(layout))
         except InputError as exc:
-            add("error", "UnknownLayout", f"usdbrdf:layout: {exc}")
+            add("warning", "UnknownLayout", f"usdbrdf:layout: {exc} (readers use the node's own terms)")
     scale = list(attr("scale") or [])
     if len(scale) not in (1, 3):
         add("error", "BadScale", f"usdbrdf:scale must hold 1 or 3 values, got {scale}")

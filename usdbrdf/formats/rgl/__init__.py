@@ -34,10 +34,18 @@ direction: powitacq_rgb documents ``eval`` as "f_r * cos" and its ``sample``
 returns it divided by the pdf, Mitsuba's ``BSDF::eval`` contract includes the
 cosine, and the data agree (for white paper at normal incidence the quantity
 divided by cosθ_o is flat to 3 % over θ_o = 15°–60°, undivided it falls by 22 %
-with cosθ_o). So the BRDF in 1/sr of DESIGN.md §3 is that quantity over
-cosθ_o. :meth:`RglBrdf.eval_cos` is the reference evaluation, vectorised;
-:meth:`RglBrdf.eval` the BRDF; :func:`read_rgl` also turns the table into
-scattered samples: one per incidence and rgb grid node.
+with cosθ_o). So the BRDF in 1/sr is that quantity over cosθ_o.
+:meth:`RglBrdf.eval_cos` is the reference evaluation, vectorised;
+:meth:`RglBrdf.eval` the BRDF in the file's terms; :meth:`RglBrdf.viewed` the
+BRDF of DESIGN.md §3 (w_i towards the light, w_o towards the viewer) with the
+*viewer* on the incidence grid and the light the sampled direction, as the
+dataset's renderers read it (powitacq_rgb and Mitsuba 3 take the path's
+direction towards the camera as the incidence). The measurement is not
+reciprocal, so the choice shows: read the other way round, the verifier's dome
+reference of white paper differed from Mitsuba 3's render of the file by FLIP
+0.068, this way by 0.026 (``benchmarks/bench_mitsuba_dome.py``). :func:`read_rgl`
+turns the table into scattered samples the same way: one per incidence and rgb
+grid node, w_o the incidence and w_i the node's direction.
 
 Choices (see also :func:`rgl_samples`):
 
@@ -250,9 +258,9 @@ def read_rgl(path: str | Path, **options) -> MeasuredBrdf:
             "agreement_with_horizon": round(max(agree, 1.0 - agree), 6),
             "polarity": "set = above the horizon" if agree >= 0.5 else "set = below the horizon (inverted)",
         }
-    return MeasuredBrdf(
-        wi=wi,
-        wo=wo,
+    return MeasuredBrdf(  # the viewer on the incidence grid, the light the sampled direction (RglBrdf.viewed)
+        wi=wo,
+        wo=wi,
         values=values,
         weights=weights,
         valid=valid,
@@ -266,7 +274,7 @@ def read_rgl(path: str | Path, **options) -> MeasuredBrdf:
             description=brdf.description,
             extra=extra,
         ),
-        evaluator=brdf.eval,
+        evaluator=brdf.viewed,
     )
 
 

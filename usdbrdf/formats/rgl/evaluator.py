@@ -128,6 +128,18 @@ class RglBrdf:
 
     __call__ = eval
 
+    def viewed(self, wi, wo) -> np.ndarray:
+        """The BRDF in the convention of DESIGN.md §3 (``wi`` towards the light, ``wo`` towards the viewer), with
+        the viewer on the file's incidence grid and the light the sampled direction: :meth:`eval` (``wo``, ``wi``).
+
+        That is how the dataset's own renderers read it (powitacq_rgb's ``eval(wi, wo)`` and Mitsuba 3's
+        ``measured`` take the path's direction towards the camera as the incidence and include the cosine of the
+        sampled direction, towards the light). The measurement is not reciprocal: with the light on the incidence
+        grid instead, the verifier's dome reference of white paper differed from Mitsuba's render of the file by
+        HDR-FLIP 0.068 at 128², this way by 0.026 (``benchmarks/bench_mitsuba_dome.py``).
+        """
+        return self.eval(wo, wi)
+
 
 def _build(fields: dict[str, np.ndarray], path) -> RglBrdf:
     def fail(message, name=None):
