@@ -405,3 +405,29 @@ def test_a_fit_that_diverges_where_the_data_is_silent_is_refused():
     with pytest.raises(InputError, match=r"^m.csv: the fit diverged where the data is silent: it reaches .* the "
                                          r"measurement at most 0.1 /sr"):
         check_fit_range(wild, brdf, "m.csv")
+
+
+@pytest.mark.parametrize("command", ["scene", "verify"])
+def test_a_composition_cycle_is_refused_not_composed_in_part(tmp_path, run_cli, command):
+    """A sublayer cycle exited 0 with USD's composition warnings: the scene converted or verified was not the
+    scene written."""
+    (tmp_path / "a.usda").write_text('#usda 1.0\n(\n    subLayers = [@./b.usda@]\n)\ndef Sphere "S" {}\n',
+                                     encoding="utf-8")
+    (tmp_path / "b.usda").write_text('#usda 1.0\n(\n    subLayers = [@./a.usda@]\n)\n', encoding="utf-8")
+    args = (command, tmp_path / "a.usda", "-o", tmp_path / "out") + (("--size", "32") if command == "verify" else ())
+    code, _, err = run_cli(*args)
+    last = err.strip().splitlines()[-1]
+    assert code == 2 and last.startswith("usdbrdf: error: ") and "composition cycle: Sublayer hierarchy" in last
+    assert not (tmp_path / "out").exists()
+
+
+def test_error_lines_show_numpy_scalars_as_numbers(tmp_path, run_cli, monkeypatch):
+    """np.float64(-1.0) leaked into messages (numpy 2's repr of a scalar)."""
+    import usdbrdf
+
+    def boom(*args, **kwargs):
+        raise InputError(f"value: expected >= 0, got {np.float64(-1.0)!r} of {np.int64(3)!r}")
+
+    monkeypatch.setattr(usdbrdf, "read", boom)
+    code, _, err = run_cli("info", tmp_path / "x.csv")
+    assert code == 2 and "got -1.0 of 3" in err and "np." not in err

@@ -3,13 +3,16 @@
 User errors (:class:`usdbrdf.errors.UsdBrdfError`, ``OSError`` such as a
 permission refused, and usage errors such as an unknown flag or a value out of
 range) end as one line on stderr, printed literally, and exit code 2, never a
-traceback or a multi-line panel. An interrupt (Ctrl-C) exits 130.
+traceback or a multi-line panel. An interrupt (Ctrl-C) exits 130. numpy's
+RuntimeWarnings are not printed (results are checked before they are written).
 """
 
 from __future__ import annotations
 
 import importlib
+import re
 import sys
+import warnings
 
 from ..errors import UsdBrdfError
 from .app import app, console
@@ -33,10 +36,15 @@ def main(argv: list[str] | None = None) -> None:
         from click.exceptions import ClickException, UsageError
 
     def fail(message: str, code: int = 2):
-        # the message is printed literally: a path with [brackets] is not Rich markup
+        # the message is printed literally: a path with [brackets] is not Rich markup; a numpy scalar's repr
+        # (np.float64(-1.0)) is shown as its number
+        message = re.sub(r"np\.(?:float|int|uint|bool|str)_?\d*\(([^()]*)\)", r"\1", message)
         console.print(f"[bold red]usdbrdf: error:[/] {escape(message)}", highlight=False, soft_wrap=True)
         sys.exit(code)
 
+    # numpy's floating-point RuntimeWarnings (overflow in a cast, invalid value in a division) are the library's
+    # to handle: every result is checked before it is written, so on the command line they are noise
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
     try:
         code = app(args=argv, standalone_mode=False, prog_name="usdbrdf")
     except (UsdBrdfError, OSError) as exc:  # a file the system refuses (permissions, space) is the user's too

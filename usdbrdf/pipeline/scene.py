@@ -502,6 +502,9 @@ def _open_stage(path: Path):
         raise InputError(f"{path}: not a readable USD layer ({first[-1].strip() if first else 'parse error'})") from None
     if stage is None:
         raise InputError(f"{path}: not a readable USD layer")
+    from ..usd.material import refuse_composition_cycles
+
+    refuse_composition_cycles(stage, path)
     return stage
 
 
@@ -705,10 +708,10 @@ def convert_scene(
     if out_layer_path == scene:
         raise InputError(f"{out_dir}: would overwrite the scene itself; choose another output folder")
     cache_root = cache_folder(cache_dir, out_dir)
+    check_output_dir(out_dir)  # a folder the tool did not write is refused before anything is read
+    stage = _open_stage(scene)  # and a scene that does not compose before the output is claimed
     _claim_output_dir(out_dir)
-
     progress("scan scene", 0.0)
-    stage = _open_stage(scene)
     uses = scan_scene(stage)
     progress("scan scene", 1.0)
 

@@ -523,6 +523,19 @@ def _forget_layers(path: Path) -> None:
 # --- reading -------------------------------------------------------------------------------
 
 
+def refuse_composition_cycles(stage, path) -> None:
+    """One InputError for a stage whose composition has a cycle (a sublayer, reference, payload or inherit that
+    leads back to itself): USD composes such a stage partially and only warns, so every later result would be of
+    a scene other than the one written. Other composition errors (an asset that does not resolve) are the scene's
+    own and are left to ``validate``."""
+    from pxr import Pcp
+
+    cycles = (Pcp.ErrorType_SublayerCycle, Pcp.ErrorType_ArcCycle)
+    for error in stage.GetCompositionErrors():
+        if getattr(error, "errorType", None) in cycles:
+            raise InputError(f"{path}: composition cycle: {' '.join(str(error).split())}")
+
+
 def open_stage(path: str | Path):
     """Open a USD layer as a stage, re-reading it if this process saw an older version; InputError if unreadable."""
     from pxr import Tf, Usd
@@ -537,6 +550,7 @@ def open_stage(path: str | Path):
         stage = None
     if stage is None:
         raise InputError(f"{path}: not a readable USD layer")
+    refuse_composition_cycles(stage, path)
     return stage
 
 
