@@ -353,21 +353,11 @@ def test_npz_isotropic_must_be_a_boolean(tmp_path):
 def test_a_scene_resolution_of_the_wrong_type_is_one_failed_row(tmp_path, authored):
     import shutil
 
-    from pxr import Sdf, Usd, UsdShade
-
-    from test_scene import _sphere
+    from test_scene import one_material_scene
     from usdbrdf.pipeline import scene as sc
 
     shutil.copyfile(PAPER, tmp_path / "paper.bsdf")
-    path = tmp_path / "s.usda"
-    layer = Sdf.Layer.CreateNew(str(path))
-    layer.ImportFromString('#usda 1.0\n(\n defaultPrim = "World"\n)\ndef Xform "World" {\n'
-                           ' def Material "M" (prepend apiSchemas = ["UsdBrdfMeasuredMaterialAPI"]) {\n'
-                           f'  asset usdbrdf:measurement = @./paper.bsdf@\n  {authored}\n }}\n}}\n')
-    layer.Save()
-    stage = Usd.Stage.Open(str(path))
-    _sphere(stage, "/World/Ball", UsdShade.Material(stage.GetPrimAtPath("/World/M")))
-    stage.GetRootLayer().Save()
+    path = one_material_scene(tmp_path / "s.usda", f"  asset usdbrdf:measurement = @./paper.bsdf@\n  {authored}")
     report = sc.convert_scene(path, tmp_path / "out", resolution=8, refine=False)
     row = report.materials[0]
     assert report.failed == 1 and row["status"] == "failed" and "must be an int in [2, 1024]" in row["reason"]

@@ -244,20 +244,10 @@ def test_verify_table_is_bounded(table):
 
 
 def test_scene_measurement_authored_as_a_string_is_one_failed_row(tmp_path):
-    from pxr import Sdf, Usd, UsdGeom, UsdShade
-
-    from test_scene import _sphere
+    from test_scene import one_material_scene
     from usdbrdf.pipeline import scene as sc
 
-    path = tmp_path / "s.usda"
-    layer = Sdf.Layer.CreateNew(str(path))
-    layer.ImportFromString('#usda 1.0\n(\n defaultPrim = "World"\n)\ndef Xform "World" {\n'
-                           ' def Material "M" (prepend apiSchemas = ["UsdBrdfMeasuredMaterialAPI"]) {\n'
-                           '  custom string usdbrdf:measurement = "./paper.bsdf"\n }\n}\n')
-    layer.Save()
-    stage = Usd.Stage.Open(str(path))
-    _sphere(stage, "/World/Ball", UsdShade.Material(stage.GetPrimAtPath("/World/M")))
-    stage.GetRootLayer().Save()
+    path = one_material_scene(tmp_path / "s.usda", '  custom string usdbrdf:measurement = "./paper.bsdf"')
     report = sc.convert_scene(path, tmp_path / "out", resolution=8, refine=False)
     row = report.materials[0]
     assert report.failed == 1 and row["status"] == "failed" and "must be an asset path" in row["reason"]

@@ -36,6 +36,22 @@ def _material(stage, path, measurement=None, placeholder=True, **kw):
     return mat
 
 
+def one_material_scene(path: Path, material_body: str) -> Path:
+    """A scene at ``path``: Material /World/M with UsdBrdfMeasuredMaterialAPI and the attribute lines
+    ``material_body``, bound to a sphere."""
+    from pxr import Sdf, Usd, UsdShade
+
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.ImportFromString('#usda 1.0\n(\n defaultPrim = "World"\n)\ndef Xform "World" {\n'
+                           ' def Material "M" (prepend apiSchemas = ["UsdBrdfMeasuredMaterialAPI"]) {\n'
+                           f'{material_body}\n }}\n}}\n')
+    layer.Save()
+    stage = Usd.Stage.Open(str(path))
+    _sphere(stage, "/World/Ball", UsdShade.Material(stage.GetPrimAtPath("/World/M")))
+    stage.GetRootLayer().Save()
+    return path
+
+
 def _sphere(stage, path, material=None):
     sphere = UsdGeom.Sphere.Define(stage, path)
     if material is not None:
