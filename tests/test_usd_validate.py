@@ -68,7 +68,6 @@ def test_missing_layer_metadata_is_reported_by_usd_core(tmp_path):
         ("int inputs:term1Projection = 2", "int inputs:term1Projection = 99", "BadProjection"),
         ("int inputs:termCount = 2", "int inputs:termCount = 7", "BadTermCount"),
         ('uniform token usdbrdf:layout = "pq"', 'uniform token usdbrdf:layout = ""', "MissingLayout"),
-        ('uniform token usdbrdf:layout = "pq"', 'uniform token usdbrdf:layout = "pqq"', "UnknownLayout"),
     ],
 )
 def test_our_validator_finds_broken_factored_materials(tmp_path, good_asset, old, new, error):
@@ -81,6 +80,16 @@ def test_usd_core_checks_our_node_against_its_registered_definition(tmp_path, go
     report = uu.validate_asset(layer)
     assert ("usdShadeValidators:ShaderSdrCompliance", "MismatchedPropertyType") in _names(report)
     assert ("usdbrdf:FactoredMaterialChecker", "BadInputType") in _names(report)
+
+
+def test_an_unregistered_layout_name_is_a_warning(tmp_path, good_asset):
+    """Readers take the terms from the node, so a layout this version does not register (a typo, or a layout of
+    one's own written through the library) draws and reads; validate says so without failing the asset."""
+    layer = _broken_copy(tmp_path, good_asset, 'uniform token usdbrdf:layout = "pq"', 'uniform token usdbrdf:layout = "pqq"')
+    report = uu.validate_asset(layer)
+    assert ("usdbrdf:FactoredMaterialChecker", "UnknownLayout") in _names(report, "warning")
+    assert report.ok
+    uu.read_material_asset(layer)
 
 
 def test_a_factored_node_without_the_api_schema_is_a_warning(tmp_path, good_asset):
