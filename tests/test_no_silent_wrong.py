@@ -421,3 +421,28 @@ def test_error_lines_show_numpy_scalars_as_numbers(tmp_path, run_cli, monkeypatc
     monkeypatch.setattr(usdbrdf, "read", boom)
     code, _, err = run_cli("info", tmp_path / "x.csv")
     assert code == 2 and "got -1.0 of 3" in err and "np." not in err
+
+
+def test_a_factored_fit_worse_than_its_own_fallback_is_refused():
+    """The mission's floor: an asset whose factored look renders worse (probe FLIP of the default scene) than its own
+    UsdPreviewSurface fallback is not written. On GGX data the fitted fallback is near exact; a flat factorization
+    at the data's mean albedo is far worse and refused, the fallback's own model ties with itself and passes."""
+    from types import SimpleNamespace
+
+    from usdbrdf.analytic import Microfacet, as_measurement, sample_pairs
+    from usdbrdf.convert import check_not_worse_than_fallback
+    from usdbrdf.ggx_fit import fit_ggx
+    from usdbrdf.verify.probe import probe_judge
+
+    model = Microfacet(distribution="ggx", alpha_x=0.3, kd=(0.2, 0.2, 0.2))
+    brdf = as_measurement(model, *sample_pairs(4000, seed=3))
+    preview = fit_ggx(brdf, model="preview")
+    judge = probe_judge(brdf)
+    flat = Factorization(get_layout("pqp", R), {"p": np.ones((R, R, 3)), "q": np.ones((R, R, 3))},
+                         np.full(3, 0.25 / np.pi))
+    with pytest.raises(InputError, match=r"^m.csv: the factored fit is worse than its own UsdPreviewSurface fallback "
+                                         r"\(probe FLIP 0\.\d+ against 0\.0\d+\)"):
+        check_not_worse_than_fallback(flat, preview, judge, "m.csv")
+    same = SimpleNamespace(evaluate=preview.evaluate, diagnostics={})
+    check_not_worse_than_fallback(same, preview, judge, "m.csv")
+    assert same.diagnostics["judge_fallback"] < 0.1

@@ -124,6 +124,24 @@ def check_fit_range(fac, brdf: MeasuredBrdf, source) -> None:
                          "--layout)")
 
 
+#: How much worse (probe FLIP) than its own UsdPreviewSurface fallback a factored result may be and still be
+#: written: ties within the probe's own repeatability, not a real loss.
+FALLBACK_TOLERANCE = 0.005
+
+
+def check_not_worse_than_fallback(fac, preview, judge, source) -> None:
+    """Refuse (one InputError) a factorization whose probe FLIP is worse than its own fallback's: the asset would
+    draw worse in Storm than a plain UsdPreviewSurface, while saying it converted."""
+    factored = fac.diagnostics.get("judge")
+    factored = float(judge(fac)) if factored is None else float(factored)
+    fallback = float(judge(preview))
+    fac.diagnostics["judge_fallback"] = fallback
+    if factored > fallback + FALLBACK_TOLERANCE:
+        raise InputError(f"{source}: the factored fit is worse than its own UsdPreviewSurface fallback (probe FLIP "
+                         f"{factored:.3f} against {fallback:.3f}); not written (try another --layout or "
+                         "--resolution)")
+
+
 def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
     """Refuse, before any work, outputs that would replace what the tool did not write (one line each)."""
     from .atomic import check_output_dir, check_output_file
@@ -236,6 +254,8 @@ def convert_measurement(
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()
     progress("preview surface fit", 1.0)
+    if scorer is not None:
+        check_not_worse_than_fallback(fac, ggx, scorer, source)
     progress("write asset", 0.0)
     written = write_material_asset(
         fac, out_dir, name, preview=ggx.asset_preview(), source_path=source, lods=lods,
