@@ -446,3 +446,25 @@ def test_a_factored_fit_worse_than_its_own_fallback_is_refused():
     same = SimpleNamespace(evaluate=preview.evaluate, diagnostics={})
     check_not_worse_than_fallback(same, preview, judge, "m.csv")
     assert same.diagnostics["judge_fallback"] < 0.1
+
+
+def test_validate_with_a_baseline_shows_only_what_the_output_added(tmp_path, run_cli):
+    """A scene output sublayers the studio's scene, so validate reported every problem of the input too (49, 12
+    and 39 errors on the report's scenes). With --baseline SCENE only the new ones remain."""
+    import json
+
+    (tmp_path / "scene.usda").write_text('#usda 1.0\n(\n    upAxis = "Y"\n)\n'
+                                         'def Xform "Old" ( prepend references = @./missing_a.usda@ ) {}\n',
+                                         encoding="utf-8")
+    (tmp_path / "out.usda").write_text('#usda 1.0\n(\n    subLayers = [@./scene.usda@]\n    upAxis = "Y"\n)\n'
+                                       'def Xform "New" ( prepend references = @./missing_b.usda@ ) {}\n',
+                                       encoding="utf-8")
+    code, out, _ = run_cli("validate", tmp_path / "out.usda", "--json")
+    every = json.loads(out)
+    assert code == 1 and any("missing_a" in i["message"] for i in every["issues"])
+    code, out, _ = run_cli("validate", tmp_path / "out.usda", "--baseline", tmp_path / "scene.usda", "--json")
+    added = json.loads(out)
+    assert code == 1 and added["baseline_findings_left_out"] >= 1
+    assert all("missing_a" not in i["message"] for i in added["issues"])
+    assert any("missing_b" in i["message"] for i in added["issues"])
+    assert added["errors"] < every["errors"]

@@ -21,7 +21,7 @@ from . import _plugin
 from ..textures import scale_problem
 from .shader import MAX_ADDITIVE, MAX_TERMS, MAX_TEXTURES, PROJECTION_CODES, RENDER_CONTEXT
 
-__all__ = ["Issue", "ValidationReport", "validate_asset", "VALIDATOR_NAME"]
+__all__ = ["Issue", "ValidationReport", "validate_asset", "without_baseline", "VALIDATOR_NAME"]
 
 VALIDATOR_NAME = "usdbrdf:FactoredMaterialChecker"
 
@@ -364,3 +364,19 @@ def validate_asset(path: str | Path) -> ValidationReport:
         )
     report.issues.sort(key=lambda i: ({"error": 0, "warning": 1}.get(i.severity, 2), i.validator, i.name, i.sites, i.message))
     return report
+
+
+def without_baseline(report: ValidationReport, baseline: ValidationReport) -> tuple[ValidationReport, int]:
+    """The findings of ``report`` that ``baseline`` (the scene a conversion started from) does not have, and how
+    many were left out: what the conversion added. Findings match on severity, validator, name, sites and message,
+    with every layer named in a message (``@…@``, ``<…>``, quoted paths) cut to its file name and "root layer <…>"
+    written alike, since the output is another file that names the scene's layers by other paths."""
+
+    def key(issue: Issue) -> tuple:
+        message = re.sub(r"([@<'])([^@<>']*[/\\])([^/\\@<>']+)(?=[@>'])", r"\1\3", issue.message)
+        message = re.sub(r"root layer <[^>]*>", "root layer <root>", message)
+        return issue.severity, issue.validator, issue.name, issue.sites, message
+
+    seen = {key(i) for i in baseline.issues}
+    kept = [i for i in report.issues if key(i) not in seen]
+    return ValidationReport(report.path, kept), len(report.issues) - len(kept)
