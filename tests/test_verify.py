@@ -466,3 +466,91 @@ def test_a_stage_camera_keeps_its_aperture_aspect(tmp_path):
     cols, rows = np.flatnonzero(covered.any(axis=0)), np.flatnonzero(covered.any(axis=1))
     width, height = cols[-1] - cols[0] + 1, rows[-1] - rows[0] + 1
     assert abs(width - height) <= 1 and 10 < height < 80
+
+
+# --- the scene as the studio wrote it: subsets, instance proxies, point instancers ------------------------------
+
+
+def _scene_text(body: str) -> str:
+    return ('#usda 1.0\n(\n    defaultPrim = "World"\n    upAxis = "Y"\n)\n'
+            'def Xform "World" {\n'
+            '  def Material "A" {}\n  def Material "B" {}\n' + body + '\n}\n')
+
+
+_QUAD_PAIR = '''
+  def Mesh "Lid" (prepend apiSchemas = ["MaterialBindingAPI"]) {
+    int[] faceVertexCounts = [4, 4]
+    int[] faceVertexIndices = [0, 1, 2, 3, 4, 5, 6, 7]
+    point3f[] points = [(0,0,0), (1,0,0), (1,1,0), (0,1,0), (2,0,0), (3,0,0), (3,1,0), (2,1,0)]
+    rel material:binding = </World/A>
+    def GeomSubset "top" (prepend apiSchemas = ["MaterialBindingAPI"]) {
+      uniform token elementType = "face"
+      uniform token familyName = "materialBind"
+      int[] indices = [1]
+      rel material:binding = </World/B>
+    }
+  }
+'''
+
+
+def test_a_materialbind_subset_draws_its_faces_in_its_own_material(tmp_path):
+    """The teapot's lid: its GeomSubset's material was missing from the report, the lid drawn in the body's."""
+    from usdbrdf.verify.scene import load_scene
+
+    (tmp_path / "s.usda").write_text(_scene_text(_QUAD_PAIR), encoding="utf-8")
+    scene = load_scene(tmp_path / "s.usda")
+    by_material = {m.material: m for m in scene.meshes}
+    assert set(by_material) == {"/World/A", "/World/B"}
+    assert by_material["/World/A"].triangle_count == 2 and by_material["/World/B"].triangle_count == 2
+    assert by_material["/World/A"].positions[:, 0].max() <= 1.0  # face 0 spans x in [0, 1]
+    assert by_material["/World/B"].positions[:, 0].min() >= 2.0  # face 1, the subset's, spans x in [2, 3]
+
+
+def test_instance_proxies_and_point_instancers_are_drawn_where_storm_draws_them(tmp_path):
+    """Two instanceable bishops were absent, and each pawn instancer drawn once at its prototype's own place."""
+    from usdbrdf.verify.scene import load_scene
+
+    (tmp_path / "proto.usda").write_text('#usda 1.0\n(\n    defaultPrim = "P"\n)\n'
+                                         'def Xform "P" {\n def Sphere "Ball" {\n  double radius = 0.5\n }\n}\n',
+                                         encoding="utf-8")
+    body = '''
+  def Xform "Bishop1" (
+    prepend references = @./proto.usda@
+    instanceable = true
+    prepend apiSchemas = ["MaterialBindingAPI"]
+  ) {
+    double3 xformOp:translate = (0, 0, -5)
+    uniform token[] xformOpOrder = ["xformOp:translate"]
+    rel material:binding = </World/A>
+  }
+  def Xform "Bishop2" (
+    prepend references = @./proto.usda@
+    instanceable = true
+    prepend apiSchemas = ["MaterialBindingAPI"]
+  ) {
+    double3 xformOp:translate = (0, 0, 5)
+    uniform token[] xformOpOrder = ["xformOp:translate"]
+    rel material:binding = </World/A>
+  }
+  def PointInstancer "Pawns" (prepend apiSchemas = ["MaterialBindingAPI"]) {
+    point3f[] positions = [(-2, 0, 0), (2, 0, 0), (4, 0, 0)]
+    int[] protoIndices = [0, 0, 0]
+    rel prototypes = </World/Pawns/Protos/Pawn>
+    rel material:binding = </World/B>
+    def Scope "Protos" {
+      def Sphere "Pawn" {
+        double radius = 0.25
+      }
+    }
+  }
+'''
+    (tmp_path / "s.usda").write_text(_scene_text(body), encoding="utf-8")
+    scene = load_scene(tmp_path / "s.usda")
+    centres = sorted((round(float(c), 3) for m in scene.meshes for c in [m.positions.mean(axis=0)[0]]))
+    bishops = [m for m in scene.meshes if m.material == "/World/A"]
+    pawns = [m for m in scene.meshes if m.material == "/World/B"]
+    assert len(bishops) == 2 and sorted(round(float(m.positions.mean(axis=0)[2]), 3) for m in bishops) == [-5.0, 5.0]
+    assert len(pawns) == 3 and sorted(round(float(m.positions.mean(axis=0)[0]), 3) for m in pawns) == [-2.0, 2.0, 4.0]
+    for m in pawns:  # the prototype's radius, at each instance's place
+        assert np.ptp(m.positions[:, 1]) == pytest.approx(0.5, abs=1e-6)
+    assert len(centres) == 5

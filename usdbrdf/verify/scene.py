@@ -432,7 +432,8 @@ def _per_corner(values, indices, interpolation, face_counts, face_indices, what:
 
 
 def _mesh_triangles(prim, time):
-    """(positions, normals, tangents) per triangle corner of a UsdGeom.Mesh, in its local space."""
+    """(positions, normals, tangents) per triangle corner of a UsdGeom.Mesh, in its local space, and (T,) the face
+    of each triangle (its GeomSubsets name faces)."""
     from pxr import UsdGeom
 
     mesh = UsdGeom.Mesh(prim)
@@ -445,10 +446,11 @@ def _mesh_triangles(prim, time):
         raise InputError(f"{prim.GetPath()}: inconsistent faceVertexCounts / faceVertexIndices")
     # fan triangulation: for a face with corners c0..c{k-1}: (c0, c_j, c_{j+1})
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    fan = []
-    for s, k in zip(starts, counts):
+    fan, faces = [], []
+    for f, (s, k) in enumerate(zip(starts, counts)):
         for j in range(1, k - 1):
             fan.append((s, s + j, s + j + 1))
+            faces.append(f)
     if not fan:
         return None
     corners = np.asarray(fan, dtype=np.int64)  # (T, 3) face-vertex indices
@@ -486,7 +488,7 @@ def _mesh_triangles(prim, time):
                 tan = _tangents_from_uv(points, values[:, :2], tris_p, corners)
                 tangents = tan[corners]
     tangents = np.zeros_like(normals) if tangents is None else tangents.reshape(-1, 3)
-    return points[tris_p].reshape(-1, 3), normals, tangents
+    return points[tris_p].reshape(-1, 3), normals, tangents, np.asarray(faces, dtype=np.int64)
 
 
 def _complete_tangents(normals: np.ndarray, tangents: np.ndarray) -> np.ndarray:
@@ -714,6 +716,106 @@ def default_scene(stage, layer: Path, material: str, lights=None, segments: int 
     return Scene([mesh], lights, camera, layer, stage, default=True, dome=dome)
 
 
+def _drawn(prim, time) -> bool:
+    """A visible gprim of default or render purpose (what Storm draws by default)."""
+    from pxr import UsdGeom
+
+    if not prim.IsA(UsdGeom.Gprim):
+        return False
+    img = UsdGeom.Imageable(prim)
+    if img.ComputeVisibility(time) == UsdGeom.Tokens.invisible:
+        return False
+    return img.ComputePurpose() not in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
+
+
+def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: int, notes: list,
+                name: str | None = None) -> list:
+    """The :class:`DrawMesh` es of one gprim under the world ``matrix``: one per material it shows (a Mesh's
+    materialBind GeomSubsets each bring their own; the faces in none keep the prim's)."""
+    from pxr import UsdGeom, UsdShade
+
+    faces = None
+    if prim.IsA(UsdGeom.Mesh):
+        tri = _mesh_triangles(prim, time)
+        if tri is None:
+            return []
+        p, n, t, faces = tri
+        scheme = UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr()
+        if scheme.HasAuthoredValue() and str(scheme.Get(time)) != "none":
+            _note_once(notes, "subdivision", f"{prim.GetPath()}: a {scheme.Get(time)} subdivision surface is drawn "
+                       "as its cage (Storm refines it at higher complexity): silhouettes and normals differ where "
+                       "the cage is coarse")
+    elif prim.IsA(UsdGeom.Sphere):
+        radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get(time) or 1.0)
+        p, n, t = uv_sphere(radius, segments, rings, up_axis=up)
+    else:
+        shape = gprim_triangles(prim, time, segments, rings)
+        if shape is None:
+            notes.append(f"{prim.GetPath()}: {prim.GetTypeName()} is not drawn (Mesh, Sphere, Cube, Cylinder, "
+                         "Cone, Capsule and Plane are)")
+            return []
+        p, n, t = shape
+    p, n, t = _transform(p, n, t, matrix)
+    t = _complete_tangents(n, t)
+    binding = UsdShade.MaterialBindingAPI(prim)
+    mat, _ = binding.ComputeBoundMaterial()
+    name = name or str(prim.GetPath())
+    pieces = []
+    rest = np.ones(len(p) // 3, dtype=bool)
+    if faces is not None:
+        for subset in binding.GetMaterialBindSubsets():
+            sub_mat, _ = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()
+            indices = np.asarray(subset.GetIndicesAttr().Get(time) or [], dtype=np.int64)
+            tris = np.isin(faces, indices) & rest
+            if not tris.any():
+                continue
+            rest &= ~tris
+            corners = np.repeat(tris, 3)
+            pieces.append(DrawMesh(f"{name}/{subset.GetPrim().GetName()}", p[corners], n[corners], t[corners],
+                                   str(sub_mat.GetPath()) if sub_mat else (str(mat.GetPath()) if mat else None)))
+    if rest.any():
+        corners = np.repeat(rest, 3)
+        pieces.append(DrawMesh(name, p[corners], n[corners], t[corners], str(mat.GetPath()) if mat else None))
+    return pieces
+
+
+def _note_once(notes: list, key: str, text: str) -> None:
+    if not any(n.startswith(f"[{key}]") for n in notes):
+        notes.append(f"[{key}] {text}")
+
+
+def _draw_instances(instancer, xcache, time, up: str, segments: int, rings: int, notes: list) -> list:
+    """Every instance of a PointInstancer: each prototype's gprims under the instance's transform (Hydra's
+    order: the gprim's transform relative to the instancer, then the instance's, then the instancer's)."""
+    from pxr import Usd, UsdGeom
+
+    pi = UsdGeom.PointInstancer(instancer)
+    prototypes = pi.GetPrototypesRel().GetTargets()
+    xforms = pi.ComputeInstanceTransformsAtTime(time, time)
+    indices = np.asarray(pi.GetProtoIndicesAttr().Get(time) or [], dtype=np.int64)
+    if len(xforms) != len(indices):
+        notes.append(f"{instancer.GetPath()}: the instance transforms could not be computed; not drawn")
+        return []
+    world = _gf_to_np(xcache.GetLocalToWorldTransform(instancer))
+    inverse = np.linalg.inv(world)
+    stage = instancer.GetStage()
+    out = []
+    for k, path in enumerate(prototypes):
+        root = stage.GetPrimAtPath(path)
+        if not root:
+            notes.append(f"{instancer.GetPath()}: prototype {path} does not exist")
+            continue
+        which = np.flatnonzero(indices == k)
+        for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies()):
+            if not _drawn(prim, time):
+                continue
+            relative = inverse @ _gf_to_np(xcache.GetLocalToWorldTransform(prim))
+            for i in which:
+                out += _draw_gprim(prim, world @ _gf_to_np(xforms[int(i)]) @ relative, time, up, segments, rings,
+                                   notes, name=f"{instancer.GetPath()}[{int(i)}]{prim.GetPath()}")
+    return out
+
+
 def load_scene(path: str | Path, lights=None, time=None, segments: int = 96, rings: int = 48, dome=None) -> Scene:
     """Open a layer (or an asset folder) and flatten it into a :class:`Scene`.
 
@@ -733,34 +835,19 @@ def load_scene(path: str | Path, lights=None, time=None, segments: int = 96, rin
     up = str(UsdGeom.GetStageUpAxis(stage))
     xcache = UsdGeom.XformCache(time)
     meshes, notes = [], []
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.Gprim):
+    instancers = []
+    walk = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))  # instanceable prims: their proxies
+    for prim in walk:
+        if prim.IsA(UsdGeom.PointInstancer):
+            instancers.append(prim)  # its prototypes are drawn per instance below, not where they are defined
+            walk.PruneChildren()
             continue
-        img = UsdGeom.Imageable(prim)
-        if img.ComputeVisibility(time) == UsdGeom.Tokens.invisible:
-            continue
-        purpose = img.ComputePurpose()
-        if purpose in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
-            continue
-        if prim.IsA(UsdGeom.Mesh):
-            tri = _mesh_triangles(prim, time)
-            if tri is None:
-                continue
-            p, n, t = tri
-        elif prim.IsA(UsdGeom.Sphere):
-            radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get(time) or 1.0)
-            p, n, t = uv_sphere(radius, segments, rings, up_axis=up)
-        else:
-            shape = gprim_triangles(prim, time, segments, rings)
-            if shape is None:
-                notes.append(f"{prim.GetPath()}: {prim.GetTypeName()} is not drawn (Mesh, Sphere, Cube, Cylinder, "
-                             "Cone, Capsule and Plane are)")
-                continue
-            p, n, t = shape
-        m = _gf_to_np(xcache.GetLocalToWorldTransform(prim))
-        p, n, t = _transform(p, n, t, m)
-        mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
-        meshes.append(DrawMesh(str(prim.GetPath()), p, n, _complete_tangents(n, t), str(mat.GetPath()) if mat else None))
+        if _drawn(prim, time):
+            meshes += _draw_gprim(prim, _gf_to_np(xcache.GetLocalToWorldTransform(prim)), time, up, segments,
+                                  rings, notes)
+    for prim in instancers:
+        if UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible:
+            meshes += _draw_instances(prim, xcache, time, up, segments, rings, notes)
     if not meshes:
         factored = find_factored_materials(stage)
         if not factored:
