@@ -554,3 +554,19 @@ def test_instance_proxies_and_point_instancers_are_drawn_where_storm_draws_them(
     for m in pawns:  # the prototype's radius, at each instance's place
         assert np.ptp(m.positions[:, 1]) == pytest.approx(0.5, abs=1e-6)
     assert len(centres) == 5
+
+
+def test_a_full_purpose_binding_is_said_not_silently_skipped(tmp_path):
+    """material:binding:full was converted and never verified, with notes: [] in every report."""
+    from usdbrdf.verify.scene import load_scene
+
+    body = '''
+  def Sphere "Ball" (prepend apiSchemas = ["MaterialBindingAPI"]) {
+    rel material:binding = </World/A>
+    rel material:binding:full = </World/B>
+  }
+'''
+    (tmp_path / "s.usda").write_text(_scene_text(body), encoding="utf-8")
+    scene = load_scene(tmp_path / "s.usda")
+    assert [m.material for m in scene.meshes] == ["/World/A"]
+    assert any("bound for purpose full to /World/B" in n and "/World/A" in n for n in scene.notes)

@@ -758,13 +758,18 @@ def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: i
     p, n, t = _transform(p, n, t, matrix)
     t = _complete_tangents(n, t)
     binding = UsdShade.MaterialBindingAPI(prim)
-    mat, _ = binding.ComputeBoundMaterial()
+    mat, _ = binding.ComputeBoundMaterial(UsdShade.Tokens.preview)  # what Storm binds: preview, else all-purpose
+    full, _ = binding.ComputeBoundMaterial(UsdShade.Tokens.full)
+    if full and (not mat or full.GetPath() != mat.GetPath()):
+        notes.append(f"{prim.GetPath()}: bound for purpose full to {full.GetPath()}, drawn (as Storm draws it) in "
+                     f"{mat.GetPath() if mat else 'no material'}; verify a render of the full binding with the "
+                     "renderer that reads it")
     name = name or str(prim.GetPath())
     pieces = []
     rest = np.ones(len(p) // 3, dtype=bool)
     if faces is not None:
         for subset in binding.GetMaterialBindSubsets():
-            sub_mat, _ = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()
+            sub_mat, _ = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial(UsdShade.Tokens.preview)
             indices = np.asarray(subset.GetIndicesAttr().Get(time) or [], dtype=np.int64)
             tris = np.isin(faces, indices) & rest
             if not tris.any():
