@@ -202,8 +202,11 @@ def test_a_kill_at_any_moment_leaves_dir_old_or_new(tmp_path, command):
     if command == "convert":
         src = work / "paper.bsdf"
         shutil.copy(PAPER, src)
-        old_args = ["convert", src, "-o", "out", "--layout", "pgp", "--resolution", "8", "--no-refine"]
-        new_args = ["convert", src, "-o", "out", "--layout", "pgp", "--resolution", "16", "--no-refine"]
+        # judged on held-out samples: pgp at 8² unrefined is worse than its fallback by the probe, which refuses it
+        old_args = ["convert", src, "-o", "out", "--layout", "pgp", "--resolution", "8", "--no-refine", "--judge",
+                    "held-out"]
+        new_args = ["convert", src, "-o", "out", "--layout", "pgp", "--resolution", "16", "--no-refine", "--judge",
+                    "held-out"]
         out = work / "out"
     else:
         from test_scene import _three_material_scene
