@@ -127,16 +127,20 @@ def check_fit_range(fac, brdf: MeasuredBrdf, source) -> None:
 #: How much worse (probe FLIP) than its own UsdPreviewSurface fallback a factored result may be and still be
 #: written: ties within the probe's own repeatability, not a real loss.
 FALLBACK_TOLERANCE = 0.005
+#: A factored result at or below this probe FLIP is faithful on its own and is written even where the fallback
+#: is closer still (data that one GGX lobe describes exactly, a Lambertian say, where both look alike).
+FAITHFUL_FLIP = 0.05
 
 
 def check_not_worse_than_fallback(fac, preview, judge, source) -> None:
-    """Refuse (one InputError) a factorization whose probe FLIP is worse than its own fallback's: the asset would
-    draw worse in Storm than a plain UsdPreviewSurface, while saying it converted."""
+    """Refuse (one InputError) a factorization whose probe FLIP is worse than its own fallback's (and not faithful
+    on its own, :data:`FAITHFUL_FLIP`): the asset would draw worse in Storm than a plain UsdPreviewSurface, while
+    saying it converted."""
     factored = fac.diagnostics.get("judge")
     factored = float(judge(fac)) if factored is None else float(factored)
     fallback = float(judge(preview))
     fac.diagnostics["judge_fallback"] = fallback
-    if factored > fallback + FALLBACK_TOLERANCE:
+    if factored > fallback + FALLBACK_TOLERANCE and factored > FAITHFUL_FLIP:
         raise InputError(f"{source}: the factored fit is worse than its own UsdPreviewSurface fallback (probe FLIP "
                          f"{factored:.3f} against {fallback:.3f}); not written (try another --layout or "
                          "--resolution)")
