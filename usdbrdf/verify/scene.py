@@ -728,10 +728,15 @@ def _drawn(prim, time) -> bool:
     return img.ComputePurpose() not in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
 
 
-def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: int, notes: list,
-                name: str | None = None) -> list:
-    """The :class:`DrawMesh` es of one gprim under the world ``matrix``: one per material it shows (a Mesh's
-    materialBind GeomSubsets each bring their own; the faces in none keep the prim's)."""
+def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: int, notes: list) -> list:
+    """The :class:`DrawMesh` es of one gprim under the world ``matrix`` (:func:`_gprim_pieces`, placed once)."""
+    return _place(_gprim_pieces(prim, time, up, segments, rings, notes), matrix, str(prim.GetPath()))
+
+
+def _gprim_pieces(prim, time, up: str, segments: int, rings: int, notes: list) -> list:
+    """One gprim in its local space, tessellated and bound once: (name suffix, positions, normals, tangents,
+    material) per material it shows (a Mesh's materialBind GeomSubsets each bring their own; the faces in none
+    keep the prim's). A PointInstancer places the same pieces under every instance's transform."""
     from pxr import UsdGeom, UsdShade
 
     faces = None
@@ -755,8 +760,6 @@ def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: i
                          "Cone, Capsule and Plane are)")
             return []
         p, n, t = shape
-    p, n, t = _transform(p, n, t, matrix)
-    t = _complete_tangents(n, t)
     binding = UsdShade.MaterialBindingAPI(prim)
     mat, _ = binding.ComputeBoundMaterial(UsdShade.Tokens.preview)  # what Storm binds: preview, else all-purpose
     full, _ = binding.ComputeBoundMaterial(UsdShade.Tokens.full)
@@ -764,7 +767,7 @@ def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: i
         notes.append(f"{prim.GetPath()}: bound for purpose full to {full.GetPath()}, drawn (as Storm draws it) in "
                      f"{mat.GetPath() if mat else 'no material'}; verify a render of the full binding with the "
                      "renderer that reads it")
-    name = name or str(prim.GetPath())
+    material = str(mat.GetPath()) if mat else None
     pieces = []
     rest = np.ones(len(p) // 3, dtype=bool)
     if faces is not None:
@@ -776,12 +779,21 @@ def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: i
                 continue
             rest &= ~tris
             corners = np.repeat(tris, 3)
-            pieces.append(DrawMesh(f"{name}/{subset.GetPrim().GetName()}", p[corners], n[corners], t[corners],
-                                   str(sub_mat.GetPath()) if sub_mat else (str(mat.GetPath()) if mat else None)))
+            pieces.append((f"/{subset.GetPrim().GetName()}", p[corners], n[corners], t[corners],
+                           str(sub_mat.GetPath()) if sub_mat else material))
     if rest.any():
         corners = np.repeat(rest, 3)
-        pieces.append(DrawMesh(name, p[corners], n[corners], t[corners], str(mat.GetPath()) if mat else None))
+        pieces.append(("", p[corners], n[corners], t[corners], material))
     return pieces
+
+
+def _place(pieces: list, matrix: np.ndarray, name: str) -> list:
+    """:class:`DrawMesh` es of :func:`_gprim_pieces` under the world ``matrix``, named ``name`` + their suffix."""
+    out = []
+    for suffix, p, n, t, material in pieces:
+        wp, wn, wt = _transform(p, n, t, matrix)
+        out.append(DrawMesh(name + suffix, wp, wn, _complete_tangents(wn, wt), material))
+    return out
 
 
 def _note_once(notes: list, key: str, text: str) -> None:
@@ -815,9 +827,10 @@ def _draw_instances(instancer, xcache, time, up: str, segments: int, rings: int,
             if not _drawn(prim, time):
                 continue
             relative = inverse @ _gf_to_np(xcache.GetLocalToWorldTransform(prim))
+            pieces = _gprim_pieces(prim, time, up, segments, rings, notes)  # once, whatever the instance count
             for i in which:
-                out += _draw_gprim(prim, world @ _gf_to_np(xforms[int(i)]) @ relative, time, up, segments, rings,
-                                   notes, name=f"{instancer.GetPath()}[{int(i)}]{prim.GetPath()}")
+                out += _place(pieces, world @ _gf_to_np(xforms[int(i)]) @ relative,
+                              f"{instancer.GetPath()}[{int(i)}]{prim.GetPath()}")
     return out
 
 
