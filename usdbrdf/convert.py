@@ -111,8 +111,7 @@ def check_fit_range(fac, brdf: MeasuredBrdf, source) -> None:
 
     from .geometry import uniform_hemisphere
 
-    data = np.abs(brdf.values[brdf.valid]) if brdf.valid.any() else np.zeros((1, brdf.num_channels))
-    top = float(np.max(data, initial=0.0))
+    top = float(np.max(np.abs(brdf.values[brdf.valid]), initial=0.0))
     wi = np.concatenate([uniform_hemisphere(DIVERGENCE_PAIRS, 11), brdf.wi[brdf.valid]])
     wo = np.concatenate([uniform_hemisphere(DIVERGENCE_PAIRS, 12), brdf.wo[brdf.valid]])
     with np.errstate(all="ignore"):
@@ -163,8 +162,6 @@ def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
                          "elsewhere")
     if usdz:
         check_output_file(usdz_path_for(out_dir), inputs=[source])
-
-
 
 
 def convert_measurement(

@@ -192,7 +192,7 @@ class MeasuredBrdf:
         bad = self.valid & ~np.all(np.isfinite(self.values), axis=1)
         if np.any(bad):
             raise InputError(f"MeasuredBrdf: {int(bad.sum())} valid samples have non-finite values")
-        big = self.valid & np.any(np.abs(np.where(self.valid[:, None], self.values, 0.0)) > MAX_VALUE, axis=1)
+        big = self.valid & np.any(np.abs(self.values) > MAX_VALUE, axis=1)  # NaN (not measured) compares False
         if np.any(big):
             top = float(np.abs(self.values[big]).max())
             raise InputError(f"MeasuredBrdf: {int(big.sum())} samples exceed {MAX_VALUE:.0e} /sr (largest {top:.4g}): "

@@ -30,7 +30,7 @@ def check_bench_options(resolutions: list, layouts: list, methods: list, backend
     """Every option of ``bench`` checked before any work (one line, exit 2), so a typo never runs the default bench."""
     from ..bench.runner import METHODS
     from ..factor.layouts import MAX_RESOLUTION, get_layout
-    from ..factor.solve import BACKENDS
+    from ..factor.solve import check_backend
 
     if not resolutions or any(not 2 <= r <= MAX_RESOLUTION for r in resolutions):
         raise InputError(f"--resolutions: expected integers in [2, {MAX_RESOLUTION}], got {resolutions}")
@@ -44,8 +44,7 @@ def check_bench_options(resolutions: list, layouts: list, methods: list, backend
     unknown = [m for m in methods if m not in METHODS]
     if not methods or unknown:
         raise InputError(f"--methods: expected some of {', '.join(METHODS)}, got {methods}")
-    if backend not in BACKENDS:
-        raise InputError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    check_backend(backend, "--backend")
     if materials is not None:
         if suite != "abc-merl":
             raise InputError("--materials: applies to --suite abc-merl only")

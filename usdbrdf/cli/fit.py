@@ -9,7 +9,7 @@ import typer
 
 from ..atomic import check_output_file
 from ..convert import largest_map_texels
-from ..factor.solve import BACKENDS
+from ..factor.solve import check_backend
 from ..settings import convert_settings
 from ..reports import FitReport
 from ..errors import InputError, about_file
@@ -72,8 +72,7 @@ def fit(
                      format=format)  # each option checked as convert checks it
     if loss != "log" and not refine:
         raise InputError(f"--loss {loss}: the loss is the refinement's; add --refine (or leave --loss out)")
-    if backend not in BACKENDS:
-        raise InputError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    check_backend(backend, "--backend")
     if layout == "auto" and budget is None:
         raise InputError("--layout auto needs --budget BYTES")
     check_memory(largest_map_texels(layout, resolution), file, f"fitting {file}")

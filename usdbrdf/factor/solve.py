@@ -57,7 +57,8 @@ from ._kernels import quiet_blas
 from .precondition import Preconditioner
 from .system import LogSystem
 
-__all__ = ["SolveResult", "solve", "normal_matvec", "BACKENDS", "DEFAULT_RTOL", "DEFAULT_MAXITER", "resolve_backend"]
+__all__ = ["SolveResult", "solve", "normal_matvec", "BACKENDS", "DEFAULT_RTOL", "DEFAULT_MAXITER", "resolve_backend",
+           "check_backend"]
 
 BACKENDS = ("auto", "jax", "scipy")
 #: CG's relative residual at which the solve stops (the module docstring says why 1e-6).
@@ -101,10 +102,15 @@ def _accelerator_installed() -> bool:
     return any(True for _ in metadata.entry_points(group="jax_plugins"))
 
 
+def check_backend(backend: str, flag: str = "backend") -> None:
+    """InputError naming ``flag`` unless ``backend`` is one of :data:`BACKENDS` (the CLI checks before any work)."""
+    if backend not in BACKENDS:
+        raise InputError(f"{flag}: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+
+
 def resolve_backend(backend: str) -> str:
     """"jax" or "scipy" for a requested backend name: "auto" is "jax" where JAX has an accelerator."""
-    if backend not in BACKENDS:
-        raise InputError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    check_backend(backend)
     if backend != "auto":
         return backend
     if not _accelerator_installed():  # CPU-only JAX: scipy, without importing JAX (3 s cold) to ask it

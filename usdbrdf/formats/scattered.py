@@ -360,14 +360,9 @@ def _npz_scalar(path, arrays, key, kind):
 
 def _npz_bool(path, arrays, key) -> bool | None:
     """A boolean scalar member, or None when absent: True / False or 0 / 1, nothing else (bool("maybe") is True)."""
-    if key not in arrays:
-        return None
-    a = arrays[key]
-    if a.size != 1:
-        raise BrdfFormatError(path, f"array {key!r} must hold one value, got shape {a.shape}", key)
-    value = a.reshape(-1)[0].item()
-    if isinstance(value, bool) or (isinstance(value, int) and value in (0, 1)):
-        return bool(value)
+    value = _npz_scalar(path, arrays, key, lambda v: v.item())
+    if value is None or isinstance(value, bool) or (isinstance(value, int) and value in (0, 1)):
+        return None if value is None else bool(value)
     raise BrdfFormatError(path, f"array {key!r} must hold a boolean, got {value!r}", key)
 
 

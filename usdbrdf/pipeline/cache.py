@@ -40,6 +40,7 @@ from pathlib import Path
 
 from ..atomic import TEMP_OWNER, atomic_dir, owner_line, publish_modes, remove_dead_temporaries
 from ..errors import InputError
+from ..samples import file_sha256
 from ..settings import ConvertSettings
 
 __all__ = ["CACHE_FORMAT", "ConvertSettings", "Cache", "cache_key", "materialize", "trees_equal", "cache_root"]
@@ -105,7 +106,7 @@ class Cache:
             return None, "entry.json lists files it has no hash of"
         for rel, digest in files.items():
             path = asset_dir / rel
-            if not path.is_file() or _sha256(path) != digest:
+            if not path.is_file() or file_sha256(path) != digest:
                 return None, f"{rel} is missing or not the bytes the entry recorded"
         entry["asset_dir"] = str(asset_dir)
         return entry, None
@@ -155,7 +156,7 @@ class Cache:
                 "seconds": time.perf_counter() - t0,
             }
             asset_root = tmp / "asset"
-            entry["files"] = {p.relative_to(asset_root).as_posix(): _sha256(p)
+            entry["files"] = {p.relative_to(asset_root).as_posix(): file_sha256(p)
                               for p in sorted(asset_root.rglob("*")) if p.is_file()}
             (tmp / TEMP_OWNER).unlink()
             (tmp / "entry.json").write_text(json.dumps(entry, indent=2, sort_keys=True) + "\n", encoding="utf-8")
@@ -166,8 +167,8 @@ class Cache:
                 # Another writer committed this key first (entries are immutable: use theirs),
                 # or the entry there is damaged: move it aside and put this one in its place.
                 if self.lookup(key) is None:
-                    trash = final.with_name(f".{key}.{os.getpid()}.damaged.tmp")  # ours: no writer file, so only we
-                    # remove it
+                    # no writer file in it: remove_dead_temporaries leaves it to this writer alone
+                    trash = final.with_name(f".{key}.{os.getpid()}.damaged.tmp")
                     os.rename(final, trash)
                     os.rename(tmp, final)
                     shutil.rmtree(trash, ignore_errors=True)
@@ -178,12 +179,6 @@ class Cache:
         if entry is None:
             raise InputError(f"{final}: cache entry vanished right after it was written")
         return entry
-
-
-def _sha256(path: Path) -> str:
-    from ..samples import file_sha256
-
-    return file_sha256(path)
 
 
 def _forget_layer(path: Path) -> None:

@@ -47,6 +47,7 @@ import numpy as np
 
 from ..atomic import atomic_dir, atomic_path, mark_file
 from ..errors import InputError
+from ..settings import USD_FORMATS
 from ..textures import DOME_TABLE_FORMAT, read_factor_texture, scale_problem, write_factor_texture
 from . import _plugin
 from .shader import (
@@ -75,7 +76,7 @@ __all__ = [
 
 #: Name of the variant set that switches levels of detail.
 VARIANT_SET = "resolution"
-_FILE_FORMATS = {"usda": ".usda", "usdc": ".usdc"}
+_FILE_FORMATS = {f: f".{f}" for f in USD_FORMATS}
 _TEXTURE_FORMAT = "usdbrdf.factor-texture"
 #: Largest dome-table value written (the table is float EXR).
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -635,8 +636,8 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     node = UsdShade.Shader(source.GetPrim()) if source else None
     if not node or node.GetShaderId() != _plugin.NODE_ID or not names or channels not in (1, 3):
         raise InputError(f"{path}: {prim.GetPath()} is not a complete factored material (run usdbrdf validate)")
-    if scale_problem(scale):
-        raise InputError(f"{path}: {prim.GetPath()}: usdbrdf:scale {scale_problem(scale)}")
+    if problem := scale_problem(scale):
+        raise InputError(f"{path}: {prim.GetPath()}: usdbrdf:scale {problem}")
     codes = {v: k for k, v in PROJECTION_CODES.items()}
 
     def terms(prefix, count):
@@ -666,8 +667,8 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     additive_scale = {}
     for a, term in enumerate(additive):
         add_scale = np.asarray(_input_value(node, f"add{a}Scale"), dtype=np.float64).reshape(-1)[:channels]
-        if scale_problem(add_scale):
-            raise InputError(f"{path}: {node.GetPath()}: inputs:add{a}Scale {scale_problem(add_scale)}")
+        if problem := scale_problem(add_scale):
+            raise InputError(f"{path}: {node.GetPath()}: inputs:add{a}Scale {problem}")
         additive_scale.setdefault(term.texture, add_scale)
     # which textures keep their size at every resolution: as the registered layout of that name says, and
     # the residual table's always

@@ -114,8 +114,8 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
     scale = list(attr("scale") or [])
     if len(scale) not in (1, 3):
         add("error", "BadScale", f"usdbrdf:scale must hold 1 or 3 values, got {scale}")
-    elif scale_problem(scale):
-        add("error", "BadScale", f"usdbrdf:scale {scale_problem(scale)}")
+    elif problem := scale_problem(scale):
+        add("error", "BadScale", f"usdbrdf:scale {problem}")
     names = list(attr("textureNames") or [])
     if not 1 <= len(names) <= MAX_TEXTURES:
         add("error", "BadTextureNames", f"usdbrdf:textureNames must name 1..{MAX_TEXTURES} textures, got {names}")

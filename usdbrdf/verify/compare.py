@@ -53,9 +53,7 @@ def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
     if mode == "HDR":
         explicit = _degenerate_exposures(ref, tst, exposure if exposure > 0 and np.isfinite(exposure) else 1.0)
         if explicit is None:  # both images black: no error anywhere
-            err = np.zeros(ref.shape[:2])
-            m = np.ones(err.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-            return err, 0.0
+            return np.zeros(ref.shape[:2]), 0.0
         parameters.update(explicit)
     err, _, _ = flip_evaluator.evaluate(
         np.ascontiguousarray(ref, dtype=np.float32), np.ascontiguousarray(tst, dtype=np.float32), mode,
