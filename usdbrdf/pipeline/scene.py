@@ -491,21 +491,11 @@ def _fix_collisions(layer, out_stage, out_path: str, asset_stage, asset_material
 
 
 def _open_stage(path: Path):
-    from pxr import Tf, Usd
+    from ..usd.material import open_stage
 
     if not path.is_file():
         raise InputError(f"{path}: no such scene file")
-    try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        first = str(exc).strip().splitlines()
-        raise InputError(f"{path}: not a readable USD layer ({first[-1].strip() if first else 'parse error'})") from None
-    if stage is None:
-        raise InputError(f"{path}: not a readable USD layer")
-    from ..usd.material import refuse_composition_cycles
-
-    refuse_composition_cycles(stage, path)
-    return stage
+    return open_stage(path, reload=False)
 
 
 def _summary_of(entry: dict) -> dict:
