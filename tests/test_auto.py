@@ -9,7 +9,8 @@ import pytest
 
 from usdbrdf.analytic import Microfacet, as_measurement, sample_pairs
 from usdbrdf.errors import InputError
-from usdbrdf.factor.auto import auto_factorize, candidate_texture_bytes, default_candidates, format_table, holdout_split
+from usdbrdf.factor.auto import auto_factorize, default_candidates, format_table, holdout_split
+from usdbrdf.factor.model import candidate_texture_bytes
 from usdbrdf.metrics import brdf_errors
 
 

@@ -13,7 +13,8 @@ import usdbrdf.usd as uu  # registers the plugin before any schema use
 from pxr import Sdf, Usd, UsdShade, UsdUtils
 
 from usdbrdf import read
-from usdbrdf.convert import asset_name_for, convert_measurement, recommended_layout
+from usdbrdf.convert import asset_name_for, convert_measurement
+from usdbrdf.factor.plan import recommended_layout
 from usdbrdf.geometry import uniform_hemisphere
 
 
@@ -113,7 +114,7 @@ def test_cli_convert_json_report_and_bad_input(tmp_path, run_cli, shared_data):
 def test_asset_name_and_recommended_layout():
     assert asset_name_for("/x/3-blue.binary") == "m_3_blue"
     assert asset_name_for("paper white.bsdf") == "paper_white"
-    from usdbrdf.convert import DENSE_SAMPLES, recommended_resolution
+    from usdbrdf.factor.plan import DENSE_SAMPLES, recommended_resolution
     from usdbrdf.samples import MeasuredBrdf
 
     def measurement(n_valid, n, isotropic=True):

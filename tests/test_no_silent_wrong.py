@@ -143,7 +143,8 @@ def test_file_outputs_replace_only_their_own_files_and_never_an_input(tmp_path, 
         code, _, err = run_cli(*args)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (args, err)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
-    assert run_cli("fit", "m.csv", "-o", "m.npz", "--resolution", "8")[0] == 0
+    assert run_cli("fit", "m.csv", "-o", "m.npz", "--layout", "pqp", "--resolution", "8", "--no-refine",
+                   "--judge", "held-out")[0] == 0
     code, _, err = run_cli("fit", "m.npz", "-o", "m.npz")
     assert code == 2 and "m.npz: is the input m.npz" in err
 
@@ -197,7 +198,7 @@ def test_batch_names_are_unique_across_all_inputs():
     (("synth", "lambert", "-o", "s.csv", "--samples", "200000000"), "'--samples'"),
     (("fit", "m.csv", "-o", "f.npz", "--budget", "0"), "--budget: expected a positive number of bytes, got 0"),
     (("fit", "m.csv", "-o", "f.npz", "--loss", "l2"), "--loss: expected one of"),
-    (("fit", "m.csv", "-o", "f.npz", "--loss", "cos"), "add --refine"),
+    (("fit", "m.csv", "-o", "f.npz", "--loss", "cos", "--no-refine"), "leave out --no-refine"),
     (("fit", "m.csv", "-o", "f.npz", "--backend", "gpu"), "--backend: expected one of auto, jax, scipy"),
     (("convert", "m.csv", "-o", "c", "--layout", "bogus"), "--layout: unknown layout 'bogus'"),
     (("convert", "m.csv", "-o", "c", "--usd-format", "usdz"), "--usd-format: expected one of usda, usdc"),

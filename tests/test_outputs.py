@@ -323,7 +323,10 @@ def test_each_reproducer_is_one_line_and_exit_2(tmp_path, run_cli, case):
 
 def test_a_run_that_cannot_fit_in_memory_is_refused_before_it_starts(tmp_path, run_cli, monkeypatch):
     import usdbrdf.memory as mem
-    from usdbrdf.convert import largest_map_texels
+    from usdbrdf.factor import FitPlan
+
+    def largest_map_texels(layout, resolution):
+        return FitPlan.of(layout=layout, resolution=resolution).largest_map_texels()
 
     # the estimate grows with the texels of the largest candidate: 1024² auto needs far more than 32² auto
     assert largest_map_texels("auto", 1024) == 1024 ** 2 * 3  # d+pgep: p, g and e maps

@@ -21,66 +21,16 @@ from .samples import MeasuredBrdf, seeded_subset
 __all__ = [
     "convert_measurement",
     "asset_name_for",
-    "recommended_layout",
-    "recommended_resolution",
+    "judge_for",
     "PREVIEW_FIT_SAMPLES",
     "PREVIEW_FIT_TOL",
-    "DENSE_SAMPLES",
-    "RECOMMENDED_LAYOUTS",
 ]
 
-#: What ``layout="recommended"`` can resolve to (:func:`recommended_layout`).
-RECOMMENDED_LAYOUTS = ("pgp", "pqp")
-
 #: The UsdPreviewSurface fit uses at most this many valid samples (a seeded subset) and stops at this relative
-#: tolerance: seven parameters are determined long before 1.5M samples. Probe FLIP of the fallback (128²,
-#: :mod:`usdbrdf.verify.probe`) with 60,000 samples to 1e-14 against 20,000 to 1e-10: paper_white 0.0850 /
-#: 0.0850, acrylic_felt_green 0.4083 / 0.4083, vch_golden_yellow 0.6035 / 0.6034, cc_ibiza_sunset 0.6872 /
-#: 0.6872, retro-gray-tape 0.8804 / 0.8804, ABC chrome 0.756 / 0.762, at 5.5 s → 2.7 s of fit on chrome (a
-#: fit that runs beside the factor fit and took 8 s of a 20 s convert from it on two cores).
+#: tolerance: seven parameters are determined long before 1.5M samples (the measured comparison, fallback probe
+#: FLIP with more samples and a tighter tolerance, is in docs/tuning.md).
 PREVIEW_FIT_SAMPLES = 20_000
 PREVIEW_FIT_TOL = 1e-10
-
-
-#: From this many valid samples on, a measurement counts as dense enough for 64² factors.
-DENSE_SAMPLES = 100_000
-
-
-def recommended_layout(brdf: MeasuredBrdf) -> str:
-    """``pgp`` for isotropic data, ``pqp`` otherwise: what ``--layout recommended`` resolves to.
-
-    p(w_o) g(θ_h, θ_d) p(w_i) holds the Fresnel and shadowing dependence on θ_d
-    that the paper's p(w_o) q(h) p(w_i) cannot (measured: the four RGL
-    materials verified at 256² have FLIP 0.08–0.17 with pgp at 32² against
-    0.13–0.35 with pqp; docs/verify/README.md), and an isotropic BRDF needs
-    no azimuth of h. Anisotropic data keeps the paper's pqp.
-    """
-    return "pgp" if brdf.isotropic else "pqp"
-
-
-def recommended_resolution(brdf: MeasuredBrdf) -> int:
-    """64 texels per side for dense data (>= :data:`DENSE_SAMPLES` valid samples), else 32.
-
-    Sparse measurements (an RGL file has about 7,000 valid samples) leave most
-    texels of a 64² map held by one or two samples; at 32² the refinement does
-    not chase their noise (FLIP 0.076 against 0.094 on RGL white paper).
-    """
-    return 64 if brdf.valid_count >= DENSE_SAMPLES else 32
-
-
-def largest_map_texels(layout: str, resolution: int | None) -> int:
-    """Factor-map texels (over the factor textures) of the largest layout a conversion may fit: what its memory
-    grows with (:mod:`usdbrdf.memory`). ``auto`` tries every default candidate; ``recommended`` and a named
-    layout without a resolution may take 64²."""
-    from .factor.lobes import default_material_candidates
-    from .factor.layouts import get_layout
-
-    if layout == "auto":
-        sizes = [(name, resolution or r) for iso in (True, False) for name, r in default_material_candidates(None, iso)]
-    else:
-        names = {"pgp", "pqp"} if layout == "recommended" else {layout}
-        sizes = [(name, resolution or 64) for name in names]
-    return max(sum(t.resolution ** 2 for t in get_layout(name, r).factor_textures) for name, r in sizes)
 
 
 def asset_name_for(path: str | Path) -> str:
@@ -145,6 +95,16 @@ def check_not_worse_than_fallback(fac, preview, judge, source) -> None:
                          "--resolution)")
 
 
+def judge_for(name: str, brdf: MeasuredBrdf):
+    """The judge ``settings.judge`` names, for :meth:`usdbrdf.factor.FitPlan.fit`: ``probe`` the probe render's
+    FLIP (:func:`usdbrdf.verify.probe.probe_judge`), ``held-out`` None (the held-out render error)."""
+    if name == "probe":
+        from .verify.probe import probe_judge
+
+        return probe_judge(brdf)
+    return None
+
+
 def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
     """Refuse, before any work, outputs that would replace what the tool did not write (one line each)."""
     from .atomic import check_output_dir, check_output_file
@@ -185,51 +145,39 @@ def convert_measurement(
 ) -> ConvertReport:
     """Convert one measurement file into a material asset folder; returns its report (``to_dict()``: the JSON).
 
-    ``layout="auto"`` (the default) fits the candidates of
-    :func:`usdbrdf.factor.lobes.default_material_candidates` (at ``resolution``
-    if given) within ``budget`` bytes (default
-    :data:`usdbrdf.factor.lobes.DEFAULT_BUDGET`) and keeps the one with the
-    lowest error; a named layout is fitted by
-    :func:`usdbrdf.factor.lobes.fit_material`. ``judge`` says what "error"
-    means for that choice and for keeping the refinement: ``"probe"`` (the
-    default) is the HDR-FLIP of a small CPU render of the verifier's default
-    scene (:func:`usdbrdf.verify.probe.probe_judge`), ``"held-out"`` the
-    held-out ``render_rmse``. ``loss`` is kept for compatibility: the fit's
-    refinement minimises the render-weighted error. A setting left None takes its default from
-    :class:`usdbrdf.settings.ConvertSettings` (``auto``, refined, ``lin_rec709``, ``usda``, ``probe``).
+    The fit is :meth:`usdbrdf.factor.FitPlan.fit` of the settings (``auto``, the default, fits the registry's
+    candidates within ``budget`` and keeps the one ``judge`` scores best: ``probe``, the default, is the
+    HDR-FLIP of a small CPU render of the verifier's default scene, :func:`usdbrdf.verify.probe.probe_judge`;
+    ``held-out`` the held-out ``render_rmse``). A setting left None takes its default from
+    :class:`usdbrdf.settings.ConvertSettings`. Refused (InputError, nothing written): a fit that diverges
+    (:func:`check_fit_range`) or that the judge scores worse than its own fallback
+    (:func:`check_not_worse_than_fallback`).
     """
     from . import read
+    from .factor import FitPlan
     from .ggx_fit import fit_ggx
-    from .factor import DEFAULT_SMOOTHNESS
-    from .factor.lobes import auto_material, default_material_candidates, fit_material
     from .usd import write_material_asset, write_usdz
-    from .settings import convert_settings
     from .usd.material import check_identifier
 
-    settings = convert_settings(name=name, layout=layout, resolution=resolution, refine=refine, smoothness=smoothness,
-                                loss=loss, color_space=color_space, file_format=file_format, format=format,
-                                budget=budget, judge=judge)
-    layout, refine, judge = settings.layout, settings.refine, settings.judge
-    color_space, file_format = settings.color_space, settings.file_format
+    plan = FitPlan.of(name=name, layout=layout, resolution=resolution, refine=refine, smoothness=smoothness,
+                      loss=loss, color_space=color_space, file_format=file_format, format=format, budget=budget,
+                      judge=judge, backend=backend)
+    color_space, file_format = plan.settings.color_space, plan.settings.file_format
     progress = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     name = name or asset_name_for(source)
     check_identifier("asset name", name)  # before the fit, not after it
     out_dir = Path(out_dir)
     _check_outputs(Path(source), out_dir, usdz)
-    check_memory(largest_map_texels(layout, resolution), source, f"converting {source}")
+    check_memory(plan.largest_map_texels(), source, f"converting {source}")
     brdf = in_working_space(read(source, format=format), color_space)
-    smoothness = DEFAULT_SMOOTHNESS if smoothness is None else smoothness
 
     def fit_progress(stage: str, fraction: float) -> None:
         progress(f"fit {stage}", fraction)
 
-    scorer = None
-    if judge == "probe":
-        from .verify.probe import probe_judge
-
+    if plan.settings.judge == "probe":
         progress("probe reference render", 0.0)
-        scorer = probe_judge(brdf)
+    scorer = judge_for(plan.settings.judge, brdf)
 
     # The preview fit needs only the measurement: it runs beside the factor fit, on the second core (its
     # work is compiled JAX, which releases the interpreter while it computes). Results do not depend on it.
@@ -237,20 +185,7 @@ def convert_measurement(
     preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES), model="preview",
                                         tol=PREVIEW_FIT_TOL)
     preview_pool.shutdown(wait=False)
-
-    if layout == "auto":
-        candidates = None
-        if resolution is not None:
-            candidates = [(candidate, resolution) for candidate, _ in default_material_candidates(brdf)]
-        fac = auto_material(brdf, budget, candidates, refine=refine, smoothness=smoothness, backend=backend,
-                            judge=scorer, progress=fit_progress, flat_table=resolution is None)
-    else:
-        if layout == "recommended":
-            layout = recommended_layout(brdf)
-        if resolution is None:
-            resolution = recommended_resolution(brdf)
-        fac = fit_material(brdf, layout, resolution, smoothness, refine, backend=backend, judge=scorer,
-                           progress=fit_progress)
+    fac = plan.fit(brdf, judge=scorer, progress=fit_progress)
     check_fit_range(fac, brdf, source)
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()

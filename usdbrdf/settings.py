@@ -5,12 +5,12 @@
 or argument left unset (None) takes the field's default here, so a file
 converts alike through every front. Defaults that depend on the data are
 None here and decided by the conversion from the measurement: the resolution
-(:func:`usdbrdf.convert.recommended_resolution` for a named layout; ``auto``
+(:func:`usdbrdf.factor.plan.recommended_resolution` for a named layout; ``auto``
 tries its candidates at their own), the smoothness (the solver's
 :data:`usdbrdf.factor.DEFAULT_SMOOTHNESS`) and the budget
-(:data:`usdbrdf.factor.lobes.DEFAULT_BUDGET`). The same fields are the part
-of a conversion cache key that changes an asset's bytes
-(:func:`usdbrdf.pipeline.cache.cache_key`).
+(:data:`usdbrdf.factor.lobes.DEFAULT_BUDGET`). :class:`usdbrdf.factor.FitPlan`
+turns these settings into the fit; the same fields identify the asset in the
+conversion cache (:func:`usdbrdf.pipeline.cache.cache_key`).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import numbers
 from dataclasses import asdict, dataclass, fields, replace
 
 from .errors import InputError
+from .factor.layouts import AUTO
 
 __all__ = ["ConvertSettings", "convert_settings", "JUDGES", "USD_FORMATS", "SETTING_FLAGS"]
 
@@ -38,12 +39,14 @@ class ConvertSettings:
 
     #: Asset and material name (None: from the file name, :func:`usdbrdf.convert.asset_name_for`).
     name: str | None = None
-    #: ``auto`` (sums of lobes within ``budget``, judged by ``judge``), a registered layout, or ``recommended``.
-    layout: str = "auto"
+    #: ``auto`` (sums of lobes within ``budget``, judged by ``judge``), a registered layout, or ``recommended``
+    #: (:data:`usdbrdf.factor.layouts.CHOSEN_LAYOUTS`).
+    layout: str = AUTO
     resolution: int | None = None
     refine: bool = True
     smoothness: float | None = None
-    loss: str = "log"
+    #: What the refinement minimises (:data:`usdbrdf.factor.refine.LOSSES`): the render-weighted error by default.
+    loss: str = "render"
     color_space: str = "lin_rec709"
     file_format: str = "usda"
     #: Input format name (None: from the file's magic bytes, then its extension).
@@ -56,7 +59,7 @@ class ConvertSettings:
         """Every setting checked once, here, for every command that takes it: InputError naming its flag."""
         from .color import WORKING_SPACES
         from .factor.fit import MAX_SMOOTHNESS
-        from .factor.layouts import MAX_RESOLUTION, get_layout
+        from .factor.layouts import MAX_RESOLUTION, check_layout_name
         from .factor.refine import LOSSES
         from .formats import formats
 
@@ -70,11 +73,10 @@ class ConvertSettings:
             bad("name", "a non-empty name")
         if not isinstance(self.layout, str):
             bad("layout", "a layout name")
-        if self.layout not in ("auto", "recommended"):
-            try:
-                get_layout(self.layout)
-            except InputError as exc:
-                raise InputError(f"--layout: {exc}") from None
+        try:
+            check_layout_name(self.layout)
+        except InputError as exc:
+            raise InputError(f"--layout: {exc}") from None
         if self.resolution is not None and not (is_int(self.resolution) and 2 <= self.resolution <= MAX_RESOLUTION):
             bad("resolution", f"an integer in [2, {MAX_RESOLUTION}]")
         if not isinstance(self.refine, bool):

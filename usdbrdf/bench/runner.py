@@ -165,15 +165,16 @@ class _Fitter:
                 fac = refine(fac, mat.train, loss="log")
             return fac, fac.texture_bytes("half")
         if cfg.method in ("lobes", "auto"):
-            from ..factor.lobes import as_stored, auto_material, fit_material
+            from ..convert import judge_for
+            from ..factor import FitPlan
+            from ..factor.lobes import as_stored
 
             data = mat.train_with_evaluator()
-            if cfg.method == "lobes":
-                fac = fit_material(data, cfg.layout, cfg.resolution)
-            else:
-                from ..verify.probe import probe_judge
-
-                fac = auto_material(data, judge=probe_judge(data))
+            if cfg.method == "lobes":  # one named layout, kept by the held-out error
+                plan = FitPlan.of(layout=cfg.layout, resolution=cfg.resolution, judge="held-out", backend=self.backend)
+            else:  # convert's default fit
+                plan = FitPlan.of(backend=self.backend)
+            fac = plan.fit(data, judge=judge_for(plan.settings.judge, data))
             return as_stored(fac), fac.texture_bytes("half")
         if cfg.method in ("svd", "nmf"):
             c = mat.train.num_channels

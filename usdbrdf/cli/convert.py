@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..errors import InputError, about_file
-from ..factor.layouts import MAX_RESOLUTION
+from ..factor.layouts import MAX_RESOLUTION, layout_names_help
 from ..progress import stage_progress
 from .app import app, console, emit_json
 
@@ -34,14 +34,14 @@ def convert(
                                    help="Texels per side of each factor map (default: 64 for dense data, 32 for "
                                         "sparse; auto tries its candidates at it, else at their own)."),
     layout: str = typer.Option(None, "--layout",
-                               help="Factor layout: auto (candidates within --budget, chosen by held-out render "
-                                    "error; the default), d+pgep, d+pgp+g, d+pgp, d+pqp, pgp, pqp, pq, pqp+s, or "
-                                    "recommended."),
+                               help="Factor layout (default auto: its candidates within --budget, the one --judge "
+                                    f"scores best): {layout_names_help()}."),
     lods: str = typer.Option(None, "--lods", help="Resolution variants, e.g. 32,64,128."),
     usdz: bool = typer.Option(False, "--usdz", help="Also package the asset as DIR.usdz."),
     color_space: str = typer.Option(None, "--color-space", help="Working colour space: lin_rec709 (default) or acescg."),
     refine: bool = typer.Option(None, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
     smoothness: float = typer.Option(None, "--smoothness", help="Laplacian smoothness strength λ."),
+    loss: str = typer.Option(None, "--loss", help="What the refinement minimises: render (default), log, cos or rel."),
     usd_format: str = typer.Option(None, "--usd-format", help="Layer format: usda (default) or usdc."),
     budget: int = typer.Option(None, "--budget", min=1, help="Texture budget in bytes for --layout auto (default 100000)."),
     format: str = typer.Option(None, "--format", help="Force the input format by name."),
@@ -59,7 +59,7 @@ def convert(
     with about_file(file), stage_progress(enabled=not as_json) as progress:
         report = convert_measurement(
             file, output, name=name, layout=layout, resolution=resolution, smoothness=smoothness,
-            refine=refine, lods=parse_lods(lods), color_space=color_space, file_format=usd_format,
+            refine=refine, loss=loss, lods=parse_lods(lods), color_space=color_space, file_format=usd_format,
             usdz=usdz, budget=budget, format=format, judge=judge, progress=progress,
         )
     if as_json:

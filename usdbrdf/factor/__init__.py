@@ -8,12 +8,18 @@ block-preconditioned conjugate gradients (:mod:`.solve`).
 Modules, one concern each:
 
 * :mod:`.projections` — registry of (wi, wo) → (s, t) maps;
-* :mod:`.layouts` — which textures and terms a model has (``pqp``, ``pq``, ``pgp``);
-* :mod:`.model` — :class:`Factorization`: evaluation as the GPU does it, file I/O;
+* :mod:`.layouts` — registry of which textures and terms a model has (products ``pqp``, ``pq``, ``pgp``;
+  sums of lobes ``d+…``; residual table lobes ``…+t``), and what ``auto`` and ``recommended`` choose among;
+* :mod:`.model` — :class:`Factorization`: evaluation as the GPU does it, texture bytes, file I/O;
 * :mod:`.system` — the log-space linear system and its value policy;
 * :mod:`.precondition` — the block-Jacobi preconditioner;
 * :mod:`.solve` — conjugate gradients, JAX or scipy;
-* :mod:`.fit` — :func:`factorize`, measurement in, factorization out.
+* :mod:`.fit` — :func:`factorize`, one product's log-space solve;
+* :mod:`.refine` — joint refinement of every texture (jaxopt L-BFGS-B);
+* :mod:`.lobes` — sums of lobes fitted for what a render shows (:func:`~.lobes.fit_material`,
+  :func:`~.lobes.auto_material`); :mod:`.table` — the residual table lobe;
+* :mod:`.plan` — :class:`FitPlan`, the one front door every command fits through;
+* :mod:`.auto` — a product-only layout search on held-out error (a library tool; commands use the plan).
 
 The registry listings are exported as :func:`registered_projections` and
 :func:`registered_layouts`, so that ``usdbrdf.factor.projections`` and
@@ -30,6 +36,7 @@ from .precondition import PRECONDITIONERS, Preconditioner
 from .solve import BACKENDS, SolveResult, solve
 from .gauge import apply_gauge
 from .fit import DEFAULT_SMOOTHNESS, factorize, rotate_pairs
+from .plan import FitPlan
 
 __all__ = [
     "Projection",
@@ -60,4 +67,5 @@ __all__ = [
     "factorize",
     "rotate_pairs",
     "DEFAULT_SMOOTHNESS",
+    "FitPlan",
 ]

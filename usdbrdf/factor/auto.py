@@ -43,14 +43,13 @@ from ..metrics import brdf_errors
 from ..samples import MeasuredBrdf
 from .fit import DEFAULT_SMOOTHNESS, factorize
 from .layouts import Layout, get_layout
-from .model import Factorization
+from .model import Factorization, candidate_texture_bytes
 from .refine import PQP_S  # noqa: F401  (registers the pqp+s layout that candidates may name)
 
 __all__ = [
     "auto_factorize",
     "default_candidates",
     "holdout_split",
-    "candidate_texture_bytes",
     "format_table",
     "ERRORS",
     "DEFAULT_RESOLUTIONS",
@@ -101,21 +100,6 @@ def holdout_split(brdf: MeasuredBrdf, holdout: float = DEFAULT_HOLDOUT, seed: in
     fit = np.zeros(brdf.count, dtype=bool)
     fit[order[n_hold:]] = True
     return fit, held
-
-
-def candidate_texture_bytes(layout: str | Layout, resolution: int | None, channels: int, dtype: str = "half") -> int:
-    """Texture bytes of a candidate before fitting it (:meth:`Factorization.texture_bytes` of a blank one).
-
-    ``resolution`` None keeps the layout's own texture resolutions.
-    """
-    lay = get_layout(layout, resolution)
-    blank = Factorization(
-        layout=lay,
-        textures={t.name: np.ones((t.resolution, t.resolution, channels)) for t in lay.textures},
-        scale=np.ones(channels),
-        channels=tuple(f"C{i}" for i in range(channels)),
-    )
-    return blank.texture_bytes(dtype)
 
 
 def _fit(brdf, layout, resolution, smoothness, backend, refine_loss, refine_maxiter, refine_smoothness):

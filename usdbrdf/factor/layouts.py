@@ -69,6 +69,13 @@ __all__ = [
     "TABLE_VARIANTS",
     "with_table",
     "base_layout",
+    "AUTO",
+    "RECOMMENDED_NAME",
+    "CHOSEN_LAYOUTS",
+    "AUTO_CANDIDATES",
+    "RECOMMENDED",
+    "check_layout_name",
+    "layout_names_help",
 ]
 
 #: Texture resolution of the named layouts when none is given.
@@ -337,3 +344,34 @@ def with_table(layout: Layout, suffix: str = "+t") -> Layout:
 for _name in ("d+pgep", "d+pgp", "pgp"):
     for _suffix in TABLE_VARIANTS:
         register_layout(with_table(get_layout(_name), _suffix))
+
+
+# --- what the fit plan chooses among (usdbrdf.factor.plan) ------------------------------------------------
+#: The layout name that fits :data:`AUTO_CANDIDATES` and keeps the best (the default of every command).
+AUTO = "auto"
+#: The layout name that resolves to :data:`RECOMMENDED` of the measurement's isotropy.
+RECOMMENDED_NAME = "recommended"
+#: Layout names that are not a layout but chosen per measurement by the fit plan.
+CHOSEN_LAYOUTS = (AUTO, RECOMMENDED_NAME)
+#: (layout, resolution) pairs ``auto`` fits, in the order ties go by: for isotropic data (``True``) sums of
+#: lobes that see φ_d, two lobes, one lobe and the plain product; for anisotropic data the paper's product with
+#: and without the diffuse body.
+AUTO_CANDIDATES = {True: (("d+pgep", 32), ("d+pgp+g", 32), ("d+pgp", 32), ("pgp", 32)),
+                   False: (("d+pqp", 32), ("pqp", 32))}
+#: What ``recommended`` resolves to, by isotropy.
+RECOMMENDED = {True: "pgp", False: "pqp"}
+
+
+def check_layout_name(name) -> str:
+    """``name`` when it is a registered layout or one of :data:`CHOSEN_LAYOUTS`; InputError naming them otherwise."""
+    if not isinstance(name, str):
+        raise InputError(f"expected a layout name, got {name!r}")
+    if name not in CHOSEN_LAYOUTS:
+        get_layout(name)
+    return name
+
+
+def layout_names_help() -> str:
+    """The layout names every command's ``--layout`` help lists, from the registry."""
+    return ", ".join([*CHOSEN_LAYOUTS, *_REGISTRY])
+

@@ -82,7 +82,6 @@ __all__ = [
     "REFINE_MAXITER",
     "HELD_OUT_SAMPLES",
     "auto_material",
-    "default_material_candidates",
     "DEFAULT_BUDGET",
 ]
 
@@ -342,6 +341,7 @@ def fit_material(
     start: Factorization | None = None,
     solve_cache: dict | None = None,
     measure_fit: bool = True,
+    loss: str = "render",
     progress: Progress | None = None,
 ) -> Factorization:
     """Fit ``layout`` (a product, or a ``d+`` sum of lobes) to ``brdf`` as the module docstring describes.
@@ -369,7 +369,9 @@ def fit_material(
             terms to them (``d+pgp`` and ``d+pgp+g``), and each single log solve once (the first stage of
             ``d+pgep`` is the solve of ``d+pgp``).
         measure_fit: measure ``diagnostics["errors"]`` on the fit samples; off, it is None (auto measures
-            only the candidate it keeps: 0.3 s each on 80,000 samples).
+            only the candidate it keeps).
+        loss: what the joint refinement minimises (:data:`usdbrdf.factor.refine.LOSSES`; ``render``, the
+            render-weighted error, by default).
         progress: optional ``progress(stage, fraction)``.
     Returns:
         The :class:`Factorization`; ``diagnostics`` holds ``errors`` (on the
@@ -387,7 +389,7 @@ def fit_material(
         base = fit_material(brdf, base_layout(lay), None, smoothness, refine, samples=samples,
                             refine_samples=refine_samples, refine_maxiter=refine_maxiter, seed=seed,
                             backend=backend, data=(fit, held, method), judge=judge, solve_cache=solve_cache,
-                            measure_fit=measure_fit, progress=progress)
+                            measure_fit=measure_fit, loss=loss, progress=progress)
         projection = next(t.projection for t in lay.additive if t.texture in lay.table_textures)
         return with_residual_table(base, brdf, held, judge, fit if measure_fit else None, projection)
     keep = fit.valid & (fit.weights > 0)
@@ -474,7 +476,7 @@ def fit_material(
         report("refine", 0.3)
         sub = seeded_subset(fit, refine_samples, seed, fit.valid & (fit.weights > 0))
         # the start already holds a fitted body: no separate stage for the additive terms
-        refined = refine_fn(init, sub, loss="render", maxiter=refine_maxiter, eps=eps, additive_stage=False)
+        refined = refine_fn(init, sub, loss=loss, maxiter=refine_maxiter, eps=eps, additive_stage=False)
         refined = bound_range(isotropic_frame(refined) if brdf.isotropic else refined)
         ref_held = _errors(as_stored(refined), held, eps)
         if judge is not None:
@@ -485,7 +487,7 @@ def fit_material(
             accepted = bool(math.isfinite(ref_held["render_rmse"]) and ref_held["render_rmse"] < init_held["render_rmse"])
         inner = refined.diagnostics.get("refine", {})
         refine_info = {  # the keys of usdbrdf.factor.refine's own report, measured on the held-out samples
-            "loss": "render",
+            "loss": loss,
             "samples": int(sub.valid.sum()),
             "iterations": inner.get("iterations"),
             "seconds": inner.get("seconds"),
@@ -628,18 +630,6 @@ TABLE_ABOVE = 0.05
 TABLE_MIN_GAIN = 0.1
 
 
-def default_material_candidates(brdf: MeasuredBrdf | None, isotropic: bool = True) -> list[tuple[str, int]]:
-    """(layout, resolution) pairs :func:`auto_material` tries: sums of lobes and the plain product.
-
-    Isotropic data: ``d+pgep`` (sees φ_d), ``d+pgp+g`` (two lobes), ``d+pgp``
-    and ``pgp`` at 32²; anisotropic data: ``d+pqp`` and ``pqp`` at 32².
-    Without a measurement, ``isotropic`` says which.
-    """
-    if (brdf.isotropic if brdf is not None else isotropic):
-        return [("d+pgep", 32), ("d+pgp+g", 32), ("d+pgp", 32), ("pgp", 32)]
-    return [("d+pqp", 32), ("pqp", 32)]
-
-
 def auto_material(
     brdf: MeasuredBrdf,
     budget_bytes: int | None = DEFAULT_BUDGET,
@@ -651,6 +641,7 @@ def auto_material(
     seed: int = 0,
     backend: str = "auto",
     judge: Judge | None = None,
+    loss: str = "render",
     progress: Progress | None = None,
     table: bool = True,
     flat_table: bool = True,
@@ -674,12 +665,13 @@ def auto_material(
     ``diagnostics["auto"]`` lists every candidate with its bytes, held-out
     errors, score and seconds.
     """
-    from .auto import candidate_texture_bytes
+    from .layouts import AUTO_CANDIDATES
+    from .model import candidate_texture_bytes
 
     budget = DEFAULT_BUDGET if budget_bytes is None else budget_bytes
     if not isinstance(budget, (int, np.integer)) or budget <= 0:
         raise InputError(f"texture budget must be a positive number of bytes, got {budget!r}")
-    cands = list(candidates or default_material_candidates(brdf))
+    cands = list(candidates or AUTO_CANDIDATES[bool(brdf.isotropic)])
     t0 = time.perf_counter()
     report = progress or (lambda stage, fraction: None)
     report("samples", 0.0)
@@ -712,7 +704,7 @@ def auto_material(
             refined = fit_material(brdf, row["layout"], row["resolution"], smoothness, True, samples=samples,
                                    refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER,
                                    seed=seed, backend=backend, data=data, judge=judge, start=fact,
-                                   measure_fit=False)
+                                   measure_fit=False, loss=loss)
             row["seconds"] += time.perf_counter() - t
             row["refined"] = True
             row["refine_kept"] = (refined.diagnostics.get("refine") or {}).get("accepted")

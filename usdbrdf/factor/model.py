@@ -47,7 +47,8 @@ from ..jsonable import to_jsonable
 from .layouts import Layout
 from .projections import get_projection
 
-__all__ = ["Factorization", "evaluate_layout", "lookup", "evaluate_taps", "combine_terms", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["Factorization", "evaluate_layout", "lookup", "evaluate_taps", "combine_terms", "layout_texture_bytes", "candidate_texture_bytes",
+           "FORMAT_NAME", "FORMAT_VERSION"]
 
 FORMAT_NAME = "usdbrdf.factorization"
 FORMAT_VERSION = 1
@@ -205,21 +206,8 @@ class Factorization:
         return half_range_scale(self.textures[name])
 
     def texture_bytes(self, dtype="half", mipmaps: bool = False) -> int:
-        """Bytes of texel data of all textures stored as ``dtype`` ("half", "float" or a numpy dtype);
-        with ``mipmaps`` the full chain down to 1×1 is counted."""
-        size = {"half": 2, "float": 4, "double": 8}.get(dtype) if isinstance(dtype, str) else None
-        if size is None:
-            size = np.dtype(dtype).itemsize
-        total = 0
-        for spec in self.layout.textures:
-            r = spec.resolution
-            texels = r * r
-            if mipmaps:
-                while r > 1:
-                    r = max(1, r // 2)
-                    texels += r * r
-            total += texels * self.num_channels * size
-        return total
+        """Bytes of texel data of all textures stored as ``dtype`` (:func:`layout_texture_bytes`)."""
+        return layout_texture_bytes(self.layout, self.num_channels, dtype, mipmaps)
 
     # --- file --------------------------------------------------------------------------
 
@@ -280,3 +268,30 @@ class Factorization:
             diagnostics=meta.get("diagnostics", {}),
             source_sha256=meta.get("source_sha256"),
         )
+
+
+def layout_texture_bytes(layout: Layout, channels: int, dtype="half", mipmaps: bool = False) -> int:
+    """Bytes of texel data of every texture of ``layout`` with ``channels`` channels stored as ``dtype``
+    ("half", "float", "double" or a numpy dtype); with ``mipmaps`` the full chain down to 1×1 is counted. The
+    one count of texture bytes: assets, budgets and reports all use it."""
+    size = {"half": 2, "float": 4, "double": 8}.get(dtype) if isinstance(dtype, str) else None
+    if size is None:
+        size = np.dtype(dtype).itemsize
+    total = 0
+    for spec in layout.textures:
+        r = spec.resolution
+        texels = r * r
+        if mipmaps:
+            while r > 1:
+                r = max(1, r // 2)
+                texels += r * r
+        total += texels * channels * size
+    return total
+
+
+def candidate_texture_bytes(layout: str | Layout, resolution: int | None, channels: int, dtype: str = "half") -> int:
+    """Texture bytes of a layout before fitting it, at ``resolution`` (None: the layout's own)."""
+    from .layouts import get_layout
+
+    return layout_texture_bytes(get_layout(layout, resolution), channels, dtype)
+

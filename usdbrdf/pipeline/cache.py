@@ -59,15 +59,11 @@ def cache_root(cache_dir: str | Path | None, out_dir: Path) -> Path:
 
 
 def cache_key(measurement_sha256: str, settings: ConvertSettings) -> str:
-    """Hex SHA-256 identifying the asset that ``settings`` make of the measurement with this hash."""
-    from .. import __version__
+    """Hex SHA-256 identifying the asset that ``settings`` make of the measurement with this hash: the fit
+    plan's :meth:`~usdbrdf.factor.FitPlan.identity` and this folder's :data:`CACHE_FORMAT`."""
+    from ..factor import FitPlan
 
-    doc = {
-        "cache_format": CACHE_FORMAT,
-        "measurement_sha256": measurement_sha256,
-        "settings": settings.to_dict(),
-        "usdbrdf": __version__,
-    }
+    doc = {"cache_format": CACHE_FORMAT, **FitPlan(settings).identity(measurement_sha256)}
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 

@@ -34,7 +34,7 @@ with ``budget``, the largest power of two R in [4, 512] such that the texel
 bytes of all needed distinct conversions — each texture R×R RGB half floats
 (6·R² bytes), no mip chain; pinned materials at their own resolution — fit in
 the budget (:func:`allocate_budget`); else what ``convert`` picks
-(:func:`usdbrdf.convert.recommended_resolution`: 64 for dense data, 32 for
+(:func:`usdbrdf.factor.plan.recommended_resolution`: 64 for dense data, 32 for
 sparse), so a file gets the same asset here as from ``convert``. Layout: the material's
 ``usdbrdf:measurement:layout``, else ``auto`` (as ``convert``: sums of lobes
 judged by a probe render; without a resolution from the material, the CLI or
@@ -85,8 +85,9 @@ from typing import Callable
 
 from ..atomic import OUTPUT_MARKER, atomic_path, check_output_dir, mark_output
 from ..errors import InputError, UsdBrdfError
-from ..factor.layouts import MAX_RESOLUTION
+from ..factor.layouts import MAX_RESOLUTION, check_layout_name
 from ..reports import SceneReport
+from ..settings import ConvertSettings
 
 __all__ = [
     "MEASURED_SCHEMA",
@@ -103,7 +104,6 @@ __all__ = [
 MEASURED_SCHEMA = "UsdBrdfMeasuredMaterialAPI"
 #: Resolutions the budget allocation chooses from.
 BUDGET_RESOLUTIONS = (4, 8, 16, 32, 64, 128, 256, 512)
-_DEFAULT_LAYOUT = "auto"
 _PRIM_LIST_LIMIT = 20
 
 
@@ -260,21 +260,11 @@ def scan_scene(stage) -> dict[str, MaterialUse]:
 
 
 def texture_bytes_for(layout: str, resolution: int) -> int:
-    """Texel bytes of one conversion: each texture R×R, RGB, half float, no mip chain."""
-    from ..convert import RECOMMENDED_LAYOUTS
-    from ..factor import get_layout
+    """Half-float texel bytes that converting with ``layout`` at ``resolution`` may take on any measurement
+    (:meth:`usdbrdf.factor.FitPlan.texture_bytes`: ``auto`` and ``recommended`` count their largest candidate)."""
+    from ..factor import FitPlan
 
-    if layout == "recommended":  # resolved per measurement at conversion: count the larger
-        return max(texture_bytes_for(name, resolution) for name in RECOMMENDED_LAYOUTS)
-    if layout == "auto":  # chosen per measurement among the candidates: count the largest
-        from ..factor.auto import candidate_texture_bytes
-        from ..factor.lobes import default_material_candidates
-
-        names = {lay for lay, _ in default_material_candidates(None)} | {
-            lay for lay, _ in default_material_candidates(None, isotropic=False)}
-        return max(candidate_texture_bytes(name, resolution, 3) for name in names)
-    lay = get_layout(layout, resolution)
-    return sum(spec.resolution * spec.resolution * 3 * 2 for spec in lay.textures)
+    return FitPlan.of(layout=layout, resolution=resolution).texture_bytes()
 
 
 def allocate_budget(free: list[str], pinned_bytes: int, budget: int) -> tuple[int, int]:
@@ -335,11 +325,10 @@ def _measurement_of(prim) -> tuple[str, Path]:
 
 
 def _plan(prim, resolution_cli: int | None) -> _Job:
-    from ..factor import get_layout
     from ..samples import file_sha256
 
     authored, source = _measurement_of(prim)
-    layout = _DEFAULT_LAYOUT
+    layout = ConvertSettings.layout
     attr = prim.GetAttribute("usdbrdf:measurement:layout")
     if attr and attr.HasAuthoredValue():
         value = attr.Get()
@@ -347,8 +336,7 @@ def _plan(prim, resolution_cli: int | None) -> _Job:
             raise InputError(f"usdbrdf:measurement:layout must be a token or string, got {value!r} "
                              f"({attr.GetTypeName()})")
         layout = value
-        if layout not in ("recommended", "auto"):
-            get_layout(layout)  # InputError for an unknown name
+        check_layout_name(layout)  # InputError for an unknown name
     pinned = None
     attr = prim.GetAttribute("usdbrdf:measurement:resolution")
     if attr and attr.HasAuthoredValue():
@@ -567,7 +555,7 @@ def _allocate_resolutions(jobs: list[_Job], resolution: int | None, budget: int 
             if not j.pinned:
                 j.resolution = r
     # No resolution from the material, the caller or the budget: None, and convert decides from the data
-    # (usdbrdf.convert.recommended_resolution for a named layout; auto's candidates at their own).
+    # (usdbrdf.factor.plan.recommended_resolution for a named layout; auto's candidates at their own).
     return allocation
 
 
@@ -625,9 +613,10 @@ def _conversion_tasks(jobs: list[_Job], refine: bool | None, cache_root: Path) -
     tasks, task_groups = [], []
     for (sha, layout, res), members in groups.items():
         name = asset_name_for(members[0].source)
-        # auto at a resolution the budget chose may take what its largest candidate needs there
-        auto_budget = texture_bytes_for("auto", res) if layout == "auto" and res is not None else None
-        settings = convert_settings(name=name, layout=layout, resolution=res, refine=refine, budget=auto_budget)
+        # at a resolution the scene chose, the conversion may take what its largest candidate needs there (and
+        # no more: a residual table beside it would break the scene's budget)
+        share = texture_bytes_for(layout, res) if res is not None else None
+        settings = convert_settings(name=name, layout=layout, resolution=res, refine=refine, budget=share)
         key = cache_key(sha, settings)
         for j in members:
             j.name, j.key = name, key
