@@ -7,7 +7,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["to_jsonable"]
+__all__ = ["to_jsonable", "report_json"]
 
 
 def to_jsonable(obj, nonfinite: str = "string"):
@@ -30,3 +30,12 @@ def to_jsonable(obj, nonfinite: str = "string"):
             return None if nonfinite == "null" else "nan"
         return "inf" if obj > 0 else "-inf"
     return obj
+
+
+def report_json(report) -> str:
+    """A report as JSON text, the one form of ``--json`` on stdout and every report.json: NaN as null,
+    infinities as "inf" / "-inf", paths and other objects as their text."""
+    import json
+
+    return json.dumps(to_jsonable(report, nonfinite="null"), indent=2, default=str) + "\n"
+

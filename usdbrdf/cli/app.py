@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 import typer
@@ -20,9 +19,9 @@ app = typer.Typer(
 
 def emit_json(obj) -> None:
     """Write a report as JSON on stdout."""
-    from ..jsonable import to_jsonable
+    from ..jsonable import report_json
 
-    sys.stdout.write(json.dumps(to_jsonable(obj), indent=2, sort_keys=False) + "\n")
+    sys.stdout.write(report_json(obj))
 
 
 def finish_run(report, as_json: bool, print_summary) -> None:

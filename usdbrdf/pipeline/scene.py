@@ -75,7 +75,6 @@ before its layer is in place removes the material folders it added, so
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 import time
@@ -85,6 +84,7 @@ from typing import Callable
 
 from ..atomic import OUTPUT_MARKER, atomic_path, check_output_dir, mark_output
 from ..errors import InputError, UsdBrdfError
+from ..jsonable import report_json
 from ..factor.layouts import MAX_RESOLUTION, check_layout_name
 from ..reports import SceneReport
 from ..settings import ConvertSettings
@@ -507,7 +507,7 @@ def _claim_output_dir(out_dir: Path) -> None:
 def _write_report(out_dir: Path, report: SceneReport, t0: float) -> None:
     report.seconds = time.perf_counter() - t0
     with atomic_path(out_dir / "report.json") as tmp:
-        tmp.write_text(json.dumps(report.to_dict(), indent=2, default=str) + "\n", encoding="utf-8")
+        tmp.write_text(report_json(report.to_dict()), encoding="utf-8")
 
 
 def _plan_jobs(stage, uses: dict[str, MaterialUse], resolution: int | None) -> tuple[dict[str, dict], list[_Job]]:

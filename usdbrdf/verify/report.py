@@ -7,7 +7,6 @@ from the reference, so brightness differences between images are real.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -16,7 +15,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..jsonable import to_jsonable
+from ..jsonable import report_json
 from .compare import tone_map
 
 __all__ = ["read_exr", "write_exr", "write_png", "exposure_for", "error_map_rgb", "contact_sheet", "write_report"]
@@ -114,12 +113,8 @@ def contact_sheet(path: Path, panels: list[tuple[str, np.ndarray]], title: str, 
     return _readable(path)
 
 
-def _jsonable(obj):
-    return to_jsonable(obj, nonfinite="null")
-
-
 def write_report(path: Path, report: dict) -> Path:
     """report.json (atomically); non-finite floats become null / "inf"."""
     with atomic_path(Path(path)) as tmp:
-        Path(tmp).write_text(json.dumps(_jsonable(report), indent=2) + "\n", encoding="utf-8")
+        Path(tmp).write_text(report_json(report), encoding="utf-8")
     return _readable(path)
