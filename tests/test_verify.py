@@ -415,7 +415,7 @@ def test_a_pass_that_cannot_draw_a_material_draws_it_with_its_fallback(tmp_path,
     assert PASSES["factored"].per_material and PASSES["preview"].applies([plain])
     assert not PASSES["factored"].applies([plain]) and not PASSES["tabulated"].applies([plain])
     with pytest.raises(ValueError, match="unknown fallback"):
-        register_pass(RenderPass("x", compile=None, can_draw=None, bind=None, fallback="nope", image=None, timing="x"))
+        register_pass(RenderPass("x", compile=None, can_draw=None, bind=None, fallback="nope", image=None))
     with pytest.raises(ValueError, match="already registered"):
         register_pass(PASSES["preview"])
 
@@ -570,3 +570,37 @@ def test_a_full_purpose_binding_is_said_not_silently_skipped(tmp_path):
     scene = load_scene(tmp_path / "s.usda")
     assert [m.material for m in scene.meshes] == ["/World/A"]
     assert any("bound for purpose full to /World/B" in n and "/World/A" in n for n in scene.notes)
+
+
+def test_a_registered_pass_reaches_images_timings_and_the_report_without_touching_run(ggx_asset, tmp_path):
+    """A new pass is one register_pass: a throwaway pass drawing the UsdPreviewSurface program on factored
+    materials appears as an image, a FLIP map, a timing and report keys named after it — and, being the
+    fallback's program, scores exactly what the fallback scores."""
+    from usdbrdf.verify import gl as vgl
+    from usdbrdf.verify import verify
+    from usdbrdf.verify.passes import PASSES, RenderPass, register_pass, unregister_pass
+
+    preview = PASSES["preview"]
+    register_pass(RenderPass("throwaway", compile=lambda ctx, mat: vgl.program(ctx, "preview"),
+                             can_draw=lambda mat: mat is not None and mat.factorization is not None,
+                             bind=preview.bind, fallback="preview", image="throwaway", label="throwaway pass"))
+    try:
+        report = verify(ggx_asset, tmp_path / "v", size=48, frames=1, table_shape=None)
+    finally:
+        unregister_pass("throwaway")
+    assert "throwaway" not in PASSES
+    on_disk = json.loads((tmp_path / "v" / "report.json").read_text())
+    assert on_disk["flip_throwaway"] == pytest.approx(on_disk["flip_fallback"], abs=1e-12)
+    assert on_disk["psnr_throwaway"] == pytest.approx(on_disk["psnr_fallback"], abs=1e-9)
+    assert report.flip_throwaway == on_disk["flip_throwaway"] and report.flip_factored == on_disk["flip_factored"]
+    assert on_disk["timing"]["throwaway_ms"] > 0
+    (material,) = [m for m in on_disk["materials"] if m["factored"]]
+    assert material["flip_throwaway"] == pytest.approx(material["flip_fallback"], abs=1e-12)
+    for name in ("throwaway.exr", "throwaway.png", "flip_throwaway.png"):
+        assert (tmp_path / "v" / name).is_file(), name
+    assert on_disk["outputs"]["throwaway"]["flip_png"] == "flip_throwaway.png"
+    # the key set without the pass is today's (the JSON keys that exist stay as they are)
+    plain = verify(ggx_asset, None, size=48, frames=0, table_shape=None).to_dict()
+    assert {k for k in plain if k.startswith(("flip_", "psnr_")) and k != "flip_mode"} == {
+        "flip_factored", "flip_fallback", "flip_tabulated", "psnr_factored", "psnr_fallback", "psnr_tabulated"}
+    assert plain["flip_tabulated"] is None and plain["flip_factored"] == pytest.approx(report.flip_factored)

@@ -218,12 +218,10 @@ class VerifyReport(Report):
     flip_mode: str
     max_flip: float | None
     passed: bool
-    flip_factored: float
-    flip_fallback: float
-    flip_tabulated: float | None
-    psnr_factored: float | None
-    psnr_fallback: float | None
-    psnr_tabulated: float | None
+    #: One value per image of a registered pass (:mod:`usdbrdf.verify.passes`; None where not drawn), over the
+    #: factored materials' pixels; the JSON spells them ``flip_<image>`` … then ``psnr_<image>`` …, here.
+    flip: dict[str, float | None]
+    psnr: dict[str, float | None]
     gpu_cpu_max_rel_diff: float
     fallback_gpu_cpu_max_rel_diff: float
     gpu_cpu_rel_floor: float
@@ -247,6 +245,24 @@ class VerifyReport(Report):
     dome: dict | None = optional()
     outputs: dict | None = optional()
     seconds: float | None = None
+
+    def __getattr__(self, name: str):
+        """``flip_<image>`` and ``psnr_<image>`` read as the JSON spells them (``report.flip_factored``)."""
+        kind, _, image = name.partition("_")
+        if kind in ("flip", "psnr") and image:
+            scores = self.__dict__.get(kind)
+            if scores is not None and image in scores:
+                return scores[image]
+        raise AttributeError(f"{type(self).__name__} has no attribute {name!r}")
+
+    def to_dict(self) -> dict:
+        out = super().to_dict()
+        keys = list(out)
+        at = keys.index("flip")
+        flip, psnr = out.pop("flip"), out.pop("psnr")
+        scores = {**{f"flip_{k}": v for k, v in flip.items()}, **{f"psnr_{k}": v for k, v in psnr.items()}}
+        rest = [k for k in keys if k not in ("flip", "psnr")]
+        return {**{k: out[k] for k in rest[:at]}, **scores, **{k: out[k] for k in rest[at:]}}
 
 
 @dataclass

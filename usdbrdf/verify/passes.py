@@ -7,17 +7,20 @@ material in a factored pass is drawn by ``preview``). :class:`usdbrdf.verify.ren
 and draws every registered pass; :func:`usdbrdf.verify.verify` renders, compares and times them by
 iterating :data:`PASSES`, so a new pass is one :func:`register_pass` here.
 
-============  ===================  ===================  ============================================
-pass          image in the report  timing key          what it draws
-============  ===================  ===================  ============================================
-``factored``  ``factored``         ``factored_ms``      the shader the asset ships: the node's GLSL
-                                                        specialised to the layout
-                                                        (:func:`usdbrdf.usd.shader.specialised_source`)
-``generic``   (checked against     (not timed)          the same GLSL through the node's uniform
-              ``factored``)                             loops, one program for every layout
-``preview``   ``fallback``         ``fallback_ms``      UsdPreviewSurface as Storm shades it
-``tabulated`` ``tabulated``        ``tabulated_ms``     the measurement resampled into a 3D table
-============  ===================  ===================  ============================================
+A pass's report keys come from its ``image`` name: its image is ``<image>.exr`` / ``.png``, its scores
+``flip_<image>`` and ``psnr_<image>`` (the report's and each material's), its FLIP map ``flip_<image>.png``
+and, when ``timed``, its milliseconds ``timing["<image>_ms"]``.
+
+============  ===================  ============================================
+pass          image in the report  what it draws
+============  ===================  ============================================
+``factored``  ``factored``         the shader the asset ships: the node's GLSL specialised to the layout
+                                   (:func:`usdbrdf.usd.shader.specialised_source`)
+``generic``   (checked against     the same GLSL through the node's uniform loops, one program for every
+              ``factored``)        layout (not timed)
+``preview``   ``fallback``         UsdPreviewSurface as Storm shades it
+``tabulated`` ``tabulated``        the measurement resampled into a 3D table
+============  ===================  ============================================
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from typing import Callable
 
 from . import gl as _gl
 
-__all__ = ["RenderPass", "PASSES", "register_pass", "get_pass", "bind_factored"]
+__all__ = ["RenderPass", "PASSES", "register_pass", "unregister_pass", "get_pass", "bind_factored", "image_passes"]
 
 
 @dataclass(frozen=True)
@@ -37,8 +40,8 @@ class RenderPass:
     ``compile(ctx, material)`` builds the program (``material`` is None for a pass that is not
     ``per_material``); ``can_draw(material)`` says whether this pass draws the material itself;
     ``bind(program, material)`` sets its uniforms and texture units; ``fallback`` names the pass drawn
-    otherwise. ``image`` is the key of its image in the report (None: not reported as an image) and
-    ``timing`` the key of its milliseconds per frame (None: not timed).
+    otherwise. ``image`` names its image and report keys (None: drawn for a check only, not reported),
+    ``timed`` whether its milliseconds per frame are measured, ``label`` its caption on the contact sheet.
     """
 
     name: str
@@ -47,8 +50,14 @@ class RenderPass:
     bind: Callable
     fallback: str | None
     image: str | None
-    timing: str | None
+    timed: bool = True
     per_material: bool = False
+    label: str = ""
+
+    @property
+    def timing_key(self) -> str | None:
+        """``<image>_ms``: the key of its milliseconds per frame in the report's ``timing`` (None: not timed)."""
+        return f"{self.image}_ms" if self.timed and self.image is not None else None
 
     def applies(self, materials) -> bool:
         """Whether any of ``materials`` (MaterialGpu) is drawn by this pass itself."""
@@ -66,6 +75,19 @@ def register_pass(render_pass: RenderPass) -> RenderPass:
         raise ValueError(f"render pass {render_pass.name!r}: unknown fallback {render_pass.fallback!r}")
     PASSES[render_pass.name] = render_pass
     return render_pass
+
+
+def unregister_pass(name: str) -> RenderPass:
+    """Remove a registered pass (none may name it as its fallback); returns it."""
+    users = [p.name for p in PASSES.values() if p.fallback == name]
+    if users:
+        raise ValueError(f"render pass {name!r} is the fallback of {', '.join(users)}")
+    return PASSES.pop(name)
+
+
+def image_passes() -> list[RenderPass]:
+    """The registered passes that report an image, in registration order."""
+    return [p for p in PASSES.values() if p.image is not None]
 
 
 def get_pass(name: str) -> RenderPass:
@@ -128,12 +150,12 @@ def _factored(mat) -> bool:
 
 
 register_pass(RenderPass("preview", compile=lambda ctx, mat: _gl.program(ctx, "preview"), can_draw=lambda mat: True,
-                         bind=_bind_preview, fallback=None, image="fallback", timing="fallback_ms"))
+                         bind=_bind_preview, fallback=None, image="fallback", label="UsdPreviewSurface fallback"))
 register_pass(RenderPass("factored", compile=lambda ctx, mat: _gl.factored_program(ctx, mat.factorization),
                          can_draw=_factored, bind=_bind_factored, fallback="preview", image="factored",
-                         timing="factored_ms", per_material=True))
+                         per_material=True, label="factored (GPU)"))
 register_pass(RenderPass("generic", compile=lambda ctx, mat: _gl.program(ctx, "generic"), can_draw=_factored,
-                         bind=_bind_factored, fallback="preview", image=None, timing=None))
+                         bind=_bind_factored, fallback="preview", image=None, timed=False))
 register_pass(RenderPass("tabulated", compile=lambda ctx, mat: _gl.program(ctx, "tabulated"),
                          can_draw=lambda mat: mat is not None and mat.table is not None, bind=_bind_table,
-                         fallback="preview", image="tabulated", timing="tabulated_ms"))
+                         fallback="preview", image="tabulated", label="tabulated 3D table"))

@@ -90,8 +90,10 @@ def error_map_rgb(err: np.ndarray) -> np.ndarray:
     return colormaps["magma"](np.clip(err, 0.0, 1.0))[..., :3]
 
 
-def contact_sheet(path: Path, panels: list[tuple[str, np.ndarray]], title: str, columns: int | None = None) -> Path:
-    """Panels (caption, display image (H, W, 3) in [0, 1]) side by side in one PNG, with a title line."""
+def contact_sheet(path: Path, panels: list[tuple[str, np.ndarray | None]], title: str,
+                  columns: int | None = None) -> Path:
+    """Panels (caption, display image (H, W, 3) in [0, 1], or None for an empty cell) side by side in one PNG,
+    with a title line."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -103,6 +105,8 @@ def contact_sheet(path: Path, panels: list[tuple[str, np.ndarray]], title: str, 
     for ax in axes.ravel():
         ax.axis("off")
     for ax, (caption, img) in zip(axes.ravel(), panels):
+        if img is None:
+            continue
         ax.imshow(np.clip(img, 0.0, 1.0), interpolation="nearest")
         ax.set_title(caption, fontsize=8)
     fig.suptitle(title, fontsize=9)
