@@ -67,9 +67,7 @@ _STAGES = {"prepare": 0.0, "system": 0.05, "solve": 0.25, "evaluate": 0.9, "done
 
 #: The fit's own errors (``diagnostics["errors"]``) are measured on at most this many of the samples it
 #: fitted (a seeded subset, ``numpy.random.default_rng(0)``; ``diagnostics["error_samples"]`` says how
-#: many). On a MERL-size input (``benchmarks/bench_fit.py --model abc-gold``, 1,096,216 valid samples, pgp
-#: 64²) all of them took 2.5 s, 250,000 0.51 s, 100,000 0.28 s; cos_nrmse 0.4605 / 0.4584 / 0.4702 and
-#: render_rmse 0.0406 / 0.0406 / 0.0405: within 3 % of the full figure.
+#: many); docs/tuning.md has the measurement that chose it.
 ERROR_SAMPLES = 100_000
 
 

@@ -606,18 +606,11 @@ def flat_factors(like: Factorization, brdf: MeasuredBrdf) -> Factorization:
 #: Texture budget of :func:`auto_material` when none is given: 100 KB of half-float texels.
 DEFAULT_BUDGET = 100_000
 #: How many candidates :func:`auto_material` refines: the richest (most texture bytes, the earlier listed on a
-#: tie). The starts do not rank what a refinement reaches: probe FLIP (128², :mod:`usdbrdf.verify.probe`) of
-#: every candidate refined, start → refined, on felt d+pgep 0.174 → 0.099 against pgp, the best start,
-#: 0.147 → 0.105; gold-metallic-paint d+pgep 0.151 → 0.041 against pgp 0.062 → 0.065 (refusal). Refining
-#: d+pgep alone and keeping the best of it and every start scores, against the two best starts refined, on
-#: the 11 bench materials (paper, felt, vch, cc, tape; ABC chrome, gold, blue, gray, white, red): +0.002,
-#: -0.003, 0, 0, 0, +0.002, 0, -0.009, +0.001, +0.001, -0.003, for one refinement (one compilation) less.
+#: tie); the starts do not rank what a refinement reaches (docs/tuning.md).
 AUTO_REFINED = 1
 #: Refinement size per refined candidate of :func:`auto_material`.
 AUTO_REFINE_SAMPLES = 16_000
-#: 100 iterations against 200, probe FLIP of the chosen fit (``auto_material`` with the probe judge):
-#: chrome 0.0123 / 0.0126, vch_golden_yellow 0.203 / 0.208, cc_ibiza_sunset 0.389 / 0.388, acrylic_felt_green
-#: 0.102 / 0.098, paper_white 0.043 / 0.042: level, at 2.6–7.8 s less a convert.
+#: L-BFGS iterations per refined candidate of :func:`auto_material` (docs/tuning.md).
 AUTO_REFINE_MAXITER = 100
 
 

@@ -74,10 +74,8 @@ class TableShape:
         return self.nu * self.columns
 
 
-#: The table projections and their shapes (the GLSL's usdbrdf_table_shape says the same). ``rusinkiewicz_table``
-#: resolves θ_h (colour-shifting films: cc_ibiza_sunset verify 0.125); ``rusinkiewicz_table_w`` resolves φ_d
-#: (16,384 cells: 98 KB in RGB, 33 KB grey): as a plain table at verify 256 it renders retro-gray-tape at 0.135
-#: where 64×16×16 cells render it at 0.145 and 56×14×16 at 0.148.
+#: The table projections and their shapes (the GLSL's usdbrdf_table_shape says the same): ``rusinkiewicz_table``
+#: resolves θ_h, ``rusinkiewicz_table_w`` resolves φ_d (docs/tuning.md has the measured choice of cells).
 TABLES = {"rusinkiewicz_table": TableShape(56, 14, 16, 2), "rusinkiewicz_table_w": TableShape(32, 16, 32, 4)}
 #: The default table's cells, tiles per row and atlas resolution.
 TABLE_SHAPE = TABLES["rusinkiewicz_table"].cells
@@ -145,9 +143,7 @@ def cell_directions(offset=(0.5, 0.5, 0.5), shape: "TableShape | str | None" = N
 SUPERSAMPLE = 2
 
 
-#: ε of the ratio as a fraction of the measurement's median over the table's cells (channel mean): probe FLIP
-#: with ε at 0.01 / 0.1 / 1 of the body level: cc_ibiza_sunset 0.096 / 0.096 / 0.097, retro-gray-tape
-#: 0.159 / 0.158 / 0.162.
+#: ε of the ratio as a fraction of the measurement's median over the table's cells (channel mean; docs/tuning.md).
 TABLE_OFFSET = 0.1
 #: Bounds of the stored ratio: within half float's normal range.
 RATIO_MIN, RATIO_MAX = 1e-4, 6e4

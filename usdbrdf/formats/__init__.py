@@ -3,7 +3,8 @@
 Each format is one module that calls :func:`register_format` with a
 :class:`FormatSpec`. :func:`read_measurement` picks the format by magic bytes
 first (a sniff function of each format looks at the file's first bytes), then
-by extension; adding a format is a new module and one import line below.
+by extension; adding a format is a new module and its name in :func:`_load_builtin`'s list (formats
+load on first use).
 """
 
 from __future__ import annotations

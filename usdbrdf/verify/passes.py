@@ -41,7 +41,8 @@ class RenderPass:
     ``per_material``); ``can_draw(material)`` says whether this pass draws the material itself;
     ``bind(program, material)`` sets its uniforms and texture units; ``fallback`` names the pass drawn
     otherwise. ``image`` names its image and report keys (None: drawn for a check only, not reported),
-    ``timed`` whether its milliseconds per frame are measured, ``label`` its caption on the contact sheet.
+    ``timed`` whether its milliseconds per frame are measured, ``label`` its caption on the contact sheet,
+    ``rank`` its place among the images (report keys, contact sheet; ties in registration order).
     """
 
     name: str
@@ -53,6 +54,7 @@ class RenderPass:
     timed: bool = True
     per_material: bool = False
     label: str = ""
+    rank: int = 100
 
     @property
     def timing_key(self) -> str | None:
@@ -85,9 +87,10 @@ def unregister_pass(name: str) -> RenderPass:
     return PASSES.pop(name)
 
 
-def image_passes() -> list[RenderPass]:
-    """The registered passes that report an image, in registration order."""
-    return [p for p in PASSES.values() if p.image is not None]
+def image_passes() -> dict[str, RenderPass]:
+    """The registered passes that report an image, by image name, in ``rank`` order (then registration order)."""
+    ranked = sorted((p for p in PASSES.values() if p.image is not None), key=lambda p: p.rank)
+    return {p.image: p for p in ranked if p.image is not None}
 
 
 def get_pass(name: str) -> RenderPass:
@@ -150,12 +153,14 @@ def _factored(mat) -> bool:
 
 
 register_pass(RenderPass("preview", compile=lambda ctx, mat: _gl.program(ctx, "preview"), can_draw=lambda mat: True,
-                         bind=_bind_preview, fallback=None, image="fallback", label="UsdPreviewSurface fallback"))
+                         bind=_bind_preview, fallback=None, image="fallback", label="UsdPreviewSurface fallback",
+                         rank=1))
 register_pass(RenderPass("factored", compile=lambda ctx, mat: _gl.factored_program(ctx, mat.factorization),
                          can_draw=_factored, bind=_bind_factored, fallback="preview", image="factored",
-                         per_material=True, label="factored (GPU)"))
+                         per_material=True, label="factored (GPU)", rank=0))
 register_pass(RenderPass("generic", compile=lambda ctx, mat: _gl.program(ctx, "generic"), can_draw=_factored,
                          bind=_bind_factored, fallback="preview", image=None, timed=False))
 register_pass(RenderPass("tabulated", compile=lambda ctx, mat: _gl.program(ctx, "tabulated"),
                          can_draw=lambda mat: mat is not None and mat.table is not None, bind=_bind_table,
-                         fallback="preview", image="tabulated", label="tabulated 3D table"))
+                         fallback="preview", image="tabulated", label="tabulated 3D table",
+                         rank=2))

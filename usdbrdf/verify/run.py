@@ -413,8 +413,8 @@ def compare_passes(loaded: Loaded, rendered: Rendered, ref: Reference, opts: Ver
         mask = gbuf.material == k
         if mat.factorization is None or not mask.any():
             continue
-        for kind, rp in rendered.drawn.items():
-            if rp.can_draw(mat.gpu):
+        for kind, rp in image_passes().items():
+            if kind in rendered.drawn and rp.can_draw(mat.gpu):
                 mat.entry.flip[kind] = float(maps[kind][mask].mean())
                 mat.entry.psnr[kind] = compare.psnr(ref.radiance, images[kind], mask)
         checks = rendered.checks
@@ -426,9 +426,7 @@ def compare_passes(loaded: Loaded, rendered: Rendered, ref: Reference, opts: Ver
         raise InputError(f"{loaded.scene.layer}: no factored material is visible from the camera")
     fmask = loaded.mask(gbuf, loaded.factored)
     flip, psnr = {}, {}
-    for rp in image_passes():
-        kind = rp.image
-        assert kind is not None, "image_passes() lists the passes with an image"
+    for kind, rp in image_passes().items():
         own = loaded.mask(gbuf, [m for m in loaded.factored if rp.can_draw(m.gpu)]) if kind in images else None
         scored = own is not None and bool(own.any())
         flip[kind] = float(maps[kind][own].mean()) if scored else None
@@ -601,10 +599,8 @@ def _write_images(out: Path, reference, images, maps, covered, exposure, report:
         return f"{v:.1f} ms" if v is not None else "-"
 
     panels: list[tuple[str, np.ndarray | None]] = [("reference (measurement, CPU)", compare.tone_map(reference, exposure))]
-    shown = [rp for rp in image_passes() if rp.image in images and report.flip.get(rp.image or "") is not None]
-    for rp in shown:
-        kind = rp.image
-        assert kind is not None, "image_passes() lists the passes with an image"
+    shown = {kind: rp for kind, rp in image_passes().items() if kind in images and report.flip.get(kind) is not None}
+    for kind, rp in shown.items():
         panels.append((f"{rp.label or kind}  FLIP {report.flip[kind]:.4f}\nPSNR {report.psnr[kind]:.1f} dB, "
                        f"{ms(rp.timing_key)}{_bytes_caption(t, kind)}", compare.tone_map(images[kind], exposure)))
     storm_kinds = [("factored", "factored node"), ("fallback", "UsdPreviewSurface")] if report.storm else []
@@ -615,9 +611,7 @@ def _write_images(out: Path, reference, images, maps, covered, exposure, report:
                            f"{st[f'flip_{kind}_vs_moderngl']:.4f} against moderngl",
                            compare.tone_map(images[f"storm_{kind}"], exposure)))
     panels.append(("", None))  # the FLIP maps start the next row, under their images
-    for rp in shown:
-        kind = rp.image
-        assert kind is not None, "image_passes() lists the passes with an image"
+    for kind in shown:
         panels.append((f"FLIP {kind}", error_map_rgb(np.where(covered, maps[kind], 0.0))))
     for kind, _ in storm_kinds:
         panels.append((f"FLIP Storm {kind}", error_map_rgb(np.where(covered, maps[f"storm_{kind}"], 0.0))))
