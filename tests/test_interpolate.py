@@ -7,7 +7,7 @@ import pytest
 
 from usdbrdf.errors import InputError
 from usdbrdf.geometry import half_vector, rotate_about_z, uniform_hemisphere
-from usdbrdf.interpolate import ScatteredInterpolator, with_interpolator
+from usdbrdf.interpolate import KernelInterpolator, ScatteredInterpolator, choose_interpolant, with_interpolator
 from usdbrdf.samples import MeasuredBrdf
 
 
@@ -115,7 +115,7 @@ def test_with_interpolator():
     ready = with_interpolator(brdf)
     assert ready is not brdf and ready.can_evaluate and not brdf.can_evaluate
     assert np.array_equal(ready.wi, brdf.wi)
-    assert "IDW" in ready.source.extra["evaluator"]
+    assert "chosen by held-out render_rmse" in ready.source.extra["evaluator"]
     qi, qo = _queries(200)
     truth = f_isotropic(qi, qo)
     assert (np.abs(ready.evaluate(qi, qo) - truth) / truth).mean() < 0.05
@@ -128,3 +128,46 @@ def test_no_valid_samples():
                          np.zeros(10, bool), channels=brdf.channels)
     with pytest.raises(InputError, match="no valid samples"):
         ScatteredInterpolator(empty)
+
+
+@pytest.mark.parametrize("stretch", [1.0, 3.0, 10.0])
+def test_kernel_reproduces_a_constant_and_stays_within_the_neighbours(stretch):
+    """Nadaraya–Watson is a weighted mean: a constant comes back exactly, and no estimate leaves the range of
+    the samples (closed-form properties, independent of the bandwidth)."""
+    flat = _brdf(lambda wi, wo: np.full((len(wi), 2), 0.37), 500, True)
+    qi, qo = _queries(300)
+    np.testing.assert_allclose(KernelInterpolator(flat, 0.05, stretch)(qi, qo), 0.37, rtol=1e-12)
+    brdf = _brdf(f_isotropic, 800, True)
+    out = KernelInterpolator(brdf, 0.05, stretch)(qi, qo)
+    lo, hi = brdf.values.min(axis=0), brdf.values.max(axis=0)
+    assert np.all(out >= lo * (1 - 1e-12)) and np.all(out <= hi * (1 + 1e-12))
+
+
+def test_kernel_is_smooth_where_idw_creases():
+    """Along a path of queries, IDW's estimate jumps where the neighbour set changes; the kernel's changes
+    by no more than the function does (largest step between neighbouring queries, sparse samples)."""
+    brdf = _brdf(f_isotropic, 300, True, seed=4)
+    t = np.linspace(0.05, 1.3, 400)
+    wi = np.stack([np.sin(t), np.zeros_like(t), np.cos(t)], axis=-1)
+    wo = np.repeat([[0.0, 0.0, 1.0]], len(t), axis=0)
+    truth_step = np.abs(np.diff(f_isotropic(wi, wo)[:, 0])).max()
+    idw_step = np.abs(np.diff(ScatteredInterpolator(brdf)(wi, wo)[:, 0])).max()
+    kernel_step = np.abs(np.diff(KernelInterpolator(brdf, 0.16)(wi, wo)[:, 0])).max()
+    assert kernel_step < 3 * truth_step < idw_step
+
+
+def test_the_chosen_interpolant_is_closer_to_a_dense_truth_than_idw(shared_data):
+    """A sparse in-plane goniometer run of a glossy RGL paint: the interpolant chosen on held-out samples is
+    closer to the file's own dense evaluation, at pairs no sample holds, than IDW is."""
+    from usdbrdf.bench.sparse import build_sparse, sparse_case
+    from usdbrdf.factor.sampling import render_pairs
+    from usdbrdf.metrics import render_rmse, render_weights
+
+    sparse, truth = build_sparse(sparse_case("vch_plane8"), shared_data)
+    chosen, choice = choose_interpolant(sparse)
+    assert choice["chosen"] != "idw" and set(choice["held_out_render_rmse"]) >= {"idw", choice["chosen"]}
+    wi, wo, measure = render_pairs(6000, 5, 0.5)
+    f = truth.evaluate(wi, wo)
+    w = render_weights(wi, wo, measure)
+    assert render_rmse(chosen(wi, wo), f, wi, w) < render_rmse(ScatteredInterpolator(sparse)(wi, wo), f, wi, w)
+

@@ -81,10 +81,36 @@ FALLBACK_TOLERANCE = 0.005
 FAITHFUL_FLIP = 0.05
 
 
-def check_not_worse_than_fallback(fac, preview, judge, source) -> None:
-    """Refuse (one InputError) a factorization whose probe FLIP is worse than its own fallback's (and not faithful
-    on its own, :data:`FAITHFUL_FLIP`): the asset would draw worse in Storm than a plain UsdPreviewSurface, while
-    saying it converted."""
+#: With the held-out judge, a factored result at or below this held-out render_rmse is faithful on its own.
+FAITHFUL_RENDER_RMSE = 0.05
+
+
+def check_not_worse_than_fallback(fac, preview, judge, source, brdf: MeasuredBrdf | None = None) -> None:
+    """Refuse (one InputError) a factorization that its judge scores worse than its own UsdPreviewSurface fallback
+    (and not faithful on its own): the asset would draw worse in Storm than a plain UsdPreviewSurface, while
+    saying it converted. With the probe judge: probe FLIP (:data:`FAITHFUL_FLIP`); without one (``brdf``
+    given): render_rmse on the fit's own held-out samples (:func:`usdbrdf.factor.lobes.held_out_samples`),
+    both models on the same samples and ε, recorded per channel in ``diagnostics["held_out"]``
+    (:data:`FAITHFUL_RENDER_RMSE`)."""
+    if judge is None:
+        if brdf is None:
+            return
+        from .factor.lobes import as_stored, held_out_samples
+        from .metrics import held_out_render_errors, render_eps, render_weights
+
+        _, held, method = held_out_samples(brdf)
+        keep = held.valid & (held.weights > 0)
+        eps = render_eps(held.values[keep], held.wi[keep], render_weights(held.wi[keep], held.wo[keep],
+                                                                        held.weights[keep]))
+        factored = held_out_render_errors(as_stored(fac).evaluate, held, eps)
+        fallback = held_out_render_errors(preview.evaluate, held, eps)
+        fac.diagnostics["held_out"] = {"factored": factored, "fallback": fallback, "samples": method}
+        f, g = factored["render_rmse"], fallback["render_rmse"]
+        if not f <= g + FALLBACK_TOLERANCE and not f <= FAITHFUL_RENDER_RMSE:
+            raise InputError(f"{source}: the factored fit is worse than its own UsdPreviewSurface fallback on the "
+                             f"held-out samples (render_rmse {f:.3f} against {g:.3f}); not written (try another "
+                             "--layout or --resolution)")
+        return
     factored = fac.diagnostics.get("judge")
     factored = float(judge(fac)) if factored is None else float(factored)
     fallback = float(judge(preview))
@@ -97,8 +123,13 @@ def check_not_worse_than_fallback(fac, preview, judge, source) -> None:
 
 def judge_for(name: str, brdf: MeasuredBrdf):
     """The judge ``settings.judge`` names, for :meth:`usdbrdf.factor.FitPlan.fit`: ``probe`` the probe render's
-    FLIP (:func:`usdbrdf.verify.probe.probe_judge`), ``held-out`` None (the held-out render error)."""
-    if name == "probe":
+    FLIP (:func:`usdbrdf.verify.probe.probe_judge`), ``held-out`` None (the held-out render error). Data without
+    a dense evaluator (scattered samples, :func:`usdbrdf.factor.sampling.has_dense_evaluator`) is judged on
+    its held-out samples whatever the name: a probe would render an interpolation of the very samples the
+    fit saw, and rank by how it interpolates rather than by what was measured."""
+    from .factor.sampling import has_dense_evaluator
+
+    if name == "probe" and has_dense_evaluator(brdf):
         from .verify.probe import probe_judge
 
         return probe_judge(brdf)
@@ -190,8 +221,7 @@ def convert_measurement(
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()
     progress("preview surface fit", 1.0)
-    if scorer is not None:
-        check_not_worse_than_fallback(fac, ggx, scorer, source)
+    check_not_worse_than_fallback(fac, ggx, scorer, source, brdf)
     progress("write asset", 0.0)
     written = write_material_asset(
         fac, out_dir, name, preview=ggx.asset_preview(), source_path=source, lods=lods,

@@ -1,4 +1,4 @@
-"""Evaluating scattered samples between the samples: k-nearest-neighbour inverse-distance weighting.
+"""Evaluating scattered samples between the samples: IDW or a smooth kernel, whichever predicts held-out samples best.
 
 Formats that define no evaluation of their own (ALTA goniometer rows, our
 scattered CSV/NPZ) still need a reference value at every direction pair the
@@ -24,6 +24,17 @@ first-order accurate: on smooth data the error falls with the sample
 spacing. Outside the measured region it returns the nearest measurements (it
 extrapolates flat). Results are clamped to ≥ 0 (negative noise,
 :data:`usdbrdf.samples.NEGATIVE_POLICY`) and are 0 below the horizon.
+
+IDW is exact at the samples but flat around each and creased where the
+neighbour set changes: on sparse goniometer data it renders as a patchwork.
+:class:`KernelInterpolator` is Gaussian kernel regression (Nadaraya–Watson)
+over the same neighbours: smooth in the query, bounded by the neighbours'
+values, blurred by its bandwidth. :func:`with_interpolator` fits each on a
+seeded 80 % of the samples (:func:`usdbrdf.samples.holdout_split`), scores
+it on the other 20 % by :func:`usdbrdf.metrics.render_rmse`, and keeps the
+closest (rebuilt on every sample); its description names the choice and the
+held-out error of each, so a report says how far its reference is from the
+measurement.
 """
 
 from __future__ import annotations
@@ -37,7 +48,21 @@ from . import geometry
 from .errors import InputError
 from .samples import MeasuredBrdf
 
-__all__ = ["ScatteredInterpolator", "with_interpolator", "isotropic_embedding", "anisotropic_embedding"]
+__all__ = ["ScatteredInterpolator", "KernelInterpolator", "with_interpolator", "choose_interpolant",
+           "isotropic_embedding", "anisotropic_embedding", "KERNEL_BANDWIDTHS", "KERNEL_STRETCHES", "KERNEL_NEIGHBOURS", "DENSE_SCATTERED"]
+
+#: Bandwidths (radians of the embedding) :func:`choose_interpolant` tries for :class:`KernelInterpolator`.
+KERNEL_BANDWIDTHS = (0.02, 0.04, 0.08, 0.16)
+#: …and the factors the difference-vector part of the embedding is shrunk by. Larger stretches (and averaging
+#: ln f) won on held-out samples of an in-plane goniometer run but lost off the plane against the dense
+#: truth (docs/tuning.md): held-out samples lie where the instrument measured.
+KERNEL_STRETCHES = (1.0, 3.0)
+#: Scattered data with more valid samples than this keeps IDW (:func:`choose_interpolant`).
+DENSE_SCATTERED = 50_000
+#: Neighbours a kernel estimate sums over.
+KERNEL_NEIGHBOURS = 48
+#: Held-out samples :func:`choose_interpolant` scores each candidate on at most.
+CHOICE_SAMPLES = 20_000
 
 _EXACT = 1e-12  # embedding distance treated as "the same configuration"
 _CHUNK = 1 << 18  # query rows per batch (bounds the (M, k, C) gather)
@@ -107,13 +132,94 @@ class ScatteredInterpolator:
         return np.einsum("nk,nkc->nc", w, self.values[idx])
 
 
-def with_interpolator(brdf: MeasuredBrdf, k: int = 8) -> MeasuredBrdf:
-    """``brdf`` with :class:`ScatteredInterpolator` as its evaluator when it has none (a copy), else ``brdf`` itself.
+class KernelInterpolator(ScatteredInterpolator):
+    """Gaussian kernel regression over the :data:`KERNEL_NEIGHBOURS` nearest samples in the embedding of
+    :class:`ScatteredInterpolator`: Σ v_j w_j / Σ w_j with w_j = exp(−(d_j² − d_1²) / 2h²) (d_1 the nearest, so
+    a query far from every sample still has weight: it extrapolates as its neighbourhood's mean).
 
-    The copy records the evaluation used in ``source.extra["evaluator"]``.
-    """
+    ``stretch`` > 1 shrinks the difference-vector part of the isotropic embedding by that factor, so that
+    neighbours are chosen and weighted mostly by θ_h: a glossy lobe changes far faster across θ_h than
+    across θ_d."""
+
+    def __init__(self, brdf: MeasuredBrdf, bandwidth: float, stretch: float = 1.0, k: int = KERNEL_NEIGHBOURS):
+        if not bandwidth > 0 or not stretch >= 1:
+            raise InputError(f"bandwidth must be > 0 and stretch >= 1, got {bandwidth!r}, {stretch!r}")
+        self.bandwidth, self.stretch = float(bandwidth), float(stretch)
+        super().__init__(brdf, k=k)
+        if self.isotropic and self.stretch != 1.0:
+            self.embed = self._stretched
+            m = np.asarray(brdf.valid, dtype=bool)
+            self.tree = cKDTree(self.embed(geometry.normalize(brdf.wi[m]), geometry.normalize(brdf.wo[m])))
+
+    def _stretched(self, wi, wo) -> np.ndarray:
+        x = isotropic_embedding(wi, wo)
+        x[:, 1:] /= self.stretch
+        return x
+
+    @property
+    def description(self) -> str:
+        space = "Rusinkiewicz (theta_h, theta_d, phi_d mod pi)" if self.isotropic else "(wi, wo)"
+        return (f"scattered-data Gaussian kernel regression: h={self.bandwidth:g}, stretch={self.stretch:g}, "
+                f"k={self.k}, {space}, {len(self.values)} samples")
+
+    def _idw(self, x: np.ndarray) -> np.ndarray:
+        d, idx = self.tree.query(x, k=self.k, workers=-1)
+        if self.k == 1:
+            d, idx = d[:, None], idx[:, None]
+        w = np.exp(-(d * d - d[:, :1] ** 2) / (2.0 * self.bandwidth ** 2))
+        w /= w.sum(axis=1, keepdims=True)
+        return np.einsum("nk,nkc->nc", w, self.values[idx])
+
+
+def choose_interpolant(brdf: MeasuredBrdf, seed: int = 0) -> tuple[ScatteredInterpolator, dict]:
+    """The interpolant of ``brdf``'s valid samples that predicts its held-out samples best (module docstring),
+    built on every sample, and the choice: ``method``, ``held_out_render_rmse`` of each candidate, ``split``.
+
+    Candidates: IDW, and :class:`KernelInterpolator` at every :data:`KERNEL_BANDWIDTHS` ×
+    :data:`KERNEL_STRETCHES` (isotropic data; 1 otherwise). Data with more than
+    :data:`DENSE_SCATTERED` valid samples keeps IDW: dense enough that its creases lie at the sample
+    spacing, and a search there would cost seconds."""
+    from .metrics import render_eps, render_rmse, render_weights
+    from .samples import holdout_split, seeded_subset
+
+    n_valid = int(np.count_nonzero(brdf.valid & (brdf.weights > 0)))
+    candidates: list = [None]
+    if 10 <= n_valid <= DENSE_SCATTERED:
+        stretches = KERNEL_STRETCHES if brdf.isotropic else (1.0,)
+        candidates += [(h, s) for h in KERNEL_BANDWIDTHS for s in stretches]
+
+    def build(kind, data):
+        return ScatteredInterpolator(data) if kind is None else KernelInterpolator(data, *kind)
+
+    def name(kind) -> str:
+        return "idw" if kind is None else f"kernel h={kind[0]:g} stretch={kind[1]:g}"
+
+    scores = {}
+    if len(candidates) > 1:
+        fit_mask, held_mask = holdout_split(brdf, 0.2, seed)
+        fit, held = brdf.subset(fit_mask), seeded_subset(brdf, CHOICE_SAMPLES, seed, held_mask)
+        w = render_weights(held.wi, held.wo, held.weights)
+        eps = render_eps(held.values, held.wi, w)
+        for kind in candidates:
+            with np.errstate(all="ignore"):
+                estimate = build(kind, fit)(held.wi, held.wo)
+            score = render_rmse(estimate, held.values, held.wi, w, eps=eps)
+            scores[name(kind)] = score if np.isfinite(score) else float("inf")
+    best = min(candidates, key=lambda kind: scores.get(name(kind), 0.0))
+    chosen = build(best, brdf)
+    return chosen, {"method": chosen.description, "chosen": name(best), "held_out_render_rmse": scores,
+                    "split": f"20 % of the valid samples held out, seed {seed}"}
+
+
+def with_interpolator(brdf: MeasuredBrdf, k: int = 8) -> MeasuredBrdf:
+    """``brdf`` with the interpolant :func:`choose_interpolant` keeps as its evaluator when it has none (a copy),
+    else ``brdf`` itself. The copy records the choice in ``source.extra["evaluator"]`` (one line) and
+    ``source.extra["interpolant"]`` (the candidates' held-out errors). ``k``: the IDW candidate's neighbours."""
     if brdf.evaluator is not None:
         return brdf
-    interp = ScatteredInterpolator(brdf, k=k)
-    source = replace(brdf.source, extra={**brdf.source.extra, "evaluator": interp.description})
+    interp, choice = choose_interpolant(brdf)
+    best = choice["held_out_render_rmse"].get(choice["chosen"])
+    line = interp.description + (f"; chosen by held-out render_rmse {best:.3g} among {len(choice['held_out_render_rmse'])} "
+                                 f"candidates ({choice['split']})" if best is not None else "")
+    source = replace(brdf.source, extra={**brdf.source.extra, "evaluator": line, "interpolant": choice})
     return replace(brdf, evaluator=interp, source=source)

@@ -164,6 +164,18 @@ def _render_rmse(fh, ft, cos, w, eps: float | None = None) -> float:
     return float(np.sqrt(np.sum(w * d * d) / (d.shape[0] * np.sum(w))))
 
 
+def render_rmse_channels(f_hat, f, wi, weights=None, valid=None, eps: float | None = None) -> np.ndarray:
+    """(C,) :func:`render_rmse` of each channel alone (one ε for all, the pooled one unless given); the pooled
+    value is the root mean square of these."""
+    fh, ft, cos, w = _prepare(f_hat, f, wi, weights, valid)
+    if ft.size == 0:
+        return np.full(ft.shape[0], np.nan)
+    if eps is None:
+        eps = _render_eps(ft, cos, w)
+    d = np.log(eps + np.maximum(fh, 0) * cos) - np.log(eps + np.maximum(ft, 0) * cos)  # (C, N) planes
+    return np.sqrt(np.sum(w * d * d, axis=1) / np.sum(w))
+
+
 def brdf_errors(f_hat, f, wi, weights=None, valid=None, wo=None, eps: float | None = None) -> dict[str, float]:
     """All BRDF-space errors as a dict with the report keys.
 
@@ -175,3 +187,18 @@ def brdf_errors(f_hat, f, wi, weights=None, valid=None, wo=None, eps: float | No
     if wo is not None:
         out["render_rmse"] = _render_rmse(*_prepare(f_hat, f, wi, render_weights(wi, wo, weights), valid), eps=eps)
     return out
+
+
+def held_out_render_errors(evaluate, held, eps: float | None = None) -> dict:
+    """Render-weighted error of a model (``evaluate(wi, wo)``) on held-out samples ``held`` (a MeasuredBrdf):
+    ``render_rmse`` pooled and ``per_channel``, and the sample count. ``eps``: as :func:`render_rmse` (None:
+    the held-out samples' own)."""
+    keep = held.valid & (held.weights > 0)
+    wi, wo, f = held.wi[keep], held.wo[keep], held.values[keep]
+    w = render_weights(wi, wo, held.weights[keep])
+    eps = render_eps(f, wi, w) if eps is None else eps
+    with np.errstate(all="ignore"):
+        per = render_rmse_channels(np.asarray(evaluate(wi, wo), dtype=np.float64), f, wi, w, eps=eps)
+    return {"render_rmse": float(np.sqrt(np.mean(np.square(per)))), "per_channel": [float(v) for v in per],
+            "samples": int(keep.sum())}
+

@@ -93,6 +93,9 @@ class FitReport(Report):
     judge: float | None = optional()
     candidates: list | None = optional()
     selected_by: str | None = optional()
+    #: Without a probe judge (``convert``): factored and fallback render_rmse on the same held-out samples, pooled
+    #: and per channel, and how those samples were made (split and seed).
+    held_out: dict | None = optional()
     output: str | None = optional()  # the .npz written (``usdbrdf fit`` only)
 
     @classmethod
@@ -110,7 +113,7 @@ class FitReport(Report):
             holdout_errors=diag.get("holdout_errors"),
             fit_samples=diag.get("samples_method") if "holdout_errors" in diag else None,
             refine=RefineReport.from_diagnostics(diag["refine"]) if diag.get("refine") else None,
-            judge=diag.get("judge"),
+            judge=diag.get("judge"), held_out=diag.get("held_out"),
             candidates=(auto.get("candidates", auto) if isinstance(auto, dict) else auto),
             selected_by=auto.get("error") if isinstance(auto, dict) else None,
         )

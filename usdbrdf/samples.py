@@ -24,7 +24,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["SourceInfo", "MeasuredBrdf", "Evaluator", "file_sha256", "NEGATIVE_POLICY", "as_evaluator", "rgb_columns",
-           "divide_by_cosine", "seeded_subset", "GRAZING_INVALID_COS", "GRAZING_DIVIDE_COS", "MAX_VALUE", "VALUE_FLOOR"]
+           "divide_by_cosine", "seeded_subset", "holdout_split", "DEFAULT_HOLDOUT", "GRAZING_INVALID_COS", "GRAZING_DIVIDE_COS", "MAX_VALUE", "VALUE_FLOOR"]
 
 #: Maps (wi (N,3), wo (N,3)) in the local frame to values (N, C) in 1/sr.
 Evaluator = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -294,3 +294,26 @@ def seeded_subset(brdf: "MeasuredBrdf", count: int, seed: int = 0, mask=None) ->
     keep = np.zeros(brdf.count, dtype=bool)
     keep[idx] = True
     return brdf.subset(keep)
+
+
+#: Fraction of the valid samples :func:`holdout_split` holds out by default.
+DEFAULT_HOLDOUT = 0.2
+
+
+def holdout_split(brdf: "MeasuredBrdf", holdout: float = DEFAULT_HOLDOUT, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean masks (fit, held_out) over the samples of ``brdf``: disjoint, covering the valid ones with positive
+    weight. A seeded permutation (``numpy.random.default_rng(seed)``): the same file always splits the same way,
+    and no direction of the instrument's grid is favoured."""
+    if not (0.0 < holdout < 1.0):
+        raise InputError(f"holdout must be a fraction in (0, 1), got {holdout!r}")
+    valid = np.flatnonzero(brdf.valid & (brdf.weights > 0))
+    if valid.size < 2:
+        raise InputError(f"{brdf.source.path or brdf.source.format}: fewer than two valid samples to hold some out")
+    order = np.random.default_rng(seed).permutation(valid)
+    n_hold = min(max(1, int(round(holdout * valid.size))), valid.size - 1)
+    held = np.zeros(brdf.count, dtype=bool)
+    held[order[:n_hold]] = True
+    fit = np.zeros(brdf.count, dtype=bool)
+    fit[order[n_hold:]] = True
+    return fit, held
+

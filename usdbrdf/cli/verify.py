@@ -60,6 +60,8 @@ def verify(
              "(point lights; x,y,z,r,g,b for colour; distant:dx,dy,dz,E for a distant light).",
     ),
     source: Path = typer.Option(None, "--source", help="Measurement file to use instead of the recorded source path."),
+    truth: Path = typer.Option(None, "--truth", help="A denser measurement of the same material to render the "
+                                                     "reference from (not hash-checked; one factored material)."),
     frames: int = typer.Option(10, "--frames", min=0, help="Repeated frames per shader for the timings (0: none)."),
     table: str = typer.Option("90,90,180", "--table", help="Tabulated-shader table n_theta_h,n_theta_d,n_phi_d, or none."),
     flip_mode: str = typer.Option("hdr", "--flip-mode", help="FLIP on linear radiance (hdr) or tone-mapped images (ldr)."),
@@ -83,7 +85,7 @@ def verify(
     with stage_progress(enabled=not as_json) as progress:
         report = run_verify(
             scene, out_dir=out, size=size, lights=light_list, max_flip=max_flip, frames=frames,
-            table_shape=parse_table(table), flip_mode=flip_mode, source=source, progress=progress, storm=storm,
+            table_shape=parse_table(table), flip_mode=flip_mode, source=source, truth=truth, progress=progress, storm=storm,
             light_counts=parse_light_counts(light_counts), dome=dome_light, dome_rounds=dome_rounds,
         )
     if as_json:

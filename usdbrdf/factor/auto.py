@@ -40,7 +40,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..metrics import brdf_errors
-from ..samples import MeasuredBrdf
+from ..samples import DEFAULT_HOLDOUT, MeasuredBrdf, holdout_split
 from .fit import DEFAULT_SMOOTHNESS, factorize
 from .layouts import Layout, get_layout
 from .model import Factorization, candidate_texture_bytes
@@ -60,8 +60,6 @@ __all__ = [
 ERRORS = ("log_rmse", "cos_nrmse", "rel_rmse")
 #: Resolutions tried by :func:`default_candidates`.
 DEFAULT_RESOLUTIONS = (16, 32, 64)
-#: Fraction of the valid samples held out for choosing.
-DEFAULT_HOLDOUT = 0.2
 
 Progress = Callable[[str, float], None]
 
@@ -81,25 +79,6 @@ def default_candidates(brdf: MeasuredBrdf, refine: bool = False,
     if refine:
         names.append(PQP_S.name)
     return [(n, int(r)) for n, r in itertools.product(names, resolutions)]
-
-
-def holdout_split(brdf: MeasuredBrdf, holdout: float = DEFAULT_HOLDOUT, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Boolean masks (fit, held_out) over the samples of ``brdf``: disjoint, covering the valid ones.
-
-    See the module docstring for why a seeded permutation.
-    """
-    if not (0.0 < holdout < 1.0):
-        raise InputError(f"holdout must be a fraction in (0, 1), got {holdout!r}")
-    valid = np.flatnonzero(brdf.valid & (brdf.weights > 0))
-    if valid.size < 2:
-        raise InputError("auto_factorize needs at least two valid samples to hold some out")
-    order = np.random.default_rng(seed).permutation(valid)
-    n_hold = min(max(1, int(round(holdout * valid.size))), valid.size - 1)
-    held = np.zeros(brdf.count, dtype=bool)
-    held[order[:n_hold]] = True
-    fit = np.zeros(brdf.count, dtype=bool)
-    fit[order[n_hold:]] = True
-    return fit, held
 
 
 def _fit(brdf, layout, resolution, smoothness, backend, refine_loss, refine_maxiter, refine_smoothness):

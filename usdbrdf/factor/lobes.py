@@ -74,6 +74,10 @@ __all__ = [
     "bound_range",
     "as_stored",
     "held_out_samples",
+    "with_prior",
+    "PRIOR_SAMPLES",
+    "PRIOR_WEIGHT",
+    "PRIOR_FADE",
     "DIFFUSE_QUANTILE",
     "OFF_SPECULAR_DEG",
     "RESIDUAL_FLOOR",
@@ -114,16 +118,67 @@ def held_out_samples(brdf: MeasuredBrdf, samples: int = DEFAULT_FIT_SAMPLES, see
 
     With an evaluator: two independent render-distributed draws (seeds
     ``seed`` and ``seed + 1``). Raw samples: a seeded 80/20 split
-    (:func:`usdbrdf.factor.auto.holdout_split`).
+    (:func:`usdbrdf.samples.holdout_split`), the fit part with the pseudo-samples of
+    a smooth prior added (:func:`with_prior`); the held-out part is only measured samples.
     """
     data, method = fit_samples(brdf, samples, seed)
     if data is not brdf:
         held, _ = fit_samples(brdf, held_out, seed + 1)
         return data, held, method
-    from .auto import holdout_split
+    from ..samples import holdout_split
 
     fit_mask, held_mask = holdout_split(brdf, 0.2, seed)
-    return brdf.subset(fit_mask), brdf.subset(held_mask), method + " (80 % fit, 20 % held out)"
+    fit, prior = with_prior(brdf.subset(fit_mask), seed)
+    return fit, brdf.subset(held_mask), method + f" (80 % fit, 20 % held out, seed {seed}){prior}"
+
+
+#: Pseudo-samples of :func:`with_prior` (render-distributed pairs, :func:`usdbrdf.factor.sampling.render_pairs`).
+PRIOR_SAMPLES = 20_000
+#: Their total render weight as a fraction of the measured samples', where no measured sample is near.
+PRIOR_WEIGHT = 0.25
+#: A pseudo-sample's weight fades to nothing as its distance to the nearest measured sample (in the
+#: interpolation's embedding, :func:`usdbrdf.interpolate.isotropic_embedding`) falls below this many times the
+#: samples' own median spacing.
+PRIOR_FADE = 2.0
+
+
+def with_prior(fit: MeasuredBrdf, seed: int = 0) -> tuple[MeasuredBrdf, str]:
+    """``fit`` plus :data:`PRIOR_SAMPLES` pseudo-samples of a smooth prior fitted to it — UsdPreviewSurface's
+    GGX (:func:`usdbrdf.ggx_fit.fit_ggx`, the fallback's model) — and a note for the method line.
+
+    Measured samples leave most texels of a sparse goniometer run untouched, and the log solve's smoothness
+    alone extrapolates them without bound (a sparse paint reached 1e14 /sr). The pseudo-samples tie those
+    texels to the prior: each weighs 1 − exp(−(d / (PRIOR_FADE · spacing))²) of its share, d its distance to
+    the nearest measured sample, so where the data speaks the data decides, and where it is silent the
+    prior does, with :data:`PRIOR_WEIGHT` of the data's render weight in all.
+    """
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled, no stub)
+
+    from ..ggx_fit import fit_ggx
+    from ..interpolate import anisotropic_embedding, isotropic_embedding
+    from .sampling import SPECULAR_FRACTION, render_pairs
+
+    keep = fit.valid & (fit.weights > 0)
+    if np.count_nonzero(keep) < 16 or PRIOR_WEIGHT <= 0:
+        return fit, ""
+    prior = fit_ggx(seeded_subset(fit, 20_000, seed, keep), model="preview", tol=1e-10)
+    wi, wo, measure = render_pairs(PRIOR_SAMPLES, seed + 7, SPECULAR_FRACTION)
+    values = np.asarray(prior.evaluate(wi, wo), dtype=np.float64).reshape(len(wi), -1)
+    embed = isotropic_embedding if fit.isotropic else anisotropic_embedding
+    tree = cKDTree(embed(fit.wi[keep], fit.wo[keep]))
+    spacing = float(np.median(tree.query(embed(fit.wi[keep], fit.wo[keep]), k=2)[0][:, 1]))
+    near, _ = tree.query(embed(wi, wo))
+    fade = 1.0 - np.exp(-(near / max(PRIOR_FADE * spacing, 1e-9)) ** 2)
+    real = float(render_weights(fit.wi[keep], fit.wo[keep], fit.weights[keep]).sum())
+    pseudo = render_weights(wi, wo, measure)
+    weights = measure * fade * (PRIOR_WEIGHT * real / max(float(pseudo.sum()), 1e-300))
+    ok = np.all(np.isfinite(values), axis=1) & (weights > 0)
+    out = replace(fit, wi=np.concatenate([fit.wi, wi[ok]]), wo=np.concatenate([fit.wo, wo[ok]]),
+                  values=np.concatenate([fit.values, np.maximum(values[ok], 0.0)]),
+                  weights=np.concatenate([fit.weights, weights[ok]]),
+                  valid=np.concatenate([fit.valid, np.ones(int(ok.sum()), dtype=bool)]))
+    return out, (f"; with {int(ok.sum())} pseudo-samples of a GGX prior fitted to them ({PRIOR_WEIGHT:.0%} of "
+                 f"their weight where no sample is near)")
 
 
 def diffuse_estimate(brdf: MeasuredBrdf) -> np.ndarray:

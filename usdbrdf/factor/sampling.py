@@ -32,7 +32,7 @@ from .. import geometry as _g
 from ..errors import InputError
 from ..samples import MeasuredBrdf
 
-__all__ = ["render_pairs", "fit_samples", "DEFAULT_FIT_SAMPLES", "RESAMPLED_FORMATS", "SPECULAR_FRACTION",
+__all__ = ["render_pairs", "fit_samples", "has_dense_evaluator", "DEFAULT_FIT_SAMPLES", "RESAMPLED_FORMATS", "SPECULAR_FRACTION",
            "SPECULAR_S_MAX"]
 
 #: Pairs drawn from an evaluator for a fit (the log solve of 64² pgp has 8,192 unknowns per channel).
@@ -105,6 +105,12 @@ def render_pairs(count: int, seed: int = 0, specular_fraction: float = 0.0
     return wi, wo, 1.0 / (count * density)
 
 
+def has_dense_evaluator(brdf: MeasuredBrdf) -> bool:
+    """Whether ``brdf`` evaluates anywhere by its format's own definition (:data:`RESAMPLED_FORMATS`), not by an
+    interpolation of scattered points: such data is resampled for the fit and rendered as the reference."""
+    return bool(brdf.can_evaluate and brdf.source.format in RESAMPLED_FORMATS)
+
+
 def fit_samples(brdf: MeasuredBrdf, count: int = DEFAULT_FIT_SAMPLES, seed: int = 0,
                 specular_fraction: float = SPECULAR_FRACTION) -> tuple[MeasuredBrdf, str]:
     """(samples to fit, how they were made): render-distributed pairs of the evaluator, or the raw samples.
@@ -115,7 +121,7 @@ def fit_samples(brdf: MeasuredBrdf, count: int = DEFAULT_FIT_SAMPLES, seed: int 
     ``"raw samples"``.
     """
     fmt = brdf.source.format
-    if not (brdf.can_evaluate and fmt in RESAMPLED_FORMATS):
+    if not has_dense_evaluator(brdf):
         return brdf, "raw samples"
     wi, wo, weights = render_pairs(count, seed, specular_fraction)
     values = np.asarray(brdf.evaluate(wi, wo), dtype=np.float64).reshape(len(wi), -1)

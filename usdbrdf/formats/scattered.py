@@ -217,13 +217,15 @@ def _missing_directions(path, header, header_line):
 
 
 def read_scattered_csv(
-    path: str | Path, color_space: str = "lin_rec709", illuminant: str = "D65", isotropic: bool = False
+    path: str | Path, color_space: str = "lin_rec709", illuminant: str = "D65", isotropic: bool | None = None
 ) -> MeasuredBrdf:
     """Read a scattered-sample CSV (see the module notes) into a :class:`MeasuredBrdf`.
 
     ``color_space`` labels RGB columns and is the target of spectral columns
-    (converted under ``illuminant``); ``isotropic`` is recorded as given
-    (a CSV cannot say).
+    (converted under ``illuminant``); ``isotropic`` is recorded as given. A CSV cannot say, so left None it
+    is :func:`one_plane_of_incidence` of the samples: a goniometer run whose every incidence lies in one
+    plane measures no dependence on the material's azimuth, and isotropy is the one model it determines
+    (``source.extra["isotropy"]`` says which rule decided).
     """
     path = Path(path)
     _check_space(color_space)
@@ -278,7 +280,27 @@ def read_scattered_csv(
         _check_weights(path, weights, where)
     else:
         weights = np.ones(len(data))
+    if isotropic is None:
+        isotropic = one_plane_of_incidence(wi)
+        extra["isotropy"] = ("assumed: every incidence lies in one plane, which measures no azimuthal dependence"
+                             if isotropic else "assumed anisotropic: the incidences span azimuths")
     return _brdf(path, "csv", wi, wo, values, weights, channels, color_space, isotropic, extra)
+
+
+#: Incidences count as one plane when their azimuths (mod π) lie within this many degrees of each other.
+PLANE_TOLERANCE_DEG = 1.0
+
+
+def one_plane_of_incidence(wi: np.ndarray) -> bool:
+    """Whether every incidence off the normal (sin θ_i > 0.02) lies in one plane through the normal (azimuths
+    equal mod π within :data:`PLANE_TOLERANCE_DEG`). Fewer than two such incidences count as one plane."""
+    off = np.hypot(wi[:, 0], wi[:, 1]) > 0.02
+    if np.count_nonzero(off) < 2:
+        return True
+    phi = np.mod(np.arctan2(wi[off, 1], wi[off, 0]), np.pi)
+    doubled = np.exp(2j * phi)  # mod π as a point on the circle: no seam at 0 / π
+    spread = np.degrees(np.abs(np.angle(doubled / np.mean(doubled)))).max() / 2.0
+    return bool(spread <= PLANE_TOLERANCE_DEG)
 
 
 def _brdf(path, fmt, wi, wo, values, weights, channels, color_space, isotropic, extra):
@@ -580,7 +602,7 @@ register_format(
         description="scattered samples, CSV (wi_*, wo_*, r/g/b or value or s<nm>, optional weight)",
         options={"color_space": "colour space of the RGB (default lin_rec709)",
                  "illuminant": "illuminant for spectral columns (default D65)",
-                 "isotropic": "whether the material is isotropic (default False)"},
+                 "isotropic": "whether the material is isotropic (default: yes when every incidence lies in one plane)"},
     )
 )
 

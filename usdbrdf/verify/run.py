@@ -70,6 +70,7 @@ def verify(
     light_counts=(),
     dome=None,
     dome_rounds: int = DEFAULT_DOME_ROUNDS,
+    truth: str | Path | None = None,
 ) -> VerifyReport:
     """Verify every factored material of a layer (a material asset or a scene); returns its report.
 
@@ -82,7 +83,7 @@ def verify(
     opts = VerifyOptions.checked(out_dir, size=size, lights=lights, max_flip=max_flip, frames=frames,
                                  table_shape=table_shape, flip_mode=flip_mode, source=source,
                                  write_images=write_images, storm=storm, light_counts=light_counts, dome=dome,
-                                 dome_rounds=dome_rounds)
+                                 dome_rounds=dome_rounds, truth=truth)
     progress = progress or _no_progress
     t_start = time.perf_counter()
     loaded = load(path, opts, progress)
@@ -108,7 +109,10 @@ class VerifyOptions:
     also time every pass with the scene's lights repeated to each count (1..:data:`usdbrdf.verify.gl.MAX_LIGHTS`,
     ``timing["by_lights"]``). ``table_shape``: (n_theta_h, n_theta_d, n_phi_d) of the tabulated pass (None:
     not drawn). ``flip_mode``: ``HDR`` (linear radiance) or ``LDR`` (tone-mapped sRGB). ``source``: a
-    measurement file replacing the recorded one (one factored material only). ``storm``: also render through
+    measurement file replacing the recorded one (one factored material only; its hash must be the recorded
+    one). ``truth``: a denser measurement of the same material that the reference is rendered from instead
+    (one factored material; not hash-checked, said in ``notes`` and the material's ``source.truth``): how a
+    conversion of sparse samples is judged against a dense measurement. ``storm``: also render through
     Hydra Storm (:mod:`usdbrdf.verify.storm`; needs an output folder): the report gains ``storm``.
     ``dome``: a :class:`~usdbrdf.verify.scene.DomeLight` lighting the scene in place of the stage's (alone
     unless ``lights`` are given); under a dome the reference adds the Monte Carlo integral of
@@ -129,6 +133,7 @@ class VerifyOptions:
     light_counts: tuple = ()
     dome: Any = None
     dome_rounds: int = DEFAULT_DOME_ROUNDS
+    truth: Any = None
     #: The Storm environment's interpreter (found by :meth:`checked` when ``storm``).
     storm_python: Any = None
 
@@ -159,6 +164,10 @@ class VerifyOptions:
             if out_dir is None:
                 raise InputError("--storm needs an output folder (--out): its stage and images are written there")
             storm_py = storm_python()  # no Storm environment: refused before any work
+        if opts.truth is not None and opts.source is not None:
+            raise InputError("--truth and --source both name the measurement: pass one")
+        if opts.truth is not None and not Path(opts.truth).is_file():
+            raise InputError(f"{opts.truth}: --truth is not a file")
         r = opts.dome_rounds
         if not isinstance(r, int) or not 2 <= r <= MAX_DOME_ROUNDS:
             raise InputError(f"dome rounds must be an integer in [2, {MAX_DOME_ROUNDS}], got {r!r}")
@@ -217,8 +226,9 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
     factored = [p for p in paths if p is not None and stage.GetPrimAtPath(p).HasAPI(uu.SCHEMA_NAME)]
     if not factored:
         raise InputError(f"{scene.layer}: no geometry is bound to a factored material (UsdBrdfFactoredMaterialAPI)")
-    if opts.source is not None and len(factored) > 1:
-        raise InputError("--source names one measurement, but the scene has several factored materials")
+    for option, value in (("--source", opts.source), ("--truth", opts.truth)):
+        if value is not None and len(factored) > 1:
+            raise InputError(f"{option} names one measurement, but the scene has several factored materials")
     materials = []
     for mpath in paths:
         prim = stage.GetPrimAtPath(mpath) if mpath is not None else None
@@ -230,7 +240,14 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
             stage_name = f"material {_material_name(mpath)}"
             progress(stage_name, 0.0)
             fac = uu.read_material_asset(scene.layer, material=mpath)
-            src, digest = resolve_source(prim, opts.source)
+            if opts.truth is not None:
+                from ..samples import file_sha256
+
+                src, digest = Path(opts.truth), file_sha256(opts.truth)
+                scene.notes.append(f"{mpath}: the reference is rendered from --truth {src.name}, not from the "
+                                   "measurement the asset was converted from")
+            else:
+                src, digest = resolve_source(prim, opts.source)
             brdf = load_measurement(src, fac.color_space)
             entry.layout, entry.resolution = fac.layout.name, fac.layout.resolution
             entry.texture_bytes, entry.texture_bytes_half = fac.texture_bytes("float"), fac.texture_bytes("half")
@@ -239,6 +256,8 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
                 "evaluator": brdf.source.extra.get("evaluator", f"{brdf.source.format} format evaluator"),
                 "isotropic": bool(brdf.isotropic),
             }
+            if opts.truth is not None:
+                entry.source["truth"] = True
             if table_shape is not None and brdf.isotropic:
                 progress(stage_name, 0.3)
                 t0 = time.perf_counter()
