@@ -242,3 +242,36 @@ def test_additive_layouts_verify_gpu_equals_cpu(layout, tmp_path):
     out = verify(tmp_path / "asset" / report.asset["layer"], None, size=64, frames=1, table_shape=None)
     assert out.gpu_cpu_max_rel_diff <= 1e-3
     assert out.generic_max_rel_diff <= 1e-3
+
+
+def test_the_prior_holds_silent_texels_and_fades_where_samples_are():
+    """with_prior adds pseudo-samples of a GGX fitted to the samples: none weighs anything at a measured
+    configuration, together they weigh PRIOR_WEIGHT of the samples' render weight at most, and the fit's
+    held-out part stays measured samples only."""
+    from usdbrdf.factor.lobes import PRIOR_WEIGHT, with_prior
+    from usdbrdf.samples import MeasuredBrdf
+
+    model = Microfacet(distribution="ggx", alpha_x=0.2, f0=(0.5, 0.5, 0.5), kd=(0.1, 0.1, 0.1))
+    theta = np.radians(np.repeat([20.0, 50.0], 200))
+    wi = np.stack([np.sin(theta), np.zeros_like(theta), np.cos(theta)], axis=-1)
+    wo = g.uniform_hemisphere(400, 2)
+    data = MeasuredBrdf(wi, wo, model(wi, wo), np.ones(400), np.ones(400, bool), isotropic=True)
+    out, note = with_prior(data)
+    extra = slice(data.count, out.count)
+    assert out.count > data.count and "pseudo-samples" in note
+    np.testing.assert_array_equal(out.values[: data.count], data.values)
+    real = render_weights(data.wi, data.wo, data.weights).sum()
+    pseudo = render_weights(out.wi[extra], out.wo[extra], out.weights[extra])
+    assert 0 < pseudo.sum() <= PRIOR_WEIGHT * real * (1 + 1e-9)
+    # the weight fades near measured configurations: the nearest tenth of the pseudo-samples weigh far less
+    from scipy.spatial import cKDTree
+
+    from usdbrdf.interpolate import isotropic_embedding
+
+    d, _ = cKDTree(isotropic_embedding(data.wi, data.wo)).query(isotropic_embedding(out.wi[extra], out.wo[extra]))
+    order = np.argsort(d)
+    tenth = len(order) // 10
+    w = out.weights[extra]
+    assert np.all(w >= 0) and w[order[:tenth]].mean() < 0.2 * w[order[-tenth:]].mean()
+    _, held, method = held_out_samples(data)
+    assert held.count == 80 and "pseudo-samples" in method and "seed 0" in method

@@ -255,3 +255,19 @@ def test_writer_refuses_bad_input(tmp_path):
     with pytest.raises(InputError, match=".csv or .npz"):
         write_scattered(tmp_path / "a.txt", wi, wo, np.ones((4, 1)), ("Y",))
     assert not (tmp_path / "a.csv").exists()
+
+
+def test_a_csv_takes_isotropy_from_its_plane_of_incidence(tmp_path):
+    """A CSV cannot say whether the material is isotropic: incidences all in one plane (an in-plane goniometer
+    run, here at φ_i = 0 and π, which is the same plane) read as isotropic, incidences over azimuths as
+    anisotropic; an explicit option wins."""
+    from usdbrdf.formats.scattered import read_scattered_csv
+
+    theta = np.radians([10.0, 30.0, 50.0, 70.0])
+    inplane = np.stack([np.sin(theta) * np.array([1, -1, 1, -1]), np.zeros(4), np.cos(theta)], axis=-1)
+    wo = uniform_hemisphere(4, 3)
+    for name, wi, expected in (("plane", inplane, True), ("spread", uniform_hemisphere(4, 9), False)):
+        path = write_scattered(tmp_path / f"{name}.csv", wi, wo, np.full((4, 1), 0.3), ("Y",))
+        brdf = read_scattered_csv(path)
+        assert brdf.isotropic is expected and "isotropy" in brdf.source.extra
+        assert read_scattered_csv(path, isotropic=not expected).isotropic is (not expected)

@@ -183,7 +183,7 @@ def run_sparse_case(case: SparseCase, out_dir: str | Path, shared: str | Path, s
     material = next(UsdShade.Material(p) for p in stage.Traverse() if p.IsA(UsdShade.Material))
     preview = PreviewGgx.from_material(material)
     scales = [float(v) for v in np.ravel(fac.scale)]
-    row.update(outcome="converted", layout=fac.layout.name, valid=validation.ok,
+    row.update(outcome="converted", layout=fac.layout.name, resolution=fac.layout.resolution, valid=validation.ok,
                scale_min=min(scales), scale_max=max(scales), selected_by=report.fit.selected_by,
                held_out=report.fit.held_out)
     if truth is not None:

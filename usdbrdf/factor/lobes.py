@@ -135,11 +135,11 @@ def held_out_samples(brdf: MeasuredBrdf, samples: int = DEFAULT_FIT_SAMPLES, see
 #: Pseudo-samples of :func:`with_prior` (render-distributed pairs, :func:`usdbrdf.factor.sampling.render_pairs`).
 PRIOR_SAMPLES = 20_000
 #: Their total render weight as a fraction of the measured samples', where no measured sample is near.
-PRIOR_WEIGHT = 0.25
+PRIOR_WEIGHT = 0.1
 #: A pseudo-sample's weight fades to nothing as its distance to the nearest measured sample (in the
 #: interpolation's embedding, :func:`usdbrdf.interpolate.isotropic_embedding`) falls below this many times the
 #: samples' own median spacing.
-PRIOR_FADE = 2.0
+PRIOR_FADE = 4.0
 
 
 def with_prior(fit: MeasuredBrdf, seed: int = 0) -> tuple[MeasuredBrdf, str]:
@@ -660,8 +660,8 @@ def flat_factors(like: Factorization, brdf: MeasuredBrdf) -> Factorization:
 
 #: Texture budget of :func:`auto_material` when none is given: 100 KB of half-float texels.
 DEFAULT_BUDGET = 100_000
-#: How many candidates :func:`auto_material` refines: the richest (most texture bytes, the earlier listed on a
-#: tie); the starts do not rank what a refinement reaches (docs/tuning.md).
+#: How many candidates of each resolution :func:`auto_material` refines: the richest (most texture bytes, the
+#: earlier listed on a tie); the starts do not rank what a refinement reaches (docs/tuning.md).
 AUTO_REFINED = 1
 #: Refinement size per refined candidate of :func:`auto_material`.
 AUTO_REFINE_SAMPLES = 16_000
@@ -697,7 +697,7 @@ def auto_material(
     """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest error.
 
     Each candidate is initialised by :func:`fit_material` and scored; the
-    :data:`AUTO_REFINED` richest (most texture bytes; on a tie the earlier
+    :data:`AUTO_REFINED` richest of each resolution (most texture bytes; on a tie the earlier
     listed) are refined (on :data:`AUTO_REFINE_SAMPLES` samples; each
     refinement compiles its own program, the largest cost of a convert), and
     the best of every start and refinement is kept. Scores are ``judge``'s when given
@@ -745,7 +745,10 @@ def auto_material(
 
     # 2. the richest candidates are refined (the refinement costs most, a compilation each; see AUTO_REFINED)
     if refine:
-        ranked = sorted(fits, key=lambda rf: -rf[0]["texture_bytes"])[:AUTO_REFINED]  # stable: list order on ties
+        ranked = []  # per resolution, stable: list order on ties
+        for res in dict.fromkeys(row["resolution"] for row, _ in fits):
+            at = [rf for rf in fits if rf[0]["resolution"] == res]
+            ranked += sorted(at, key=lambda rf: -rf[0]["texture_bytes"])[:AUTO_REFINED]
         for k, (row, fact) in enumerate(ranked):
             report(f"refine {row['layout']} {row['resolution']}²", 0.5 + 0.5 * k / len(ranked))
             t = time.perf_counter()

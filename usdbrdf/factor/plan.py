@@ -33,7 +33,7 @@ if TYPE_CHECKING:  # settings imports this package's registry: the plan imports 
     from ..settings import ConvertSettings
 
 __all__ = ["FitPlan", "recommended_layout", "recommended_resolution", "DENSE_SAMPLES",
-           "DENSE_RESOLUTION", "SPARSE_RESOLUTION"]
+           "DENSE_RESOLUTION", "SPARSE_RESOLUTION", "SCATTERED_RESOLUTIONS"]
 
 #: From this many valid samples on, a measurement counts as dense enough for :data:`DENSE_RESOLUTION`² factors.
 DENSE_SAMPLES = 100_000
@@ -41,6 +41,10 @@ DENSE_SAMPLES = 100_000
 DENSE_RESOLUTION = 64
 #: …and on sparse data.
 SPARSE_RESOLUTION = 32
+#: ``auto`` on data without a dense evaluator tries every candidate at each of these resolutions: a few
+#: thousand scattered samples determine coarse maps better than fine ones, and the held-out samples that
+#: judge them say which (docs/tuning.md).
+SCATTERED_RESOLUTIONS = (8, 16, 32)
 
 
 def recommended_layout(brdf: MeasuredBrdf) -> str:
@@ -90,10 +94,15 @@ class FitPlan:
 
     def candidates(self, brdf: MeasuredBrdf | None = None) -> list[tuple[str, int]]:
         """(layout, resolution) pairs the fit may try on ``brdf``; without a measurement, every pair any
-        measurement may get (both isotropies, a free resolution at its largest)."""
+        measurement may get (both isotropies, a free resolution at its largest). ``auto`` on scattered data
+        without a resolution tries its candidates at each of :data:`SCATTERED_RESOLUTIONS`."""
+        from .sampling import has_dense_evaluator
+
         layout, res = self.settings.layout, self.settings.resolution
         isotropies = (True, False) if brdf is None else (bool(brdf.isotropic),)
-        if layout == AUTO:
+        if layout == AUTO and res is None and brdf is not None and not has_dense_evaluator(brdf):
+            pairs = [(name, r) for r in SCATTERED_RESOLUTIONS for name, _ in AUTO_CANDIDATES[bool(brdf.isotropic)]]
+        elif layout == AUTO:
             pairs = [(name, res or r) for iso in isotropies for name, r in AUTO_CANDIDATES[iso]]
         else:
             names = [RECOMMENDED[iso] for iso in isotropies] if layout == RECOMMENDED_NAME else [layout]
