@@ -119,3 +119,68 @@ def test_quantize_8bit_levels():
     levels = q.reshape(-1, 3) / hi * 255.0
     assert np.allclose(levels, np.round(levels))
     assert np.max(np.abs(q - t)) <= hi.max() / 255.0 / 2 + 1e-12
+
+
+# --- sparse goniometer cases (usdbrdf.bench.sparse) ---------------------------------------------------------
+
+#: case → largest allowed factored FLIP against the dense truth (verify --truth, 128², the default scene).
+#: 0.10 where the method reaches it; above, the measured value with a margin (benchmarks/bench_sparse.py prints
+#: the table: a glossy paint and a colour-shifting lacquer from 1,440 in-plane samples render at 0.17 and 0.36,
+#: closer to their truth than any interpolant of the same samples, and one incidence cannot show the others).
+SPARSE_FLIP_BOUNDS = {"paper_plane8": 0.10, "felt_plane8": 0.10, "vch_plane8": 0.22, "cc_plane8": 0.45,
+                      "vch_plane8_noise": 0.27, "paper_plane8_noise": 0.10, "ggx_range": 0.10, "felt_single": 0.29,
+                      "paper_grazing": 0.10}
+
+
+def test_every_sparse_case_with_a_truth_has_a_bound():
+    from usdbrdf.bench.sparse import SPARSE_CASES
+
+    assert set(SPARSE_FLIP_BOUNDS) == {c.name for c in SPARSE_CASES if c.dense_truth}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [c.name for c in __import__("usdbrdf.bench.sparse", fromlist=["x"]).SPARSE_CASES])
+def test_sparse_case(name, tmp_path, shared_data):
+    """Converted with defaults as a user would: written (never refused), valid, every texture scale within half
+    range, the factored material closer than its fallback on the held-out samples (render-weighted) and,
+    where a dense truth exists, in its render (FLIP) within the case's bound."""
+    from usdbrdf.bench.sparse import run_sparse_case, sparse_case
+
+    r = run_sparse_case(sparse_case(name), tmp_path, shared_data)
+    assert r["outcome"] == "converted", r.get("error")
+    assert r["valid"], "validate refuses what convert wrote"
+    assert 2.0 ** -14 <= r["scale_min"] <= r["scale_max"] <= HALF_MAX
+    held = r["held_out"]
+    assert held["factored"]["render_rmse"] < held["fallback"]["render_rmse"]
+    assert len(held["factored"]["per_channel"]) == r["channels"] and "seed 0" in held["samples"]
+    _files_free_of_nan(tmp_path / name)
+    if name in SPARSE_FLIP_BOUNDS:
+        assert r["flip_factored"] <= SPARSE_FLIP_BOUNDS[name], r
+        if name != "paper_plane8_noise":  # near-Lambertian paper under 10 % noise: the fallback renders closer
+            assert r["flip_factored"] < r["flip_fallback"], r
+
+
+@pytest.mark.slow
+def test_a_spectral_sparse_run_converts(tmp_path, shared_data):
+    """The reported files are spectral (31 bands, 400–700 nm): the sparse paper run written with s400 … s700
+    columns (each sample's green value as a flat spectrum) converts to RGB (colour-science) as the RGB run
+    does, judged on its held-out samples."""
+    from usdbrdf.bench.sparse import build_sparse, sparse_case
+    from usdbrdf.convert import convert_measurement
+
+    sparse, _ = build_sparse(sparse_case("paper_plane8"), shared_data)
+    bands = np.arange(400, 701, 10)
+    header = ",".join(["wi_x", "wi_y", "wi_z", "wo_x", "wo_y", "wo_z"] + [f"s{b}" for b in bands])
+    rows = np.concatenate([sparse.wi, sparse.wo, np.repeat(sparse.values[:, 1:2], len(bands), axis=1)], axis=1)
+    path = tmp_path / "spectral.csv"
+    path.write_text(header + "\n" + "\n".join(",".join(repr(float(v)) for v in row) for row in rows) + "\n")
+    report = convert_measurement(path, tmp_path / "asset")
+    held = report.fit.held_out
+    assert held is not None and held["factored"]["render_rmse"] < held["fallback"]["render_rmse"]
+    assert len(held["factored"]["per_channel"]) == 3
+    # a flat spectrum is grey: the three channels of the fit agree
+    fac = __import__("usdbrdf.usd", fromlist=["x"]).read_material_asset(tmp_path / "asset")
+    from usdbrdf.geometry import uniform_hemisphere
+
+    v = fac.evaluate(uniform_hemisphere(500, 1), uniform_hemisphere(500, 2))
+    assert np.allclose(v[:, 0], v[:, 2], rtol=0.05, atol=1e-4)

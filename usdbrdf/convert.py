@@ -22,6 +22,7 @@ __all__ = [
     "convert_measurement",
     "asset_name_for",
     "judge_for",
+    "fit_judged",
     "PREVIEW_FIT_SAMPLES",
     "PREVIEW_FIT_TOL",
 ]
@@ -90,11 +91,11 @@ def check_not_worse_than_fallback(fac, preview, judge, source, brdf: MeasuredBrd
     (and not faithful on its own): the asset would draw worse in Storm than a plain UsdPreviewSurface, while
     saying it converted. With the probe judge: probe FLIP (:data:`FAITHFUL_FLIP`); without one (``brdf``
     given): render_rmse on the fit's own held-out samples (:func:`usdbrdf.factor.lobes.held_out_samples`),
-    both models on the same samples and ε, recorded per channel in ``diagnostics["held_out"]``
-    (:data:`FAITHFUL_RENDER_RMSE`)."""
-    if judge is None:
-        if brdf is None:
-            return
+    both models on the same samples and ε (:data:`FAITHFUL_RENDER_RMSE`). Scattered data gets the held-out
+    comparison either way, recorded per channel in ``diagnostics["held_out"]``."""
+    from .factor.sampling import has_dense_evaluator
+
+    if brdf is not None and (judge is None or not has_dense_evaluator(brdf)):
         from .factor.lobes import as_stored, held_out_samples
         from .metrics import held_out_render_errors, render_eps, render_weights
 
@@ -106,10 +107,11 @@ def check_not_worse_than_fallback(fac, preview, judge, source, brdf: MeasuredBrd
         fallback = held_out_render_errors(preview.evaluate, held, eps)
         fac.diagnostics["held_out"] = {"factored": factored, "fallback": fallback, "samples": method}
         f, g = factored["render_rmse"], fallback["render_rmse"]
-        if not f <= g + FALLBACK_TOLERANCE and not f <= FAITHFUL_RENDER_RMSE:
+        if judge is None and not f <= g + FALLBACK_TOLERANCE and not f <= FAITHFUL_RENDER_RMSE:
             raise InputError(f"{source}: the factored fit is worse than its own UsdPreviewSurface fallback on the "
                              f"held-out samples (render_rmse {f:.3f} against {g:.3f}); not written (try another "
                              "--layout or --resolution)")
+    if judge is None:
         return
     factored = fac.diagnostics.get("judge")
     factored = float(judge(fac)) if factored is None else float(factored)
@@ -122,11 +124,9 @@ def check_not_worse_than_fallback(fac, preview, judge, source, brdf: MeasuredBrd
 
 
 def judge_for(name: str, brdf: MeasuredBrdf):
-    """The judge ``settings.judge`` names, for :meth:`usdbrdf.factor.FitPlan.fit`: ``probe`` the probe render's
-    FLIP (:func:`usdbrdf.verify.probe.probe_judge`), ``held-out`` None (the held-out render error). Data without
-    a dense evaluator (scattered samples, :func:`usdbrdf.factor.sampling.has_dense_evaluator`) is judged on
-    its held-out samples whatever the name: a probe would render an interpolation of the very samples the
-    fit saw, and rank by how it interpolates rather than by what was measured."""
+    """The judge ``settings.judge`` names for data with a dense evaluator: ``probe`` the probe render's FLIP
+    (:func:`usdbrdf.verify.probe.probe_judge`), ``held-out`` None (the held-out render error). Scattered data
+    is judged by :func:`fit_judged`."""
     from .factor.sampling import has_dense_evaluator
 
     if name == "probe" and has_dense_evaluator(brdf):
@@ -134,6 +134,43 @@ def judge_for(name: str, brdf: MeasuredBrdf):
 
         return probe_judge(brdf)
     return None
+
+
+def fit_judged(plan, brdf: MeasuredBrdf, progress=None):
+    """(factorization, judge) of :meth:`usdbrdf.factor.FitPlan.fit` with the judge the settings name: the fit of
+    ``convert`` and ``fit`` alike.
+
+    Scattered data (no dense evaluator, :func:`usdbrdf.factor.sampling.has_dense_evaluator`) is fitted on its
+    held-out samples first. Only where its interpolant — the reference the verifier renders,
+    :func:`usdbrdf.interpolate.choose_interpolant` — predicts those samples better than that fit does is it
+    fitted again with the probe against the interpolant (``probe``, the default judge): a sparse run's
+    interpolant is a guess between the samples, and a probe would rank fits by how they copy the guess.
+    ``diagnostics["judge_choice"]`` records both held-out errors and the decision."""
+    from .factor.sampling import has_dense_evaluator
+
+    name = plan.settings.judge
+    if has_dense_evaluator(brdf) or name != "probe":
+        judge = judge_for(name, brdf)
+        return plan.fit(brdf, judge=judge, progress=progress), judge
+    from .interpolate import with_interpolator
+    from .verify.probe import probe_judge
+
+    fac = plan.fit(brdf, judge=None, progress=progress)
+    reference = with_interpolator(brdf)
+    choice = reference.source.extra.get("interpolant") or {}
+    interpolant = (choice.get("held_out_render_rmse") or {}).get(choice.get("chosen"), float("inf"))
+    fitted = float((fac.diagnostics.get("holdout_errors") or {}).get("render_rmse", float("inf")))
+    decision = {"interpolant_held_out_render_rmse": interpolant, "fit_held_out_render_rmse": fitted,
+                "interpolant": choice.get("chosen")}
+    if interpolant < fitted:
+        judge = probe_judge(reference)
+        fac = plan.fit(brdf, judge=judge, progress=progress)
+        fac.diagnostics["judge_choice"] = {**decision, "judge": "probe against the interpolant (it predicts the "
+                                                                "held-out samples better than the fit)"}
+        return fac, judge
+    fac.diagnostics["judge_choice"] = {**decision, "judge": "held-out samples (the fit predicts them better than "
+                                                            "the interpolant)"}
+    return fac, None
 
 
 def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:
@@ -206,9 +243,6 @@ def convert_measurement(
     def fit_progress(stage: str, fraction: float) -> None:
         progress(f"fit {stage}", fraction)
 
-    if plan.settings.judge == "probe":
-        progress("probe reference render", 0.0)
-    scorer = judge_for(plan.settings.judge, brdf)
 
     # The preview fit needs only the measurement: it runs beside the factor fit, on the second core (its
     # work is compiled JAX, which releases the interpreter while it computes). Results do not depend on it.
@@ -216,7 +250,7 @@ def convert_measurement(
     preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES), model="preview",
                                         tol=PREVIEW_FIT_TOL)
     preview_pool.shutdown(wait=False)
-    fac = plan.fit(brdf, judge=scorer, progress=fit_progress)
+    fac, scorer = fit_judged(plan, brdf, progress=fit_progress)
     check_fit_range(fac, brdf, source)
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()

@@ -165,7 +165,7 @@ class _Fitter:
                 fac = refine(fac, mat.train, loss="log")
             return fac, fac.texture_bytes("half")
         if cfg.method in ("lobes", "auto"):
-            from ..convert import judge_for
+            from ..convert import fit_judged
             from ..factor import FitPlan
             from ..factor.lobes import as_stored
 
@@ -174,7 +174,7 @@ class _Fitter:
                 plan = FitPlan.of(layout=cfg.layout, resolution=cfg.resolution, judge="held-out", backend=self.backend)
             else:  # convert's default fit
                 plan = FitPlan.of(backend=self.backend)
-            fac = plan.fit(data, judge=judge_for(plan.settings.judge, data))
+            fac, _ = fit_judged(plan, data)
             return as_stored(fac), fac.texture_bytes("half")
         if cfg.method in ("svd", "nmf"):
             c = mat.train.num_channels

@@ -163,6 +163,7 @@ def run_sparse_case(case: SparseCase, out_dir: str | Path, shared: str | Path, s
     path = write_measurement(sparse, out / f"{case.name}.csv")
     incid = len(np.unique(np.round(sparse.wi[:, 2], 9)))
     row: dict = {"case": case.name, "samples": int(sparse.valid.sum()), "incidences": incid,
+                 "channels": sparse.num_channels,
                  "dynamic_range": float(sparse.values.max() / max(np.quantile(sparse.values[sparse.values > 0], 0.01),
                                                                   1e-30))}
     t0 = time.perf_counter()

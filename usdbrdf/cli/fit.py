@@ -41,7 +41,7 @@ def fit(
     """Factorize FILE by homomorphic factorization and save the factors (the fit convert makes)."""
     from .. import read
     from ..color import in_working_space
-    from ..convert import judge_for
+    from ..convert import fit_judged
     from ..factor import FitPlan
 
     if not output.name.endswith(".npz"):
@@ -55,7 +55,7 @@ def fit(
     t0 = time.perf_counter()
     with about_file(file), stage_progress(enabled=not as_json) as progress:
         brdf = in_working_space(read(file, format=format), plan.settings.color_space)
-        fac = plan.fit(brdf, judge=judge_for(plan.settings.judge, brdf), progress=progress)
+        fac, _ = fit_judged(plan, brdf, progress=progress)
     fac.save(output)
     report = FitReport.of(brdf, fac, time.perf_counter() - t0)
     report.output = str(output)

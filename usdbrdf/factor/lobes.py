@@ -75,6 +75,8 @@ __all__ = [
     "as_stored",
     "held_out_samples",
     "with_prior",
+    "measured_part",
+    "table_reference",
     "PRIOR_SAMPLES",
     "PRIOR_WEIGHT",
     "PRIOR_FADE",
@@ -142,6 +144,24 @@ PRIOR_WEIGHT = 0.1
 PRIOR_FADE = 4.0
 
 
+def measured_part(fit: MeasuredBrdf) -> MeasuredBrdf:
+    """``fit`` without the pseudo-samples :func:`with_prior` appended (itself when it has none)."""
+    extra = int(fit.source.extra.get("prior_samples", 0))
+    if not extra:
+        return fit
+    keep = np.zeros(fit.count, dtype=bool)
+    keep[: fit.count - extra] = True
+    return fit.subset(keep)
+
+
+def table_reference(brdf: MeasuredBrdf, fit: MeasuredBrdf) -> MeasuredBrdf:
+    """What a residual table is the ratio to: the measurement's own evaluator where it has a dense one, else
+    the measured fit samples (interpolated), never the held-out ones, so that their error stays honest."""
+    from .sampling import has_dense_evaluator
+
+    return brdf if has_dense_evaluator(brdf) else measured_part(fit)
+
+
 def with_prior(fit: MeasuredBrdf, seed: int = 0) -> tuple[MeasuredBrdf, str]:
     """``fit`` plus :data:`PRIOR_SAMPLES` pseudo-samples of a smooth prior fitted to it — UsdPreviewSurface's
     GGX (:func:`usdbrdf.ggx_fit.fit_ggx`, the fallback's model) — and a note for the method line.
@@ -176,7 +196,8 @@ def with_prior(fit: MeasuredBrdf, seed: int = 0) -> tuple[MeasuredBrdf, str]:
     out = replace(fit, wi=np.concatenate([fit.wi, wi[ok]]), wo=np.concatenate([fit.wo, wo[ok]]),
                   values=np.concatenate([fit.values, np.maximum(values[ok], 0.0)]),
                   weights=np.concatenate([fit.weights, weights[ok]]),
-                  valid=np.concatenate([fit.valid, np.ones(int(ok.sum()), dtype=bool)]))
+                  valid=np.concatenate([fit.valid, np.ones(int(ok.sum()), dtype=bool)]),
+                  source=replace(fit.source, extra={**fit.source.extra, "prior_samples": int(ok.sum())}))
     return out, (f"; with {int(ok.sum())} pseudo-samples of a GGX prior fitted to them ({PRIOR_WEIGHT:.0%} of "
                  f"their weight where no sample is near)")
 
@@ -446,7 +467,8 @@ def fit_material(
                             backend=backend, data=(fit, held, method), judge=judge, solve_cache=solve_cache,
                             measure_fit=measure_fit, loss=loss, progress=progress)
         projection = next(t.projection for t in lay.additive if t.texture in lay.table_textures)
-        return with_residual_table(base, brdf, held, judge, fit if measure_fit else None, projection)
+        return with_residual_table(base, table_reference(brdf, fit), held, judge, fit if measure_fit else None,
+                                   projection)
     keep = fit.valid & (fit.weights > 0)
     if np.count_nonzero(keep) < 16:
         raise InputError(f"{brdf.source.path or 'measurement'}: fewer than 16 valid samples with positive "
@@ -776,7 +798,8 @@ def auto_material(
     if table and brdf.isotropic and not best.layout.table_textures:
         from .layouts import TABLE_VARIANTS, with_table
 
-        base, base_row, worth = best, best_row, judge is not None and score(best) > TABLE_ABOVE
+        base, base_row, worth = best, best_row, score(best) > TABLE_ABOVE
+        reference = table_reference(brdf, data[0])
         bases = [(base.layout, base_row["resolution"], base_row["refined"], False)]
         if flat_table:
             bases.append((get_layout(FLAT_LAYOUT, FLAT_RESOLUTION), FLAT_RESOLUTION, False, True))
@@ -792,7 +815,6 @@ def auto_material(
             rows.append(row)
             if not (row["within_budget"] and worth and row["layout"] in registered_layouts()):
                 row["skipped"] = ("over budget" if not row["within_budget"] else
-                                  "no render judge" if judge is None else
                                   f"factored score {score(base):.3g} <= {TABLE_ABOVE}" if not worth else
                                   "no table variant of this layout")
                 continue
@@ -803,7 +825,7 @@ def auto_material(
                 under = flat
             else:
                 under = base
-            tabled = with_residual_table(under, brdf, data[1], judge, projection=projection)
+            tabled = with_residual_table(under, reference, data[1], judge, projection=projection)
             row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
                         "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
             if score(tabled) < min((1.0 - TABLE_MIN_GAIN) * score(base), score(best)):
