@@ -61,8 +61,11 @@ def test_auto_stays_within_budget_and_lists_candidates(run_cli, ggx_file, tmp_pa
     assert report["texture_bytes"] <= 13000
     assert sum(c["selected"] for c in report["candidates"]) == 1
     assert all(c["texture_bytes"] <= 13000 for c in report["candidates"] if c["fitted"])
-    # 13000 bytes hold the two-map candidates at 32² (d+pgp: 12,288 + 384 bytes) but not the three-map ones (18,816)
-    assert {c["layout"] for c in report["candidates"] if c["fitted"]} == {"d+pgp", "pgp"}
+    # 13000 bytes hold the two-map candidates at 32² (d+pgp: 12,288 + 384 bytes) but not the three-map ones
+    # (18,816); scattered samples try every candidate at 8² and 16² too
+    fitted = {(c["layout"], c["resolution"]) for c in report["candidates"] if c["fitted"]}
+    at32 = {layout for layout, r in fitted if r == 32}
+    assert at32 == {"d+pgp", "pgp"} and ("d+pgep", 16) in fitted and ("d+pgep", 8) in fitted
 
 
 def test_fit_bad_options(run_cli, ggx_file, tmp_path):
@@ -80,8 +83,8 @@ def test_fit_and_convert_make_the_same_factorization_through_one_plan(run_cli, g
     from usdbrdf.factor.lobes import as_stored
     from usdbrdf.usd import read_material_asset
 
-    for layout in ("d+pgp", "pqp"):
-        args = ("--layout", layout, "--resolution", "8", "--judge", "held-out")
+    for layout in ("d+pgp", "pgp"):
+        args = ("--layout", layout, "--resolution", "16", "--judge", "held-out")
         code, _, err = run_cli("fit", ggx_file, "-o", tmp_path / f"{layout}.npz", *args)
         assert code == 0, err
         code, _, err = run_cli("convert", ggx_file, "-o", tmp_path / layout, *args)

@@ -55,7 +55,8 @@ def test_synth_scattered_and_sample_round_trip(run_cli, tmp_path):
     code, _, err = run_cli("sample", data, "--at", pairs, "-o", out)
     assert code == 0, err
     back = read_measurement(out)
-    # at the sample points themselves the interpolation is exact
+    # at the sample points themselves the interpolation is exact (no kernel predicts these dense samples 5 %
+    # better than IDW, which is kept)
     assert np.allclose(back.values, np.maximum(brdf.values[:50], 0), rtol=1e-9)
 
 

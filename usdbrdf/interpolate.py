@@ -57,6 +57,9 @@ KERNEL_BANDWIDTHS = (0.02, 0.04, 0.08, 0.16)
 #: ln f) won on held-out samples of an in-plane goniometer run but lost off the plane against the dense
 #: truth (docs/tuning.md): held-out samples lie where the instrument measured.
 KERNEL_STRETCHES = (1.0, 3.0)
+#: A kernel replaces IDW (exact at the samples) only where it predicts the held-out samples by this fraction
+#: better (:func:`choose_interpolant`).
+KERNEL_MIN_GAIN = 0.05
 #: Scattered data with more valid samples than this keeps IDW (:func:`choose_interpolant`).
 DENSE_SCATTERED = 50_000
 #: Neighbours a kernel estimate sums over.
@@ -176,7 +179,8 @@ def choose_interpolant(brdf: MeasuredBrdf, seed: int = 0) -> tuple[ScatteredInte
     built on every sample, and the choice: ``method``, ``held_out_render_rmse`` of each candidate, ``split``.
 
     Candidates: IDW, and :class:`KernelInterpolator` at every :data:`KERNEL_BANDWIDTHS` ×
-    :data:`KERNEL_STRETCHES` (isotropic data; 1 otherwise). Data with more than
+    :data:`KERNEL_STRETCHES` (isotropic data; 1 otherwise); a kernel must beat IDW by :data:`KERNEL_MIN_GAIN`.
+    Data with more than
     :data:`DENSE_SCATTERED` valid samples keeps IDW: dense enough that its creases lie at the sample
     spacing, and a search there would cost seconds."""
     from .metrics import render_eps, render_rmse, render_weights
@@ -206,6 +210,8 @@ def choose_interpolant(brdf: MeasuredBrdf, seed: int = 0) -> tuple[ScatteredInte
             score = render_rmse(estimate, held.values, held.wi, w, eps=eps)
             scores[name(kind)] = score if np.isfinite(score) else float("inf")
     best = min(candidates, key=lambda kind: scores.get(name(kind), 0.0))
+    if best is not None and not scores[name(best)] < (1.0 - KERNEL_MIN_GAIN) * scores["idw"]:
+        best = None  # a near tie keeps the interpolant that is exact at the samples
     chosen = build(best, brdf)
     return chosen, {"method": chosen.description, "chosen": name(best), "held_out_render_rmse": scores,
                     "split": f"20 % of the valid samples held out, seed {seed}"}
