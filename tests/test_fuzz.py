@@ -202,11 +202,11 @@ def test_a_kill_at_any_moment_leaves_dir_old_or_new(tmp_path, command):
     if command == "convert":
         src = work / "paper.bsdf"
         shutil.copy(PAPER, src)
-        # judged on held-out samples: pgp at 8² unrefined is worse than its fallback by the probe, which refuses it
-        old_args = ["convert", src, "-o", "out", "--layout", "pgp", "--resolution", "8", "--no-refine", "--judge",
+        # judged on held-out samples, where pgp at 16² unrefined is closer than its fallback (at 8² or 32² it is
+        # refused); the new output differs in its layer format
+        old_args = ["convert", src, "-o", "out", "--layout", "pgp", "--resolution", "16", "--no-refine", "--judge",
                     "held-out"]
-        new_args = ["convert", src, "-o", "out", "--layout", "pgp", "--resolution", "16", "--no-refine", "--judge",
-                    "held-out"]
+        new_args = old_args + ["--usd-format", "usdc"]
         out = work / "out"
     else:
         from test_scene import _three_material_scene
@@ -290,6 +290,7 @@ def test_any_convert_option_value_converts_to_a_valid_asset_or_is_one_line(tmp_p
     else:
         COUNTS["clear errors"] += 1
         lines = err.strip().splitlines()  # progress lines of the work done before a late refusal come first
-        assert code == 2 and lines[-1].startswith("usdbrdf: error: ") and sum("error" in ln for ln in lines) == 1, err
+        assert code == 2 and lines[-1].startswith("usdbrdf: error: ") and sum(
+            ln.startswith("usdbrdf: error") for ln in lines) == 1, err
         assert option in lines[-1] or "s.csv" in lines[-1] or "'--" in lines[-1], err
         assert not (root / "out").exists()

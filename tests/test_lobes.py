@@ -194,7 +194,8 @@ def test_auto_picks_a_sum_on_a_sum_and_a_product_on_a_product(sum_fits):
     assert [r["layout"] for r in rows] == ["d+pgp", "pgp", "pgp+t", "pgp+tw", "pgp+t", "pgp+tw"]
     assert sum(r["selected"] for r in rows) == 1
     assert [r.get("base") for r in rows[2:]] == [None, None, "flat", "flat"]  # on the fit, then on flat factors
-    assert rows[2]["skipped"] == "no render judge"  # a residual table is judged by a render
+    # without a judge the held-out error ranks the table too; this product's fit leaves it nothing to add
+    assert rows[2]["skipped"].startswith("factored score") and rows[2]["skipped"].endswith("<= 0.05")
     assert rows[3]["skipped"] == "over budget" and rows[3]["texture_bytes"] == 2 * 16 * 16 * 6 + 128 * 128 * 6
     assert rows[4]["resolution"] == 2 and rows[4]["texture_bytes"] == 2 * 2 * 2 * 6 + 112 * 112 * 6
 

@@ -179,7 +179,7 @@ def test_a_spectral_sparse_run_converts(tmp_path, shared_data):
     assert held is not None and held["factored"]["render_rmse"] < held["fallback"]["render_rmse"]
     assert len(held["factored"]["per_channel"]) == 3
     # a flat spectrum is grey: the three channels of the fit agree
-    fac = __import__("usdbrdf.usd", fromlist=["x"]).read_material_asset(tmp_path / "asset")
+    fac = __import__("usdbrdf.usd", fromlist=["x"]).read_material_asset(tmp_path / "asset" / report.asset["layer"])
     from usdbrdf.geometry import uniform_hemisphere
 
     v = fac.evaluate(uniform_hemisphere(500, 1), uniform_hemisphere(500, 2))

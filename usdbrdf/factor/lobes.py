@@ -170,7 +170,8 @@ def with_prior(fit: MeasuredBrdf, seed: int = 0) -> tuple[MeasuredBrdf, str]:
     alone extrapolates them without bound (a sparse paint reached 1e14 /sr). The pseudo-samples tie those
     texels to the prior: each weighs 1 − exp(−(d / (PRIOR_FADE · spacing))²) of its share, d its distance to
     the nearest measured sample, so where the data speaks the data decides, and where it is silent the
-    prior does, with :data:`PRIOR_WEIGHT` of the data's render weight in all.
+    prior does, with :data:`PRIOR_WEIGHT` of the data's render weight in all. The prior's values are capped by
+    the samples' largest in each channel; data without a positive value gets no prior.
     """
     from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled, no stub)
 
@@ -179,11 +180,13 @@ def with_prior(fit: MeasuredBrdf, seed: int = 0) -> tuple[MeasuredBrdf, str]:
     from .sampling import SPECULAR_FRACTION, render_pairs
 
     keep = fit.valid & (fit.weights > 0)
-    if np.count_nonzero(keep) < 16 or PRIOR_WEIGHT <= 0:
+    top = np.max(np.where(keep[:, None], fit.values, 0.0), axis=0, initial=0.0)  # (C,) the data's largest
+    if np.count_nonzero(keep) < 16 or PRIOR_WEIGHT <= 0 or not np.any(top > 0):
         return fit, ""
     prior = fit_ggx(seeded_subset(fit, 20_000, seed, keep), model="preview", tol=1e-10)
     wi, wo, measure = render_pairs(PRIOR_SAMPLES, seed + 7, SPECULAR_FRACTION)
-    values = np.asarray(prior.evaluate(wi, wo), dtype=np.float64).reshape(len(wi), -1)
+    # never above what the samples show, channel by channel (a black channel stays black)
+    values = np.minimum(np.asarray(prior.evaluate(wi, wo), dtype=np.float64).reshape(len(wi), -1), top)
     embed = isotropic_embedding if fit.isotropic else anisotropic_embedding
     tree = cKDTree(embed(fit.wi[keep], fit.wo[keep]))
     spacing = float(np.median(tree.query(embed(fit.wi[keep], fit.wo[keep]), k=2)[0][:, 1]))
