@@ -35,8 +35,8 @@ def flip(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
     HDR mode takes the per-pixel maximum of LDR-FLIP over exposures bracketing
     the range FLIP derives from the reference, one per stop (14–18 on the
     bench's renders). ``exposures`` sets their number instead, spread over the
-    same range: the fit's probe judge uses 8, at 0.28 s against 0.66 s per
-    128² call; ``usdbrdf verify`` always uses FLIP's own count.
+    same range: the fit's probe judge uses fewer (:data:`usdbrdf.verify.probe.PROBE_EXPOSURES`);
+    ``usdbrdf verify`` always uses FLIP's own count.
     """
     import flip_evaluator
 

@@ -32,10 +32,8 @@ __all__ = ["Probe", "PROBE_SIZE", "PROBE_EXPOSURES", "probe_judge", "sphere_gbuf
 
 #: Pixels per side of the probe render.
 PROBE_SIZE = 128
-#: Exposures of the probe's HDR-FLIP (:func:`usdbrdf.verify.compare.flip`), against FLIP's own one per stop
-#: (18 on chrome, 14 on cc_ibiza_sunset). Measured on pgp / d+pgp / d+pgep starts: chrome 0.0184 / 0.0494 /
-#: 0.0487 with 18, 0.0176 / 0.0459 / 0.0453 with 8; cc_ibiza_sunset 0.562 / 0.569 / 0.406 with 14, 0.559 /
-#: 0.565 / 0.400 with 8: the same order, at 0.28 s against 0.66 s a call.
+#: Exposures of the probe's HDR-FLIP (:func:`usdbrdf.verify.compare.flip`), fewer than FLIP's own one per stop:
+#: they rank fits alike at less than half the time (docs/tuning.md).
 PROBE_EXPOSURES = 8
 
 
