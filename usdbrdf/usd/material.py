@@ -541,21 +541,14 @@ def open_stage(path: str | Path, reload: bool = True):
     """Open a USD layer as a stage (payloads loaded), re-reading it if this process saw an older version (unless
     ``reload`` is False: a layer this process holds is then used as it is); InputError if unreadable or its
     composition has a cycle (:func:`refuse_composition_cycles`)."""
-    from pxr import Tf, Usd
+    from .validate import open_readable_stage
 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     if reload:
         _forget_layers(path)
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Tf.ErrorException as exc:
-        from .validate import tf_reason
-
-        raise InputError(f"{path}: not a readable USD layer ({tf_reason(exc)})") from None
-    if stage is None:
-        raise InputError(f"{path}: not a readable USD layer")
+    stage = open_readable_stage(path)
     refuse_composition_cycles(stage, path)
     return stage
 

@@ -311,22 +311,31 @@ def tf_reason(exc) -> str:
     return " ".join((reasons[-1] if reasons else str(exc)).split())
 
 
-def validate_asset(path: str | Path) -> ValidationReport:
-    """Run all registered validators on the asset at ``path`` (a layer, a .usdz or an asset folder).
+def open_readable_stage(path: Path):
+    """``Usd.Stage.Open`` of a layer, or one InputError naming it when USD cannot read it (the layer's own
+    reason, :func:`tf_reason`): the one way ``validate`` and :func:`usdbrdf.usd.material.open_stage` open."""
+    from pxr import Tf, Usd
 
-    Raises InputError when there is nothing readable to validate.
-    """
-    from pxr import Tf, Usd, UsdValidation
-
-    _plugin.register()
-    _register_validator()
-    path = _layer_of(Path(path))
     try:
         stage = Usd.Stage.Open(str(path))
     except Tf.ErrorException as exc:
         raise InputError(f"{path}: not a readable USD layer ({tf_reason(exc)})") from None
     if stage is None:
         raise InputError(f"{path}: not a readable USD layer")
+    return stage
+
+
+def validate_asset(path: str | Path) -> ValidationReport:
+    """Run all registered validators on the asset at ``path`` (a layer, a .usdz or an asset folder).
+
+    Raises InputError when there is nothing readable to validate.
+    """
+    from pxr import Tf, UsdValidation
+
+    _plugin.register()
+    _register_validator()
+    path = _layer_of(Path(path))
+    stage = open_readable_stage(path)
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     report = ValidationReport(str(path))
     try:
