@@ -615,12 +615,12 @@ def _write_images(out: Path, reference, images, maps, covered, exposure, report:
 
     def ms(key: str | None) -> str:
         v = t.get(key) if key is not None else None
-        return f"{v:.1f} ms" if v is not None else "-"
+        return f", {v:.1f} ms" if v is not None else ""  # not timed (--frames 0): nothing to say
 
     panels: list[tuple[str, np.ndarray | None]] = [("reference (measurement, CPU)", compare.tone_map(reference, exposure))]
     shown = {kind: rp for kind, rp in image_passes().items() if kind in images and report.flip.get(kind) is not None}
     for kind, rp in shown.items():
-        panels.append((f"{rp.label or kind}  FLIP {report.flip[kind]:.4f}\nPSNR {report.psnr[kind]:.1f} dB, "
+        panels.append((f"{rp.label or kind}  FLIP {report.flip[kind]:.4f}\nPSNR {report.psnr[kind]:.1f} dB"
                        f"{ms(rp.timing_key)}{_bytes_caption(t, kind)}", compare.tone_map(images[kind], exposure)))
     storm_kinds = [("factored", "factored node"), ("fallback", "UsdPreviewSurface")] if report.storm else []
     if report.storm is not None:
