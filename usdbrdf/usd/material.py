@@ -503,8 +503,10 @@ def _refuse_invalid(layer: Path, name: str) -> None:
     with its first error, an asset that they would refuse: nothing the tool writes fails its own validate."""
     from .validate import validate_asset
 
+    # The temporary layer is not reloaded afterwards: its folder name is unique (atomic_dir), and a Reload here,
+    # while USD may still be tearing down the validated stage on its own worker threads, crashed the process
+    # once (a segmentation fault in Sdf.Layer.Reload during a batch on a Dask worker thread).
     report = validate_asset(layer)
-    _forget_layers(layer)
     if report.errors:
         first = report.errors[0]
         more = f" (and {len(report.errors) - 1} more)" if len(report.errors) > 1 else ""
