@@ -90,22 +90,19 @@ def check_not_worse_than_fallback(fac, preview, judge, source, brdf: MeasuredBrd
     """Refuse (one InputError) a factorization that its judge scores worse than its own UsdPreviewSurface fallback
     (and not faithful on its own): the asset would draw worse in Storm than a plain UsdPreviewSurface, while
     saying it converted. With the probe judge: probe FLIP (:data:`FAITHFUL_FLIP`); without one (``brdf``
-    given): render_rmse on the fit's own held-out samples (:func:`usdbrdf.factor.lobes.held_out_samples`),
+    given): render_rmse on the fit's own held-out samples (:func:`usdbrdf.factor.lobes.held_out_part`),
     both models on the same samples and ε (:data:`FAITHFUL_RENDER_RMSE`). Scattered data gets the held-out
     comparison either way, recorded per channel in ``diagnostics["held_out"]``."""
     from .factor.sampling import has_dense_evaluator
 
     if brdf is not None and (judge is None or not has_dense_evaluator(brdf)):
-        from .factor.lobes import as_stored, held_out_samples
-        from .metrics import held_out_render_errors, render_eps, render_weights
+        from .factor.lobes import as_stored, held_out_part
+        from .metrics import held_out_render_errors
 
-        _, held, method = held_out_samples(brdf)
-        keep = held.valid & (held.weights > 0)
-        eps = render_eps(held.values[keep], held.wi[keep], render_weights(held.wi[keep], held.wo[keep],
-                                                                        held.weights[keep]))
-        factored = held_out_render_errors(as_stored(fac).evaluate, held, eps)
-        fallback = held_out_render_errors(preview.evaluate, held, eps)
-        fac.diagnostics["held_out"] = {"factored": factored, "fallback": fallback, "samples": method}
+        held, method = held_out_part(brdf)
+        errors = held_out_render_errors({"factored": as_stored(fac).evaluate, "fallback": preview.evaluate}, held)
+        factored, fallback = errors["factored"], errors["fallback"]
+        fac.diagnostics["held_out"] = {**errors, "samples": method}
         f, g = factored["render_rmse"], fallback["render_rmse"]
         if judge is None and not f <= g + FALLBACK_TOLERANCE and not f <= FAITHFUL_RENDER_RMSE:
             raise InputError(f"{source}: the factored fit is worse than its own UsdPreviewSurface fallback on the "

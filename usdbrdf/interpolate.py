@@ -98,11 +98,15 @@ class ScatteredInterpolator:
         if not m.any():
             raise InputError(f"{brdf.source.path or brdf.source.format}: no valid samples to interpolate")
         self.isotropic = bool(brdf.isotropic)
-        self.embed = isotropic_embedding if self.isotropic else anisotropic_embedding
+        self.embed = self._embedding()
         self.values = np.ascontiguousarray(brdf.values[m], dtype=np.float64)
         self.k = int(min(k, len(self.values)))
         self.power = float(power)
         self.tree = cKDTree(self.embed(geometry.normalize(brdf.wi[m]), geometry.normalize(brdf.wo[m])))
+
+    def _embedding(self):
+        """The embedding of (wi, wo) neighbours are found in (the module notes)."""
+        return isotropic_embedding if self.isotropic else anisotropic_embedding
 
     @property
     def description(self) -> str:
@@ -149,10 +153,9 @@ class KernelInterpolator(ScatteredInterpolator):
             raise InputError(f"bandwidth must be > 0 and stretch >= 1, got {bandwidth!r}, {stretch!r}")
         self.bandwidth, self.stretch = float(bandwidth), float(stretch)
         super().__init__(brdf, k=k)
-        if self.isotropic and self.stretch != 1.0:
-            self.embed = self._stretched
-            m = np.asarray(brdf.valid, dtype=bool)
-            self.tree = cKDTree(self.embed(geometry.normalize(brdf.wi[m]), geometry.normalize(brdf.wo[m])))
+
+    def _embedding(self):
+        return self._stretched if self.isotropic and self.stretch != 1.0 else super()._embedding()
 
     def _stretched(self, wi, wo) -> np.ndarray:
         x = isotropic_embedding(wi, wo)
@@ -174,9 +177,10 @@ class KernelInterpolator(ScatteredInterpolator):
         return np.einsum("nk,nkc->nc", w, self.values[idx])
 
 
-def choose_interpolant(brdf: MeasuredBrdf, seed: int = 0) -> tuple[ScatteredInterpolator, dict]:
+def choose_interpolant(brdf: MeasuredBrdf, seed: int = 0, k: int = 8) -> tuple[ScatteredInterpolator, dict]:
     """The interpolant of ``brdf``'s valid samples that predicts its held-out samples best (module docstring),
     built on every sample, and the choice: ``method``, ``held_out_render_rmse`` of each candidate, ``split``.
+    ``k``: the IDW candidate's neighbours.
 
     Candidates: IDW, and :class:`KernelInterpolator` at every :data:`KERNEL_BANDWIDTHS` ×
     :data:`KERNEL_STRETCHES` (isotropic data; 1 otherwise); a kernel must beat IDW by :data:`KERNEL_MIN_GAIN`.
@@ -193,7 +197,7 @@ def choose_interpolant(brdf: MeasuredBrdf, seed: int = 0) -> tuple[ScatteredInte
         candidates += [(h, s) for h in KERNEL_BANDWIDTHS for s in stretches]
 
     def build(kind, data):
-        return ScatteredInterpolator(data) if kind is None else KernelInterpolator(data, *kind)
+        return ScatteredInterpolator(data, k=k) if kind is None else KernelInterpolator(data, *kind)
 
     def name(kind) -> str:
         return "idw" if kind is None else f"kernel h={kind[0]:g} stretch={kind[1]:g}"
@@ -223,7 +227,7 @@ def with_interpolator(brdf: MeasuredBrdf, k: int = 8) -> MeasuredBrdf:
     ``source.extra["interpolant"]`` (the candidates' held-out errors). ``k``: the IDW candidate's neighbours."""
     if brdf.evaluator is not None:
         return brdf
-    interp, choice = choose_interpolant(brdf)
+    interp, choice = choose_interpolant(brdf, k=k)
     best = choice["held_out_render_rmse"].get(choice["chosen"])
     line = interp.description + (f"; chosen by held-out render_rmse {best:.3g} among {len(choice['held_out_render_rmse'])} "
                                  f"candidates ({choice['split']})" if best is not None else "")

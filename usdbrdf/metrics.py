@@ -189,16 +189,18 @@ def brdf_errors(f_hat, f, wi, weights=None, valid=None, wo=None, eps: float | No
     return out
 
 
-def held_out_render_errors(evaluate, held, eps: float | None = None) -> dict:
-    """Render-weighted error of a model (``evaluate(wi, wo)``) on held-out samples ``held`` (a MeasuredBrdf):
-    ``render_rmse`` pooled and ``per_channel``, and the sample count. ``eps``: as :func:`render_rmse` (None:
-    the held-out samples' own)."""
+def held_out_render_errors(models: dict, held) -> dict:
+    """Render-weighted error of each model (name → ``evaluate(wi, wo)``) on held-out samples ``held`` (a
+    MeasuredBrdf), all with the held-out samples' one ε (:func:`render_eps`): name → ``render_rmse`` pooled,
+    ``per_channel`` and the sample count."""
     keep = held.valid & (held.weights > 0)
     wi, wo, f = held.wi[keep], held.wo[keep], held.values[keep]
     w = render_weights(wi, wo, held.weights[keep])
-    eps = render_eps(f, wi, w) if eps is None else eps
-    with np.errstate(all="ignore"):
-        per = render_rmse_channels(np.asarray(evaluate(wi, wo), dtype=np.float64), f, wi, w, eps=eps)
-    return {"render_rmse": float(np.sqrt(np.mean(np.square(per)))), "per_channel": [float(v) for v in per],
-            "samples": int(keep.sum())}
-
+    eps = render_eps(f, wi, w)
+    out = {}
+    for name, evaluate in models.items():
+        with np.errstate(all="ignore"):
+            per = render_rmse_channels(np.asarray(evaluate(wi, wo), dtype=np.float64), f, wi, w, eps=eps)
+        out[name] = {"render_rmse": float(np.sqrt(np.mean(np.square(per)))), "per_channel": [float(v) for v in per],
+                     "samples": int(keep.sum())}
+    return out

@@ -74,6 +74,7 @@ __all__ = [
     "bound_range",
     "as_stored",
     "held_out_samples",
+    "held_out_part",
     "with_prior",
     "measured_part",
     "table_reference",
@@ -124,14 +125,26 @@ def held_out_samples(brdf: MeasuredBrdf, samples: int = DEFAULT_FIT_SAMPLES, see
     a smooth prior added (:func:`with_prior`); the held-out part is only measured samples.
     """
     data, method = fit_samples(brdf, samples, seed)
+    held, _ = held_out_part(brdf, seed, held_out)
     if data is not brdf:
-        held, _ = fit_samples(brdf, held_out, seed + 1)
         return data, held, method
     from ..samples import holdout_split
 
-    fit_mask, held_mask = holdout_split(brdf, 0.2, seed)
-    fit, prior = with_prior(brdf.subset(fit_mask), seed)
-    return fit, brdf.subset(held_mask), method + f" (80 % fit, 20 % held out, seed {seed}){prior}"
+    fit, prior = with_prior(brdf.subset(holdout_split(brdf, 0.2, seed)[0]), seed)
+    return fit, held, method + f" (80 % fit, 20 % held out, seed {seed}){prior}"
+
+
+def held_out_part(brdf: MeasuredBrdf, seed: int = 0, held_out: int = HELD_OUT_SAMPLES) -> tuple[MeasuredBrdf, str]:
+    """The held-out samples of :func:`held_out_samples` and how they were made, without drawing (or adding a
+    prior to) the fit samples: for judging a finished fit on the samples it never saw."""
+    from .sampling import has_dense_evaluator
+
+    if has_dense_evaluator(brdf):
+        held, method = fit_samples(brdf, held_out, seed + 1)
+        return held, method
+    from ..samples import holdout_split
+
+    return brdf.subset(holdout_split(brdf, 0.2, seed)[1]), f"raw samples (20 % held out, seed {seed})"
 
 
 #: Pseudo-samples of :func:`with_prior` (render-distributed pairs, :func:`usdbrdf.factor.sampling.render_pairs`).
@@ -188,8 +201,9 @@ def with_prior(fit: MeasuredBrdf, seed: int = 0) -> tuple[MeasuredBrdf, str]:
     # never above what the samples show, channel by channel (a black channel stays black)
     values = np.minimum(np.asarray(prior.evaluate(wi, wo), dtype=np.float64).reshape(len(wi), -1), top)
     embed = isotropic_embedding if fit.isotropic else anisotropic_embedding
-    tree = cKDTree(embed(fit.wi[keep], fit.wo[keep]))
-    spacing = float(np.median(tree.query(embed(fit.wi[keep], fit.wo[keep]), k=2)[0][:, 1]))
+    points = embed(fit.wi[keep], fit.wo[keep])
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
     near, _ = tree.query(embed(wi, wo))
     fade = 1.0 - np.exp(-(near / max(PRIOR_FADE * spacing, 1e-9)) ** 2)
     real = float(render_weights(fit.wi[keep], fit.wo[keep], fit.weights[keep]).sum())
