@@ -1,7 +1,7 @@
 """Measurement in, USD material asset out: the stages of `usdbrdf convert` as one function.
 
-read → (working colour space) → factorize [+ refine] → fit the UsdPreviewSurface
-fallback → write the asset folder atomically [→ usdz]. Every stage is the
+read → (working colour space) → factorize [+ refine] → fit the fallbacks
+(UsdPreviewSurface, OpenPBR Surface) → write the asset folder atomically [→ usdz]. Every stage is the
 library's own; this module only wires them and gathers one report.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 from .color import in_working_space
 from .errors import InputError
 from .memory import check_memory
-from .reports import ConvertReport, FitReport, PreviewReport
+from .reports import ConvertReport, FitReport, OpenPbrReport, PreviewReport
 from .samples import MeasuredBrdf, seeded_subset
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "fit_judged",
     "PREVIEW_FIT_SAMPLES",
     "PREVIEW_FIT_TOL",
+    "OPENPBR_FIT_SAMPLES",
 ]
 
 #: The UsdPreviewSurface fit uses at most this many valid samples (a seeded subset) and stops at this relative
@@ -32,6 +33,9 @@ __all__ = [
 #: FLIP with more samples and a tighter tolerance, is in docs/tuning.md).
 PREVIEW_FIT_SAMPLES = 20_000
 PREVIEW_FIT_TOL = 1e-10
+#: The OpenPBR fit's seeded subset (its BRDF costs several times the preview's per sample; fit times in
+#: docs/tuning.md).
+OPENPBR_FIT_SAMPLES = 20_000
 
 
 def asset_name_for(path: str | Path) -> str:
@@ -206,6 +210,7 @@ def convert_measurement(
     backend: str = "auto",
     format: str | None = None,
     judge: str | None = None,
+    fallbacks: tuple[str, ...] | None = None,
     progress=None,
 ) -> ConvertReport:
     """Convert one measurement file into a material asset folder; returns its report (``to_dict()``: the JSON).
@@ -216,17 +221,20 @@ def convert_measurement(
     ``held-out`` the held-out ``render_rmse``). A setting left None takes its default from
     :class:`usdbrdf.settings.ConvertSettings`. Refused (InputError, nothing written): a fit that diverges
     (:func:`check_fit_range`) or that the judge scores worse than its own fallback
-    (:func:`check_not_worse_than_fallback`).
+    (:func:`check_not_worse_than_fallback`). ``fallbacks`` (default both) names the fitted fallbacks the asset
+    carries: ``preview`` (UsdPreviewSurface) and ``openpbr`` (OpenPBR Surface on ``outputs:mtlx:surface``); the
+    UsdPreviewSurface is fitted either way, as the floor the factored fit must beat.
     """
     from . import read
     from .factor import FitPlan
     from .ggx_fit import fit_ggx
+    from .openpbr_fit import fit_openpbr
     from .usd import write_material_asset, write_usdz
     from .usd.material import check_identifier
 
     plan = FitPlan.of(name=name, layout=layout, resolution=resolution, refine=refine, smoothness=smoothness,
                       loss=loss, color_space=color_space, file_format=file_format, format=format, budget=budget,
-                      judge=judge, backend=backend)
+                      judge=judge, fallbacks=fallbacks, backend=backend)
     color_space, file_format = plan.settings.color_space, plan.settings.file_format
     progress = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
@@ -246,6 +254,9 @@ def convert_measurement(
     preview_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="usdbrdf-preview")
     preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES), model="preview",
                                         tol=PREVIEW_FIT_TOL)
+    with_openpbr = "openpbr" in plan.settings.fallbacks
+    openpbr_future = (preview_pool.submit(fit_openpbr, seeded_subset(brdf, OPENPBR_FIT_SAMPLES))
+                      if with_openpbr else None)
     preview_pool.shutdown(wait=False)
     fac, scorer = fit_judged(plan, brdf, progress=fit_progress)
     check_fit_range(fac, brdf, source)
@@ -253,10 +264,16 @@ def convert_measurement(
     ggx = preview_future.result()
     progress("preview surface fit", 1.0)
     check_not_worse_than_fallback(fac, ggx, scorer, source, brdf)
+    openpbr = None
+    if openpbr_future is not None:
+        progress("OpenPBR fit", 0.0)
+        openpbr = openpbr_future.result()
+        progress("OpenPBR fit", 1.0)
     progress("write asset", 0.0)
     written = write_material_asset(
-        fac, out_dir, name, preview=ggx.asset_preview(), source_path=source, lods=lods,
-        color_space=color_space, file_format=file_format,
+        fac, out_dir, name, preview=ggx.asset_preview() if "preview" in plan.settings.fallbacks else None,
+        openpbr=openpbr.asset_openpbr() if openpbr is not None else None, source_path=source, lods=lods,
+        color_space=color_space, file_format=file_format, with_preview="preview" in plan.settings.fallbacks,
     )
     progress("write asset", 1.0)
     report = ConvertReport(
@@ -264,6 +281,8 @@ def convert_measurement(
         fit=FitReport.of(brdf, fac, time.perf_counter() - t0),
         preview=PreviewReport.of(ggx),
         color_space=color_space,
+        openpbr=OpenPbrReport.of(openpbr) if openpbr is not None else None,
+        fallbacks=list(plan.settings.fallbacks),
     )
     if usdz:
         layer = out_dir / written["layer"]

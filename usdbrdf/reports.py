@@ -139,6 +139,24 @@ class PreviewReport(Report):
 
 
 @dataclass
+class OpenPbrReport(Report):
+    """The fitted OpenPBR Surface fallback (``openpbr`` of ``convert --json``): its inputs, errors and fit time."""
+
+    inputs: dict
+    errors: dict = field(default_factory=dict)
+    fit_seconds: float | None = None
+
+    @classmethod
+    def of(cls, fit) -> OpenPbrReport:
+        """The report of a :class:`usdbrdf.openpbr_fit.OpenPbrFit`."""
+        return cls(inputs=fit.params.inputs(), errors=dict(fit.errors),
+                   fit_seconds=fit.diagnostics.get("fit_seconds"))
+
+    def to_dict(self) -> dict:
+        return {"inputs": dict(self.inputs), "fit_seconds": self.fit_seconds, **self.errors}
+
+
+@dataclass
 class ConvertReport(Report):
     """``usdbrdf convert --json``: the asset written, its fit and its fallback."""
 
@@ -146,6 +164,9 @@ class ConvertReport(Report):
     fit: FitReport
     preview: PreviewReport
     color_space: str
+    #: The OpenPBR fallback (None when ``--fallbacks`` leaves it out) and the fallbacks written.
+    openpbr: OpenPbrReport | None = optional()
+    fallbacks: list | None = optional()
     usdz: str | None = optional()
     seconds: float | None = None
 
@@ -187,6 +208,8 @@ class MaterialReport(Report):
     psnr: dict[str, float | None] = field(default_factory=dict)
     gpu_cpu_max_rel_diff: float | None = optional()
     fallback_gpu_cpu_max_rel_diff: float | None = optional()
+    #: MaterialX's GLSL of the OpenPBR fallback (the ``openpbr`` pass) against usdbrdf.openpbr on the CPU.
+    openpbr_gpu_cpu_max_rel_diff: float | None = optional()
     generic_max_rel_diff: float | None = optional()
     #: Under a DomeLight: mean relative standard error of the Monte Carlo reference on this material's pixels.
     dome_rel_stderr: float | None = optional()

@@ -21,16 +21,22 @@ from dataclasses import asdict, dataclass, fields, replace
 from .errors import InputError
 from .factor.layouts import AUTO
 
-__all__ = ["ConvertSettings", "convert_settings", "JUDGES", "USD_FORMATS", "SETTING_FLAGS"]
+__all__ = ["ConvertSettings", "convert_settings", "parse_fallbacks", "JUDGES", "USD_FORMATS", "FALLBACKS",
+           "SETTING_FLAGS"]
 
 #: What ranks auto's candidates and keeps a refinement (``judge``).
 JUDGES = ("probe", "held-out")
 #: Layer formats of an asset (``file_format``).
 USD_FORMATS = ("usda", "usdc")
+#: The fitted fallbacks an asset can carry beside the factored node (``fallbacks``): ``preview``, the
+#: UsdPreviewSurface on the universal ``outputs:surface`` (every renderer), and ``openpbr``, an OpenPBR Surface
+#: on ``outputs:mtlx:surface`` (the renderers that read MaterialX).
+FALLBACKS = ("preview", "openpbr")
 #: The command-line flag of each setting, named in its error messages (the same in every command).
 SETTING_FLAGS = {"name": "--name", "layout": "--layout", "resolution": "--resolution", "refine": "--refine",
                  "smoothness": "--smoothness", "loss": "--loss", "color_space": "--color-space",
-                 "file_format": "--usd-format", "format": "--format", "budget": "--budget", "judge": "--judge"}
+                 "file_format": "--usd-format", "format": "--format", "budget": "--budget", "judge": "--judge",
+                 "fallbacks": "--fallbacks"}
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,8 @@ class ConvertSettings:
     budget: int | None = None
     #: ``probe`` (HDR-FLIP of a small render of the verifier's default scene) or ``held-out``.
     judge: str = "probe"
+    #: Which of :data:`FALLBACKS` the asset carries (in that order; an empty tuple: the factored node alone).
+    fallbacks: tuple[str, ...] = FALLBACKS
 
     def __post_init__(self):
         """Every setting checked once, here, for every command that takes it: InputError naming its flag."""
@@ -97,6 +105,10 @@ class ConvertSettings:
             bad("budget", "a positive number of bytes")
         if self.judge not in JUDGES:
             bad("judge", f"one of {', '.join(JUDGES)}")
+        if not (isinstance(self.fallbacks, tuple) and all(f in FALLBACKS for f in self.fallbacks)
+                and len(set(self.fallbacks)) == len(self.fallbacks)):
+            bad("fallbacks", f"distinct names among {', '.join(FALLBACKS)}")
+        object.__setattr__(self, "fallbacks", tuple(f for f in FALLBACKS if f in self.fallbacks))  # one order
 
     def to_dict(self) -> dict:
         """Plain dict (JSON-serialisable, stable key order)."""
@@ -105,6 +117,21 @@ class ConvertSettings:
     def with_(self, **changes) -> "ConvertSettings":
         """A copy with some fields changed."""
         return replace(self, **changes)
+
+
+def parse_fallbacks(text: str | None) -> tuple[str, ...] | None:
+    """``--fallbacks`` text (``"preview,openpbr"``, ``"preview"``, ``"none"``) → the ``fallbacks`` setting
+    (None stays None: the default); one clear error for an unknown name."""
+    if text is None:
+        return None
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if names == ("none",):
+        return ()
+    unknown = [n for n in names if n not in FALLBACKS]
+    if unknown or not names:
+        raise InputError(f"--fallbacks {text!r}: expected a comma-separated list of {', '.join(FALLBACKS)} "
+                         "(or none)")
+    return names
 
 
 def convert_settings(**given) -> ConvertSettings:

@@ -15,6 +15,7 @@ and the layer holds (DESIGN.md §6)::
           inputs:file_<tex>    asset, relative path of the texture (variants override it)
           inputs:scale, inputs:add<a>Scale   colour scales of the node (variants override them)
           outputs:surface          → PreviewSurface (UsdPreviewSurface, universal fallback)
+          outputs:mtlx:surface     → OpenPBRSurface (ND_open_pbr_surface_surfaceshader, MaterialX renderers)
           outputs:glslfx:surface   → FactoredSurfaceStorm (Storm, the glslfx inline)
           outputs:usdbrdf:surface  → FactoredSurface (UsdBrdfFactoredSurface, our render context)
           Tex_<tex>            UsdUVTexture: file ← inputs:file_<tex>, raw, clamp, fallback 1
@@ -22,6 +23,9 @@ and the layer holds (DESIGN.md §6)::
           FactoredSurfaceStorm the same inputs; info:glslfx:sourceCode = factored_brdf.glslfx, so
                                any Storm renders it with no plugin (a package too: no extra file)
           PreviewSurface       the fitted preview parameters
+          OpenPBRSurface       the fitted OpenPBR Surface parameters (:mod:`usdbrdf.usd.mtlx`)
+
+``convert --fallbacks`` leaves out either fallback (its shader and its output).
 
 Half-float range: each texture T is written as T / s with s its per-channel
 :meth:`usdbrdf.factor.Factorization.storage_scale` (:func:`usdbrdf.textures.half_range_scale`;
@@ -50,6 +54,7 @@ from ..errors import InputError
 from ..settings import USD_FORMATS
 from ..textures import DOME_TABLE_FORMAT, read_factor_texture, scale_problem, write_factor_texture
 from . import _plugin
+from .mtlx import author_openpbr
 from .shader import (
     DOME_TABLE_INPUT,
     MAX_ADDITIVE,
@@ -273,7 +278,8 @@ def dome_table_file_name(name: str) -> str:
     return f"{name}_dome.exr"
 
 
-def _author_layer(path: Path, name: str, fac, lods: list[_Lod], preview, source, color_space, errors, up_axis):
+def _author_layer(path: Path, name: str, fac, lods: list[_Lod], preview, source, color_space, errors, up_axis,
+                  openpbr=None, with_preview: bool = True):
     from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     layout = fac.layout
@@ -344,10 +350,13 @@ def _author_layer(path: Path, name: str, fac, lods: list[_Lod], preview, source,
     material.CreateSurfaceOutput(RENDER_CONTEXT).ConnectToSource(node.CreateOutput("surface", Sdf.ValueTypeNames.Token))
     material.CreateSurfaceOutput("glslfx").ConnectToSource(storm.CreateOutput("surface", Sdf.ValueTypeNames.Token))
 
-    preview_shader = UsdShade.Shader.Define(stage, f"{mat_path}/PreviewSurface")
-    preview_shader.SetShaderId("UsdPreviewSurface")
-    _author_preview(preview_shader, preview or {})
-    material.CreateSurfaceOutput().ConnectToSource(preview_shader.CreateOutput("surface", Sdf.ValueTypeNames.Token))
+    if with_preview:
+        preview_shader = UsdShade.Shader.Define(stage, f"{mat_path}/PreviewSurface")
+        preview_shader.SetShaderId("UsdPreviewSurface")
+        _author_preview(preview_shader, preview or {})
+        material.CreateSurfaceOutput().ConnectToSource(preview_shader.CreateOutput("surface", Sdf.ValueTypeNames.Token))
+    if openpbr is not None:
+        author_openpbr(stage, material, mat_path, openpbr)
 
     channels = fac.num_channels
     if len(lods) == 1:
@@ -376,6 +385,8 @@ def write_material_asset(
     errors: Mapping | None = None,
     up_axis: str = "Y",
     dome_table: np.ndarray | None = None,
+    openpbr: Mapping | None = None,
+    with_preview: bool = True,
 ) -> dict:
     """Write ``factorization`` as a material asset folder ``out_dir`` (replaced whole, atomically).
 
@@ -398,6 +409,9 @@ def write_material_asset(
         up_axis: stage up axis, ``"Y"`` or ``"Z"``.
         dome_table: the dome table (:func:`usdbrdf.dome.fit_dome_table`); default fitted to
             ``factorization`` here. Written as ``textures/<name>_dome.exr``, shared by every level of detail.
+        openpbr: OpenPBR Surface inputs (:meth:`usdbrdf.openpbr.OpenPbr.inputs`, plus optionally ``errors``):
+            written as the ``mtlx`` render context's surface (:mod:`usdbrdf.usd.mtlx`); None: none.
+        with_preview: write the UsdPreviewSurface (the universal ``outputs:surface``); False leaves it out.
 
     Returns:
         A report: paths (layer, textures, relative to ``out_dir``), bytes,
@@ -463,7 +477,8 @@ def write_material_asset(
                 write_factor_texture(tmp / rel, lod.stored[spec.name], metadata=meta)
                 written_texels[rel] = lod.stored[spec.name]
                 textures.append(rel)
-        _author_layer(tmp / layer_name, name, factorization, prepared, preview, source, color_space, errors, up_axis)
+        _author_layer(tmp / layer_name, name, factorization, prepared, preview, source, color_space, errors, up_axis,
+                      openpbr=openpbr, with_preview=with_preview)
         _refuse_invalid(tmp / layer_name, name)
     _forget_layers(out_dir / layer_name)
     main = prepared[0]

@@ -20,6 +20,8 @@ from ..errors import InputError
 from . import _plugin
 from ..textures import scale_problem
 from .shader import MAX_ADDITIVE, MAX_TERMS, MAX_TEXTURES, PROJECTION_CODES, RENDER_CONTEXT
+from ..openpbr import OPENPBR_NODE_ID
+from .mtlx import openpbr_problems
 
 __all__ = ["Issue", "ValidationReport", "validate_asset", "without_baseline", "VALIDATOR_NAME"]
 
@@ -256,7 +258,9 @@ def _register_validator() -> None:
 
     def task(prim, time_range):
         try:
-            problems = _factored_material_problems(prim)
+            from pxr import UsdShade
+
+            problems = _factored_material_problems(prim) + openpbr_problems(UsdShade.Material(prim))
         except Exception as exc:  # a checker bug must show as a finding, not abort validation
             problems = [("error", "CheckerFailed", f"{type(exc).__name__}: {exc}", prim.GetPath())]
         return [
@@ -283,6 +287,12 @@ def _glslfx_unknown_here(err, sites) -> bool:
     Hydra (usd-core ships no glslfx parser), not of the asset; Storm parses it (scripts/storm_render.py)."""
     return (str(err.GetName()) == "MissingSourceTypeInRegistry" and "'glslfx'" in err.GetMessage()
             and bool(sites) and all(s.split(".")[0].endswith("/FactoredSurfaceStorm") for s in sites))
+
+
+def _openpbr_unknown_here(err) -> bool:
+    """usd-core's "shaderId 'ND_open_pbr_surface_surfaceshader' … not found in sdrRegistry": usd-core ships no
+    MaterialX Sdr parser; the network is checked against the MaterialX library instead (:mod:`.mtlx`)."""
+    return (str(err.GetName()) == "MissingShaderIdInRegistry" and f"'{OPENPBR_NODE_ID}'" in err.GetMessage())
 
 
 def _severity(kind) -> str:
@@ -362,6 +372,8 @@ def validate_asset(path: str | Path) -> ValidationReport:
         severity = _severity(err.GetType())
         if _glslfx_unknown_here(err, sites):
             severity = "info"  # this process has no Hydra, so no glslfx parser; Storm has one
+        elif _openpbr_unknown_here(err):
+            severity = "info"  # no MaterialX parser in usd-core; our validator checks it against MaterialX
         report.issues.append(
             Issue(
                 severity=severity,

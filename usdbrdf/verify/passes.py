@@ -19,6 +19,9 @@ pass          image in the report  what it draws
 ``generic``   (checked against     the same GLSL through the node's uniform loops, one program for every
               ``factored``)        layout (not timed)
 ``preview``   ``fallback``         UsdPreviewSurface as Storm shades it
+``openpbr``   ``openpbr``          the OpenPBR Surface fallback, MaterialX's own GLSL
+                                   (:mod:`usdbrdf.verify.mtlx_gl`); a material without one is drawn by
+                                   ``preview``, as a MaterialX renderer falls back to UsdPreviewSurface
 ``tabulated`` ``tabulated``        the measurement resampled into a 3D table
 ============  ===================  ============================================
 """
@@ -148,6 +151,18 @@ def _bind_table(prog, mat) -> None:
     prog["u_table"].value = TABLE_UNIT
 
 
+def _bind_openpbr(prog, mat) -> None:
+    from .mtlx_gl import bind_openpbr
+
+    bind_openpbr(prog, mat.openpbr)
+
+
+def _openpbr_program(ctx, mat):
+    from .mtlx_gl import openpbr_program
+
+    return openpbr_program(ctx)
+
+
 def _factored(mat) -> bool:
     return mat is not None and mat.factorization is not None
 
@@ -163,4 +178,7 @@ register_pass(RenderPass("generic", compile=lambda ctx, mat: _gl.program(ctx, "g
 register_pass(RenderPass("tabulated", compile=lambda ctx, mat: _gl.program(ctx, "tabulated"),
                          can_draw=lambda mat: mat is not None and mat.table is not None, bind=_bind_table,
                          fallback="preview", image="tabulated", label="tabulated 3D table",
-                         rank=2))
+                         rank=3))
+register_pass(RenderPass("openpbr", compile=_openpbr_program,
+                         can_draw=lambda mat: mat is not None and mat.openpbr is not None, bind=_bind_openpbr,
+                         fallback="preview", image="openpbr", label="OpenPBR fallback (MaterialX GLSL)", rank=2))

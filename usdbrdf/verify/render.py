@@ -35,6 +35,8 @@ class MaterialGpu:
     table: np.ndarray | None = None
     #: The asset's dome table (:mod:`usdbrdf.dome`; zeros for an asset without one).
     dome_table: np.ndarray | None = None
+    #: The material's OpenPBR fallback (:class:`usdbrdf.openpbr.OpenPbr`; None: it has none, or it is not drawn).
+    openpbr: object | None = None
     _textures: list = field(default_factory=list)
     _table_tex: object = None
     _dome_tex: object = None
@@ -95,7 +97,7 @@ class Renderer:
                 for path, mat in materials.items():
                     if rp.can_draw(mat):
                         self.programs[(rp.name, path)] = self._program(rp.compile(ctx, mat))
-            else:
+            elif rp.fallback is None or rp.applies(materials.values()):  # a pass no material needs: not compiled
                 self.programs[(rp.name, None)] = self._program(rp.compile(ctx, None))
         wh = (self.width, self.height)
         self.depth = ctx.depth_renderbuffer(wh)
@@ -110,8 +112,7 @@ class Renderer:
         """``prog`` with the camera and lights set, and its vertex array per mesh."""
         vp = np.ascontiguousarray(self.scene.camera.view_projection.T, dtype="f4")  # column-major for GL
         prog["u_view_proj"].write(vp.tobytes())
-        if "u_light_count" in prog:
-            _gl.set_lights(prog, self.scene.lights, self.scene.camera.eye)
+        _gl.set_lights(prog, self.scene.lights, self.scene.camera.eye)
         _gl.set_dome(prog, self.dome, self.dome_maps)
         attrs = [a for a in ("in_pos", "in_nrm", "in_tan") if a in prog]
         fmt = " ".join("3f" if a in attrs else "12x" for a in ("in_pos", "in_nrm", "in_tan"))
@@ -120,8 +121,7 @@ class Renderer:
     def set_lights(self, lights) -> None:
         """Light every shading program with ``lights`` (the scene's own are set at construction)."""
         for prog, _ in self.programs.values():
-            if "u_light_count" in prog:
-                _gl.set_lights(prog, lights, self.scene.camera.eye)
+            _gl.set_lights(prog, lights, self.scene.camera.eye)
 
     def set_dome(self, on: bool) -> None:
         """Switch the scene's DomeLight on or off in every shading program (on at construction)."""

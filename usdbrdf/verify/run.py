@@ -216,6 +216,7 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
     from pxr import UsdShade
 
     import usdbrdf.usd as uu
+    from ..usd.mtlx import read_openpbr
 
     scene = load_scene(path, lights=opts.lights, dome=opts.dome)
     stage, table_shape = scene.stage, opts.table_shape
@@ -233,6 +234,13 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
     for mpath in paths:
         prim = stage.GetPrimAtPath(mpath) if mpath is not None else None
         preview = PreviewGgx.from_material(UsdShade.Material(prim)) if prim else PreviewGgx.from_inputs({})
+        openpbr = read_openpbr(UsdShade.Material(prim)) if prim else None
+        if openpbr is not None and scene.dome is not None:
+            openpbr = None
+            note = ("the OpenPBR pass draws point and distant lights only (MaterialX's environment lighting is "
+                    "not wired to the dome's maps): not drawn under a DomeLight")
+            if note not in scene.notes:
+                scene.notes.append(note)
         entry = MaterialReport(path=mpath or "(unbound: UsdPreviewSurface defaults)", factored=mpath in factored,
                                preview=preview.inputs)
         fac = brdf = table = dome_table = None
@@ -269,8 +277,8 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
                 scene.notes.append(f"{mpath}: the asset has no dome table (written by an older usdbrdf): its "
                                    "factored node draws the dome black; convert it again")
             progress(stage_name, 1.0)
-        materials.append(LoadedMaterial(mpath, entry, MaterialGpu(fac, preview, table, dome_table), preview, fac,
-                                        brdf))
+        materials.append(LoadedMaterial(mpath, entry, MaterialGpu(fac, preview, table, dome_table, openpbr),
+                                        preview, fac, brdf))
     return Loaded(scene, materials, table_shape)
 
 
@@ -295,7 +303,7 @@ class Rendered:
 
 #: The passes the GPU-vs-CPU checks draw (under point lights): the factored and preview passes have CPU
 #: twins, the generic program must equal the specialised one.
-CHECKED_PASSES = ("factored", "preview", "generic")
+CHECKED_PASSES = ("factored", "preview", "generic", "openpbr")
 
 
 def render_passes(loaded: Loaded, opts: VerifyOptions, progress=_no_progress) -> Rendered:
@@ -309,7 +317,8 @@ def render_passes(loaded: Loaded, opts: VerifyOptions, progress=_no_progress) ->
         drawn = [rp for rp in PASSES.values() if rp.applies(gpu.values())]
         frames_of = {rp.name: renderer.render(rp.name) for rp in drawn}
         images = {rp.image: frames_of[rp.name] for rp in drawn if rp.image is not None}
-        check_lights, checks, dome_only = scene.lights, {n: frames_of[n] for n in CHECKED_PASSES}, {}
+        checked = [n for n in CHECKED_PASSES if n in frames_of]
+        check_lights, checks, dome_only = scene.lights, {n: frames_of[n] for n in checked}, {}
         if scene.dome is not None:
             # the dome alone (for the dome's own scores), then the point lights alone (for the GPU-vs-CPU checks)
             if scene.lights:
@@ -320,7 +329,7 @@ def render_passes(loaded: Loaded, opts: VerifyOptions, progress=_no_progress) ->
             check_lights = scene.lights or default_lights(1.0)
             renderer.set_lights(check_lights)
             renderer.set_dome(False)
-            checks = {name: renderer.render(name) for name in CHECKED_PASSES}
+            checks = {name: renderer.render(name) for name in checked}
             renderer.set_dome(True)
             renderer.set_lights(scene.lights)
         progress("GPU passes", 0.5)
@@ -368,7 +377,7 @@ def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, 
     scene, gbuf = loaded.scene, rendered.gbuf
     shape = gbuf.covered.shape + (3,)
     reference = np.zeros(shape)
-    cpu = {"factored": np.zeros(shape), "preview": np.zeros(shape)}
+    cpu = {"factored": np.zeros(shape), "preview": np.zeros(shape), "openpbr": np.zeros(shape)}
     dome = np.zeros(shape) if scene.dome is not None else None
     halves = [np.zeros(shape), np.zeros(shape)] if scene.dome is not None else None
     stderr = np.zeros(shape) if scene.dome is not None else None
@@ -398,6 +407,9 @@ def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, 
         cpu["factored"][mask] = shade(own, gbuf, mask, rendered.check_lights, eye)
         if mat.factorization is not None:
             cpu["preview"][mask] = shade(mat.preview.evaluate, gbuf, mask, rendered.check_lights, eye)
+        if "openpbr" in rendered.checks:  # a material without OpenPBR is drawn by the preview pass there
+            openpbr = mat.gpu.openpbr.evaluate if mat.gpu.openpbr is not None else mat.preview.evaluate
+            cpu["openpbr"][mask] = shade(openpbr, gbuf, mask, rendered.check_lights, eye)
         progress(stage_name, 1.0)
     return Reference(reference, cpu, dome, halves, stderr)
 
@@ -440,6 +452,9 @@ def compare_passes(loaded: Loaded, rendered: Rendered, ref: Reference, opts: Ver
         mat.entry.gpu_cpu_max_rel_diff = compare.max_rel_diff(checks["factored"], ref.cpu["factored"], mask)
         mat.entry.fallback_gpu_cpu_max_rel_diff = compare.max_rel_diff(checks["preview"], ref.cpu["preview"], mask)
         mat.entry.generic_max_rel_diff = compare.max_rel_diff(checks["generic"], checks["factored"], mask)
+        if "openpbr" in checks and mat.gpu.openpbr is not None:
+            mat.entry.openpbr_gpu_cpu_max_rel_diff = compare.max_rel_diff(checks["openpbr"], ref.cpu["openpbr"],
+                                                                          mask)
         mat.entry.passed = opts.max_flip is None or mat.entry.flip["factored"] <= opts.max_flip
     if not any(m.entry.verified for m in loaded.materials):
         raise InputError(f"{loaded.scene.layer}: no factored material is visible from the camera")

@@ -5,14 +5,20 @@ Runs in the Storm environment that ``bash scripts/setup.sh --storm`` creates
 ``pxr`` clashes with usd-core's, so it lives in its own environment and
 process)::
 
-    .venv-storm/bin/python scripts/storm_render.py STAGE OUT.exr [--size 256] [--no-glslfx]
+    .venv-storm/bin/python scripts/storm_render.py STAGE OUT.exr [--size 256] [--surface factored|preview|openpbr]
     .venv-storm/bin/python scripts/storm_render.py --asset ASSET.usda OUT.exr   # on a lit sphere
 
 The stage's first camera and its UsdLux lights are used (no camera headlight).
 ``--asset`` writes ``OUT.stage.usda`` beside OUT: a unit sphere bound to the
-asset's material, a camera on +z and one normalized distant light. ``--no-glslfx``
-renders the material's universal ``outputs:surface`` (the UsdPreviewSurface
-fallback) by blocking ``outputs:glslfx:surface`` in a session layer.
+asset's material, a camera on +z and one normalized distant light. ``--surface``
+picks what each Material shows, by blocking render-context outputs in a session
+layer: ``factored`` (as authored: Storm takes ``glslfx`` first), ``openpbr``
+(``outputs:glslfx:surface`` blocked: Storm's MaterialX path draws
+``outputs:mtlx:surface``) or ``preview`` (both blocked: the universal
+``outputs:surface``, the UsdPreviewSurface fallback; ``--no-glslfx`` is its old
+name). Storm's MaterialX path needs the MaterialX standard library:
+``PXR_MTLX_STDLIB_SEARCH_PATHS`` is set to the one bpy carries (the path
+compiled into bpy's OpenUSD does not exist on a user's machine), unless set.
 
 How: an EGL context on Mesa's surfaceless platform, OpenGL 4.5 compatibility
 profile (Storm in OpenUSD 25.08 calls glEnable(GL_POINT_SPRITE), an error in a
@@ -37,12 +43,21 @@ def _fail(message: str) -> NoReturn:
     sys.exit(2)
 
 
+#: Which render-context outputs each ``--surface`` blocks.
+BLOCKED_OUTPUTS = {"factored": (), "openpbr": ("outputs:glslfx:surface",),
+                   "preview": ("outputs:glslfx:surface", "outputs:mtlx:surface")}
+
+
 def _bpy_pxr() -> None:
-    """Put the ``pxr`` that bpy carries on sys.path (bpy does not: it lives under bpy/<version>/python/...)."""
+    """Put the ``pxr`` that bpy carries on sys.path (bpy does not: it lives under bpy/<version>/python/...), and
+    point Storm's MaterialX at bpy's MaterialX libraries."""
     for base in sys.path:
         found = sorted(glob.glob(os.path.join(base, "bpy", "*", "python", "lib", "python3.*", "site-packages")))
         if found and os.path.isdir(os.path.join(found[-1], "pxr")):
             sys.path.insert(0, found[-1])
+            libraries = os.path.join(base, "bpy", "lib", "materialx", "libraries")
+            if os.path.isdir(libraries):
+                os.environ.setdefault("PXR_MTLX_STDLIB_SEARCH_PATHS", libraries)
             return
     _fail("no pxr with Storm here: run with .venv-storm/bin/python after `bash scripts/setup.sh --storm`")
 
@@ -132,18 +147,19 @@ def probe_stage(asset: Path, out: Path, mesh: bool = False) -> Path:
     return out
 
 
-def render(stage_path: Path, out: Path, size: int, glslfx: bool = True, frames: int = 0) -> float | None:
+def render(stage_path: Path, out: Path, size: int, surface: str = "factored", frames: int = 0) -> float | None:
     """Render ``stage_path`` through its first camera with Storm into ``out`` (linear half-float EXR); with
     ``frames``, render it that many times more and return the median milliseconds of one (warm, each a whole
     ``FrameRecorder.Record``: draw, read back and write; None without)."""
     from pxr import Sdf, Usd, UsdAppUtils, UsdGeom, UsdShade
 
     stage = Usd.Stage.Open(str(stage_path))
-    if not glslfx:
-        with Usd.EditContext(stage, stage.GetSessionLayer()):
-            for prim in stage.Traverse():
-                if prim.IsA(UsdShade.Material) and prim.HasAttribute("outputs:glslfx:surface"):
-                    prim.GetAttribute("outputs:glslfx:surface").SetConnections([])
+    with Usd.EditContext(stage, stage.GetSessionLayer()):
+        for prim in stage.Traverse():
+            if prim.IsA(UsdShade.Material):
+                for name in BLOCKED_OUTPUTS[surface]:
+                    if prim.HasAttribute(name):
+                        prim.GetAttribute(name).SetConnections([])
     camera = next((p for p in stage.Traverse() if p.IsA(UsdGeom.Camera)), None)
     if camera is None:
         _fail(f"{stage_path}: no camera")
@@ -172,7 +188,9 @@ def main(argv=None) -> int:
     parser.add_argument("out", type=Path, help="output image (.exr: linear half float)")
     parser.add_argument("--size", type=int, default=256, help="width and height in pixels (16..2048)")
     parser.add_argument("--asset", action="store_true", help="render the asset's material on a lit sphere")
-    parser.add_argument("--no-glslfx", action="store_true", help="render the UsdPreviewSurface fallback")
+    parser.add_argument("--surface", choices=sorted(BLOCKED_OUTPUTS), default="factored",
+                        help="what each Material shows: factored (as authored), openpbr or preview")
+    parser.add_argument("--no-glslfx", action="store_true", help="the same as --surface preview")
     parser.add_argument("--frames", type=int, default=0, help="also time this many warm frames (prints frame_ms)")
     args = parser.parse_args(argv)
     if not 16 <= args.size <= 2048:
@@ -182,7 +200,8 @@ def main(argv=None) -> int:
     _bpy_pxr()
     gl_context(args.size)
     stage = probe_stage(args.stage, args.out.with_suffix(".stage.usda")) if args.asset else args.stage
-    ms = render(stage, args.out, args.size, glslfx=not args.no_glslfx, frames=max(0, min(args.frames, 100)))
+    surface = "preview" if args.no_glslfx else args.surface
+    ms = render(stage, args.out, args.size, surface=surface, frames=max(0, min(args.frames, 100)))
     print(f"wrote {args.out}")
     if ms is not None:
         print(f"frame_ms {ms:.3f}")

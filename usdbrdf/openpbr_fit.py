@@ -1,0 +1,148 @@
+"""Fit OpenPBR Surface (:mod:`usdbrdf.openpbr`) to a measurement: the fallback MaterialX renderers draw.
+
+The loss is the render-weighted error :func:`usdbrdf.metrics.render_rmse`
+squared (ln(ε + f̂ cosθ_i) − ln(ε + f cosθ_i), weights w cosθ_i cosθ_o, ε from
+the measurement alone), the error a lit, viewed surface shows, minimised by
+jaxopt's ScipyMinimize (scipy's L-BFGS-B on a jitted JAX value and gradient,
+float64), as :mod:`usdbrdf.ggx_fit` minimises its loss.
+
+Constraints by reparameterisation, so plain L-BFGS applies: every colour,
+weight and roughness is a sigmoid (colours and weights in (0, 1); specular
+and fuzz roughness in (:data:`ROUGHNESS_MIN`, 1)); the specular IOR is
+1 + 2 sigmoid, (1, 3). The loss is not convex (a dielectric and a metal
+explain a grey highlight alike; roughness has local minima), so the fit runs
+from :data:`STARTS` and keeps the lowest loss.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import InputError
+from .metrics import brdf_errors, render_eps, render_weights
+from .openpbr import OpenPbr, openpbr_response
+from .samples import MeasuredBrdf
+
+__all__ = ["OpenPbrFit", "fit_openpbr", "STARTS", "ROUGHNESS_MIN"]
+
+#: Smallest specular / fuzz roughness the reparameterisation reaches (α = 1e-4: a mirror on any display).
+ROUGHNESS_MIN = 0.01
+#: Starts (metalness, specular roughness): a rough and a smooth dielectric, a rough and a smooth metal.
+STARTS = ((0.05, 0.5), (0.05, 0.15), (0.9, 0.4), (0.9, 0.1))
+
+
+def _logit(p):
+    p = np.clip(np.asarray(p, dtype=np.float64), 1e-6, 1 - 1e-6)
+    return np.log(p / (1.0 - p))
+
+
+def _unpack(theta, c: int) -> dict:
+    """θ → the :class:`OpenPbr` fields as JAX arrays (see the module docstring)."""
+    import jax
+
+    s = jax.nn.sigmoid
+    k = 0
+    out = {}
+    for name, size in _LAYOUT(c):
+        value = theta[k : k + size] if size > 1 else theta[k]
+        k += size
+        if name == "specular_ior":
+            out[name] = 1.0 + 2.0 * s(value)
+        elif name in ("specular_roughness", "fuzz_roughness"):
+            out[name] = ROUGHNESS_MIN + (1.0 - ROUGHNESS_MIN) * s(value)
+        else:
+            out[name] = s(value)
+    return out
+
+
+def _LAYOUT(c: int) -> tuple[tuple[str, int], ...]:
+    """(field, size) of θ, in order."""
+    return (("base_color", c), ("base_metalness", 1), ("base_diffuse_roughness", 1), ("specular_color", c),
+            ("specular_roughness", 1), ("specular_ior", 1), ("coat_weight", 1), ("coat_roughness", 1),
+            ("fuzz_weight", 1), ("fuzz_color", c), ("fuzz_roughness", 1))
+
+
+def _theta0(c: int, base_color, metalness: float, roughness: float) -> np.ndarray:
+    start = {"base_color": np.asarray(base_color), "base_metalness": metalness, "base_diffuse_roughness": 0.1,
+             "specular_color": np.full(c, 0.9), "specular_roughness": (roughness - ROUGHNESS_MIN) / (1 - ROUGHNESS_MIN),
+             "specular_ior": 0.25, "coat_weight": 0.02, "coat_roughness": 0.2, "fuzz_weight": 0.02,
+             "fuzz_color": np.full(c, 0.5), "fuzz_roughness": 0.5}
+    return np.concatenate([np.atleast_1d(_logit(start[name])).repeat(size if np.ndim(start[name]) == 0 else 1)
+                           for name, size in _LAYOUT(c)])
+
+
+@lru_cache(maxsize=8)
+def _solver(c: int, maxiter: int, tol: float):
+    """(jaxopt L-BFGS-B solver, jitted objective) for ``c`` channels, compiled once per shape."""
+    import jax
+    import jax.numpy as jnp
+    import jaxopt
+
+    def objective(theta, wi, wo, f, w, eps):
+        response = openpbr_response(wi, wo, _unpack(theta, c))
+        d = jnp.log(eps + response) - jnp.log(eps + jnp.maximum(f, 0.0) * wi[:, 2:3])
+        return jnp.sum(w[:, None] * d * d) / (jnp.sum(w) * c)
+
+    solver = jaxopt.ScipyMinimize(fun=objective, method="L-BFGS-B", maxiter=maxiter, tol=tol, jit=True)
+    return solver, jax.jit(objective)
+
+
+@dataclass(frozen=True)
+class OpenPbrFit:
+    """A fitted OpenPBR Surface and how well it fits (``errors``: :func:`usdbrdf.metrics.brdf_errors` on the
+    valid samples, ``render_rmse`` included; ``diagnostics``: seconds, loss, iterations, starts)."""
+
+    params: OpenPbr
+    errors: dict = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)
+
+    def evaluate(self, wi, wo) -> np.ndarray:
+        return self.params.evaluate(wi, wo)
+
+    def asset_openpbr(self) -> dict:
+        """What :func:`usdbrdf.usd.write_material_asset` takes as ``openpbr``: the inputs and the fit's errors."""
+        return {**self.params.inputs(), "errors": dict(self.errors)}
+
+
+def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 300, tol: float = 1e-10, starts=STARTS) -> OpenPbrFit:
+    """Fit OpenPBR Surface to the valid samples of ``brdf`` above the horizon (module docstring)."""
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    m = brdf.valid & (brdf.weights > 0) & (brdf.wi[:, 2] > 0) & (brdf.wo[:, 2] > 0)
+    if np.count_nonzero(m) < 16:
+        raise InputError("fit_openpbr: fewer than 16 valid samples above the horizon")
+    t0 = time.perf_counter()
+    c = brdf.num_channels
+    wi_np, wo_np, f_np = brdf.wi[m], brdf.wo[m], brdf.values[m]
+    w_np = render_weights(wi_np, wo_np, brdf.weights[m])
+    eps = render_eps(f_np, wi_np, w_np)
+    args = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (wi_np, wo_np, f_np, w_np)) + (jnp.float64(eps),)
+    solver, objective = _solver(c, int(maxiter), float(tol))
+    # a diffuse start from the data: π × a low quantile of f
+    base0 = np.clip(np.pi * np.quantile(np.maximum(f_np, 0.0), 0.1, axis=0), 0.02, 0.95)
+    tried, best = [], None
+    for metalness, roughness in starts:
+        theta0 = jnp.asarray(_theta0(c, base0 if metalness < 0.5 else np.full(c, 0.8), metalness, roughness))
+        theta, state = solver.run(theta0, *args)
+        value = float(objective(theta, *args))
+        tried.append({"metalness": metalness, "roughness": roughness, "loss": value, "iterations": int(state.iter_num)})
+        if np.isfinite(value) and (best is None or value < best[0]):
+            best = (value, theta, int(state.iter_num))
+    if best is None:
+        raise InputError("fit_openpbr: the loss is not finite at any start (check the measurement's values)")
+    value, theta, iterations = best
+    p = {k: np.asarray(v) for k, v in _unpack(theta, c).items()}
+    params = OpenPbr(**{k: (tuple(float(x) for x in v) if v.ndim else float(v)) for k, v in p.items()})
+    seconds = time.perf_counter() - t0
+    valid = brdf.valid
+    errors = brdf_errors(params.evaluate(brdf.wi[valid], brdf.wo[valid]), brdf.values[valid], brdf.wi[valid],
+                         brdf.weights[valid], wo=brdf.wo[valid])
+    return OpenPbrFit(params=params, errors=errors, diagnostics={
+        "fit_seconds": seconds, "final_loss": value, "iterations": iterations, "starts": tried,
+        "samples": int(np.count_nonzero(m)), "solver": "jaxopt.ScipyMinimize L-BFGS-B, float64, render loss"})
