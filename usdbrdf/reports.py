@@ -181,9 +181,14 @@ class StormReport(Report):
     flip_factored_vs_moderngl: float
     flip_fallback: float
     flip_fallback_vs_moderngl: float
+    #: The OpenPBR fallback through Storm's MaterialX path (when a material has one; against moderngl's
+    #: MaterialX GLSL where that pass is drawn).
+    flip_openpbr: float | None = optional()
+    flip_openpbr_vs_moderngl: float | None = optional()
     #: With ``--frames``: median ms of one warm Storm frame (draw, read back, write) of each render.
     factored_ms: float | None = optional()
     fallback_ms: float | None = optional()
+    openpbr_ms: float | None = optional()
 
 
 @dataclass
@@ -201,6 +206,8 @@ class MaterialReport(Report):
     resolution: int | None = optional()
     texture_bytes: int | None = optional()
     texture_bytes_half: int | None = optional()
+    #: The material's OpenPBR fallback inputs (None: it has none).
+    openpbr: dict | None = optional()
     source: dict | None = optional()
     table: dict | None = optional()
     pixels: int | None = optional()
@@ -264,6 +271,7 @@ class VerifyReport(Report):
     exposure: float
     flip_storm_factored: float | None = optional()
     flip_storm_fallback: float | None = optional()
+    flip_storm_openpbr: float | None = optional()
     storm: StormReport | None = optional()
     #: With a DomeLight: the dome read (name, texture, size, radiance), Storm's maps as built, the reference's
     #: Monte Carlo (rounds, samples a pixel, relative standard error, FLIP between two halves of its samples),

@@ -56,7 +56,8 @@ def verify(
     max_flip: float = typer.Option(None, "--max-flip", help="Exit 1 when a material's mean FLIP exceeds this."),
     lights: str = typer.Option(
         "stage", "--lights",
-        help="'stage' (the stage's lights, else the default rig), 'default', or 'x,y,z,I;...' "
+        help="'stage' (the stage's lights, else the default rig), 'default', 'distant' (the default rig as "
+             "distant lights, same irradiance at the object), or 'x,y,z,I;...' "
              "(point lights; x,y,z,r,g,b for colour; distant:dx,dy,dz,E for a distant light).",
     ),
     source: Path = typer.Option(None, "--source", help="Measurement file to use instead of the recorded source path."),

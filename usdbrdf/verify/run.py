@@ -234,15 +234,15 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
     for mpath in paths:
         prim = stage.GetPrimAtPath(mpath) if mpath is not None else None
         preview = PreviewGgx.from_material(UsdShade.Material(prim)) if prim else PreviewGgx.from_inputs({})
-        openpbr = read_openpbr(UsdShade.Material(prim)) if prim else None
-        if openpbr is not None and scene.dome is not None:
-            openpbr = None
-            note = ("the OpenPBR pass draws point and distant lights only (MaterialX's environment lighting is "
-                    "not wired to the dome's maps): not drawn under a DomeLight")
+        network = read_openpbr(UsdShade.Material(prim)) if prim else None
+        openpbr = network if scene.dome is None else None  # what the moderngl OpenPBR pass draws
+        if network is not None and openpbr is None:
+            note = ("the moderngl OpenPBR pass draws point and distant lights only (MaterialX's environment "
+                    "lighting is not wired to the dome's maps): not drawn under a DomeLight")
             if note not in scene.notes:
                 scene.notes.append(note)
         entry = MaterialReport(path=mpath or "(unbound: UsdPreviewSurface defaults)", factored=mpath in factored,
-                               preview=preview.inputs)
+                               preview=preview.inputs, openpbr=network.inputs() if network is not None else None)
         fac = brdf = table = dome_table = None
         if mpath in factored:
             stage_name = f"material {_material_name(mpath)}"
@@ -545,7 +545,8 @@ def write_outputs(out_dir: Path, report: VerifyReport, loaded: Loaded, rendered:
             storm_images, storm_maps = _storm_pass(tmp, loaded.scene, opts.size, opts.storm_python, ref.radiance,
                                                    images, rendered.gbuf.covered, compared.factored_mask,
                                                    opts.flip_mode, compared.exposure, report,
-                                                   storm_frames=min(int(opts.frames), 10))
+                                                   storm_frames=min(int(opts.frames), 10),
+                                                   openpbr=any(m.entry.openpbr for m in loaded.materials))
             images.update(storm_images)
             maps.update(storm_maps)
             progress("Storm", 1.0)
@@ -558,19 +559,23 @@ def write_outputs(out_dir: Path, report: VerifyReport, loaded: Loaded, rendered:
 
 
 def _storm_pass(tmp: Path, scene, size: int, python, reference, images, covered, fmask, flip_mode, exposure,
-                report: VerifyReport, storm_frames: int = 0) -> tuple[dict, dict]:
-    """Render ``scene`` through Storm into ``tmp/storm`` (factored node and fallback); fills ``report.storm``
-    and the ``flip_storm_*`` fields; returns the two images and their FLIP maps against the reference, each
-    keyed ``storm_factored`` and ``storm_fallback``."""
+                report: VerifyReport, storm_frames: int = 0, openpbr: bool = False) -> tuple[dict, dict]:
+    """Render ``scene`` through Storm into ``tmp/storm`` (factored node, UsdPreviewSurface fallback and, with
+    ``openpbr``, the OpenPBR fallback through Storm's MaterialX path); fills ``report.storm`` and the
+    ``flip_storm_*`` fields; returns the images and their FLIP maps against the reference, each keyed
+    ``storm_factored``, ``storm_fallback`` (and ``storm_openpbr``)."""
     from .report import read_exr
     from .storm import render_storm, write_storm_stage
 
     t0 = time.perf_counter()
     stage = write_storm_stage(scene, tmp / "storm" / "scene.usda")
     out, frame_ms = {}, {}
-    for kind, glslfx in (("storm_factored", True), ("storm_fallback", False)):
+    surfaces = [("storm_factored", "factored"), ("storm_fallback", "preview")]
+    if openpbr:
+        surfaces.append(("storm_openpbr", "openpbr"))
+    for kind, surface in surfaces:
         exr, frame_ms[kind.removeprefix("storm_") + "_ms"] = render_storm(
-            stage, tmp / "storm" / f"{kind}.exr", size, glslfx=glslfx, python=python, frames=storm_frames)
+            stage, tmp / "storm" / f"{kind}.exr", size, surface=surface, python=python, frames=storm_frames)
         img = read_exr(exr)
         if img.shape[:2] != reference.shape[:2]:
             raise InputError(f"Storm rendered {img.shape[1]}×{img.shape[0]} pixels, expected "
@@ -582,10 +587,17 @@ def _storm_pass(tmp: Path, scene, size: int, python, reference, images, covered,
         short = kind.removeprefix("storm_")
         maps[kind] = compare.flip(reference, img, covered, flip_mode, exposure)[0]
         scores[f"flip_{short}"] = float(maps[kind][fmask].mean())  # as the moderngl images' means are taken
-        scores[f"flip_{short}_vs_moderngl"] = float(compare.flip(images[short], img, fmask, flip_mode, exposure)[1])
+        if short in images:  # (the moderngl OpenPBR pass is not drawn under a dome)
+            scores[f"flip_{short}_vs_moderngl"] = float(compare.flip(images[short], img, fmask, flip_mode,
+                                                                     exposure)[1])
+    if openpbr and any(light.is_point for light in scene.lights):
+        scene.notes.append("Storm's MaterialX path attenuates point and sphere lights as I / (d + 1)^2 (MaterialX's "
+                           "point light, as Storm binds it), not I / d^2 as USD and the reference: "
+                           "flip_storm_openpbr includes that; --lights distant lights every renderer alike")
     report.storm = StormReport(stage="storm/scene.usda", seconds=seconds, **scores, **frame_ms)
     report.flip_storm_factored = report.storm.flip_factored
     report.flip_storm_fallback = report.storm.flip_fallback
+    report.flip_storm_openpbr = report.storm.flip_openpbr
     return out, maps
 
 
@@ -637,12 +649,15 @@ def _write_images(out: Path, reference, images, maps, covered, exposure, report:
     for kind, rp in shown.items():
         panels.append((f"{rp.label or kind}  FLIP {report.flip[kind]:.4f}\nPSNR {report.psnr[kind]:.1f} dB"
                        f"{ms(rp.timing_key)}{_bytes_caption(t, kind)}", compare.tone_map(images[kind], exposure)))
-    storm_kinds = [("factored", "factored node"), ("fallback", "UsdPreviewSurface")] if report.storm else []
+    storm_kinds = [(kind, label) for kind, label in (("factored", "factored node"), ("fallback", "UsdPreviewSurface"),
+                                                     ("openpbr", "OpenPBR (MaterialX)"))
+                   if f"storm_{kind}" in images]
     if report.storm is not None:
         st = report.storm.to_dict()
         for kind, label in storm_kinds:
+            against = st.get(f"flip_{kind}_vs_moderngl")
             panels.append((f"Hydra Storm, {label}  FLIP {st[f'flip_{kind}']:.4f}\n"
-                           f"{st[f'flip_{kind}_vs_moderngl']:.4f} against moderngl",
+                           + (f"{against:.4f} against moderngl" if against is not None else "moderngl not drawn"),
                            compare.tone_map(images[f"storm_{kind}"], exposure)))
     panels.append(("", None))  # the FLIP maps start the next row, under their images
     for kind in shown:

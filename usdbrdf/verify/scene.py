@@ -526,10 +526,25 @@ def default_lights(radius: float = 1.0, up_axis: str = "Y") -> list[Light]:
     return out
 
 
+def distant_rig(radius: float = 1.0, up_axis: str = "Y") -> list[Light]:
+    """The default rig (:func:`default_lights`) as distant lights: each from its light's direction, with the
+    irradiance that light gives at the object's centre (I / d²). A rig every renderer lights alike whatever its
+    point-light falloff (Storm's MaterialX path attenuates point lights as I / (d + 1)², MaterialX's own
+    point light, where USD's is I / d²)."""
+    out = []
+    for light in default_lights(radius, up_axis):
+        p = np.asarray(light.position, dtype=np.float64)
+        d2 = float(p @ p)
+        out.append(Light(intensity=tuple(float(i) / d2 for i in light.intensity),
+                         direction=tuple(float(x) for x in -p / math.sqrt(d2)), name=light.name))
+    return out
+
+
 def parse_lights(text: str, radius: float = 1.0, up_axis: str = "Y") -> list[Light] | None:
     """Lights from a command-line value; ``None`` means "use the stage's (or the default rig)".
 
-    ``"default"`` is the default rig, ``"stage"`` the stage's lights. Otherwise
+    ``"default"`` is the default rig, ``"distant"`` the same rig as distant lights (:func:`distant_rig`),
+    ``"stage"`` the stage's lights. Otherwise
     ``;``-separated lights ``x,y,z,I`` (point light, grey intensity),
     ``x,y,z,r,g,b`` (point light, RGB) or ``distant:dx,dy,dz,E`` /
     ``distant:dx,dy,dz,r,g,b`` (direction from the light into the scene).
@@ -539,6 +554,8 @@ def parse_lights(text: str, radius: float = 1.0, up_axis: str = "Y") -> list[Lig
         return None
     if text == "default":
         return default_lights(radius, up_axis)
+    if text == "distant":
+        return distant_rig(radius, up_axis)
     out = []
     for k, item in enumerate(p for p in text.split(";") if p.strip()):
         item = item.strip()

@@ -10,9 +10,10 @@ normalized ``SphereLight`` / ``DistantLight`` (read back by
 :mod:`usdbrdf.verify.scene` as the same lights) and its DomeLight (the
 environment written beside the stage as ``dome.exr``), each mesh bound to a
 reference of its material in the verified layer — and :func:`render_storm`
-renders it with ``storm_render.py`` (beside this file) twice: the factored
-node (the asset's inline glslfx) and, with ``outputs:glslfx:surface``
-blocked, the UsdPreviewSurface fallback.
+renders it with ``storm_render.py`` (beside this file) once per surface:
+the factored node (the asset's inline glslfx), the OpenPBR fallback through
+Storm's MaterialX path (``outputs:glslfx:surface`` blocked) and the
+UsdPreviewSurface fallback (the ``mtlx`` surface blocked too).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import frame_from_normal
 
-__all__ = ["storm_python", "write_storm_stage", "render_storm", "STORM_SCRIPT", "STORM_TIMEOUT_S"]
+__all__ = ["storm_python", "write_storm_stage", "render_storm", "STORM_SCRIPT", "STORM_TIMEOUT_S", "STORM_SURFACES"]
 
 #: The renderer script, run by path with the Storm environment's interpreter (usdbrdf is not installed there).
 STORM_SCRIPT = Path(__file__).with_name("storm_render.py")
@@ -138,14 +139,19 @@ def write_storm_stage(scene, path: Path) -> Path:
     return path
 
 
-def render_storm(stage: Path, out: Path, size: int, glslfx: bool = True, python: Path | None = None,
+#: What :func:`render_storm` can make each Material show (``storm_render.py --surface``).
+STORM_SURFACES = ("factored", "openpbr", "preview")
+
+
+def render_storm(stage: Path, out: Path, size: int, surface: str = "factored", python: Path | None = None,
                  frames: int = 0) -> tuple[Path, float | None]:
-    """Render ``stage`` through Storm into ``out`` (linear EXR); one clear error when Storm fails. Returns
-    ``out`` and, with ``frames``, the median ms of that many warm Storm frames (else None)."""
+    """Render ``stage`` through Storm into ``out`` (linear EXR), each Material showing ``surface`` (one of
+    :data:`STORM_SURFACES`); one clear error when Storm fails. Returns ``out`` and, with ``frames``, the median
+    ms of that many warm Storm frames (else None)."""
+    if surface not in STORM_SURFACES:
+        raise ValueError(f"surface must be one of {STORM_SURFACES}, got {surface!r}")
     python = python or storm_python()
-    cmd = [str(python), str(STORM_SCRIPT), str(stage), str(out), "--size", str(int(size))]
-    if not glslfx:
-        cmd.append("--no-glslfx")
+    cmd = [str(python), str(STORM_SCRIPT), str(stage), str(out), "--size", str(int(size)), "--surface", surface]
     if frames > 0:
         cmd += ["--frames", str(int(frames))]
     try:
