@@ -274,3 +274,56 @@ def test_converted_rgl_assets_render_in_storm_as_in_the_verifier(name, tmp_path,
           round(report.flip_factored, 4))
     assert st.flip_factored_vs_moderngl <= 0.02
     assert st.flip_factored <= report.flip_factored + 0.005
+
+
+@pytest.mark.slow
+@pytest.mark.storm
+@pytest.mark.parametrize("case", ["plastic", "metal", "coated", "fuzzy"])
+def test_storm_draws_the_openpbr_fallback_as_materialx_glsl_does(case, tmp_path):
+    """The OpenPBR network through Storm's MaterialX path (bpy's MaterialX libraries) against the verifier's
+    OpenPBR pass (MaterialX's generated GLSL, whose BRDF usdbrdf.openpbr restates to 1e-5), under distant lights,
+    where Storm's MaterialX lights and USD's agree: the fitted BRDF is the one Storm draws."""
+    if not STORM_PY.is_file():
+        pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
+    from test_openpbr import CASES
+
+    from usdbrdf.geometry import uniform_hemisphere
+    from usdbrdf.verify import verify
+    from usdbrdf.verify.scene import distant_rig
+
+    r = 8
+    fac = Factorization(get_layout("pgp", r), {"p": np.ones((r, r, 3)), "g": np.ones((r, r, 3))}, ALBEDO / np.pi)
+    uu.write_material_asset(fac, tmp_path / case, case, openpbr=CASES[case].inputs())
+    wi, wo = uniform_hemisphere(3000, 1), uniform_hemisphere(3000, 2)
+    np.savez(tmp_path / "m.npz", wi=wi, wo=wo, f=fac.evaluate(wi, wo))
+    report = verify(tmp_path / case / f"{case}.usda", tmp_path / "v", size=128, frames=0, table_shape=None,
+                    source=tmp_path / "m.npz", storm=True, lights=distant_rig())
+    print(case, "OpenPBR: Storm vs moderngl", round(report.storm.flip_openpbr_vs_moderngl, 4))
+    assert report.storm.flip_openpbr_vs_moderngl < 0.03
+    assert (tmp_path / "v" / "storm" / "storm_openpbr.exr").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.storm
+def test_storms_materialx_point_lights_fall_off_as_one_over_d_plus_one_squared(tmp_path):
+    """What verify's note says of Storm's MaterialX path: a point light of intensity I at distance d lights the
+    OpenPBR network with I / (d + 1)², where USD (and Storm's own glslfx) use I / d²."""
+    if not STORM_PY.is_file():
+        pytest.skip("no Storm environment (.venv-storm): bash scripts/setup.sh --storm")
+    from test_openpbr import CASES
+
+    from usdbrdf.geometry import uniform_hemisphere
+    from usdbrdf.verify import verify
+    from usdbrdf.verify.scene import Light
+
+    r = 8
+    fac = Factorization(get_layout("pgp", r), {"p": np.ones((r, r, 3)), "g": np.ones((r, r, 3))}, ALBEDO / np.pi)
+    uu.write_material_asset(fac, tmp_path / "plastic", "plastic", openpbr=CASES["plastic"].inputs())
+    wi, wo = uniform_hemisphere(3000, 1), uniform_hemisphere(3000, 2)
+    np.savez(tmp_path / "m.npz", wi=wi, wo=wo, f=fac.evaluate(wi, wo))
+    d = 3.0  # the light 3 units in front of the sphere's front pole (z = 1), on the camera's axis
+    verify(tmp_path / "plastic" / "plastic.usda", tmp_path / "v", size=65, frames=0, table_shape=None,
+           source=tmp_path / "m.npz", storm=True, lights=[Light(intensity=(9.0,) * 3, position=(0.0, 0.0, 1.0 + d))])
+    storm = _read(tmp_path / "v" / "storm" / "storm_openpbr.exr")[32, 32]
+    moderngl = _read(tmp_path / "v" / "openpbr.exr")[32, 32]
+    np.testing.assert_allclose(storm / moderngl, (d / (d + 1.0)) ** 2, rtol=0.02)

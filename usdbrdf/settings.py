@@ -60,7 +60,7 @@ class ConvertSettings:
     budget: int | None = None
     #: ``probe`` (HDR-FLIP of a small render of the verifier's default scene) or ``held-out``.
     judge: str = "probe"
-    #: Which of :data:`FALLBACKS` the asset carries (in that order; an empty tuple: the factored node alone).
+    #: Which of :data:`FALLBACKS` the asset carries (one or both; kept in that order).
     fallbacks: tuple[str, ...] = FALLBACKS
 
     def __post_init__(self):
@@ -105,9 +105,9 @@ class ConvertSettings:
             bad("budget", "a positive number of bytes")
         if self.judge not in JUDGES:
             bad("judge", f"one of {', '.join(JUDGES)}")
-        if not (isinstance(self.fallbacks, tuple) and all(f in FALLBACKS for f in self.fallbacks)
+        if not (isinstance(self.fallbacks, tuple) and self.fallbacks and all(f in FALLBACKS for f in self.fallbacks)
                 and len(set(self.fallbacks)) == len(self.fallbacks)):
-            bad("fallbacks", f"distinct names among {', '.join(FALLBACKS)}")
+            bad("fallbacks", f"one or both of {', '.join(FALLBACKS)}, each once")
         object.__setattr__(self, "fallbacks", tuple(f for f in FALLBACKS if f in self.fallbacks))  # one order
 
     def to_dict(self) -> dict:
@@ -120,17 +120,15 @@ class ConvertSettings:
 
 
 def parse_fallbacks(text: str | None) -> tuple[str, ...] | None:
-    """``--fallbacks`` text (``"preview,openpbr"``, ``"preview"``, ``"none"``) → the ``fallbacks`` setting
-    (None stays None: the default); one clear error for an unknown name."""
+    """``--fallbacks`` text (``"preview,openpbr"``, ``"openpbr"``) → the ``fallbacks`` setting (None stays None:
+    the default); one clear error for an unknown name or none at all."""
     if text is None:
         return None
     names = tuple(n.strip() for n in text.split(",") if n.strip())
-    if names == ("none",):
-        return ()
     unknown = [n for n in names if n not in FALLBACKS]
     if unknown or not names:
-        raise InputError(f"--fallbacks {text!r}: expected a comma-separated list of {', '.join(FALLBACKS)} "
-                         "(or none)")
+        raise InputError(f"--fallbacks {text!r}: expected one or both of {', '.join(FALLBACKS)}, comma-separated "
+                         "(an asset without a fallback draws nothing outside Storm and this plugin)")
     return names
 
 

@@ -47,15 +47,19 @@ def batch(
     budget: int = typer.Option(None, "--budget", min=1, help="Texture budget in bytes per asset for --layout auto (default 100000)."),
     refine: bool = typer.Option(None, "--refine/--no-refine", help="Refine the factors with jaxopt (default on)."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Conversion cache (default DIR/.cache)."),
+    fallbacks: str = typer.Option(None, "--fallbacks", help="Fitted fallbacks as in convert: preview, openpbr, "
+                                                             "comma-separated (default both)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
 ) -> None:
     """Convert every input; a failed input is reported and the rest go on (exit 1 if any failed)."""
     from ..pipeline.batch import run_batch
+    from ..settings import parse_fallbacks
 
     with stage_progress(enabled=not as_json) as progress:
         report = run_batch(
             inputs, output, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
-            defaults={"resolution": resolution, "layout": layout, "refine": refine, "budget": budget},
+            defaults={"resolution": resolution, "layout": layout, "refine": refine, "budget": budget,
+                      "fallbacks": parse_fallbacks(fallbacks)},
             progress=progress,
         )
     finish_run(report, as_json, print_summary)

@@ -49,18 +49,24 @@ def convert(
                               help="What picks the auto layout and keeps a refinement: probe (FLIP of a small "
                                    "render of the default scene; the default) or held-out (render_rmse on "
                                    "held-out samples)."),
+    fallbacks: str = typer.Option(None, "--fallbacks",
+                                  help="Fitted fallbacks the asset carries: preview (UsdPreviewSurface, every "
+                                       "renderer), openpbr (OpenPBR Surface for MaterialX renderers); comma-separated "
+                                       "(default: preview,openpbr)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
     """Factorize FILE and write DIR/NAME.usda with DIR/textures/ (and optionally DIR.usdz).
 
     Options left out take the defaults of usdbrdf.settings.ConvertSettings."""
     from ..convert import convert_measurement
+    from ..settings import parse_fallbacks
 
+    chosen = parse_fallbacks(fallbacks)
     with about_file(file), stage_progress(enabled=not as_json) as progress:
         report = convert_measurement(
             file, output, name=name, layout=layout, resolution=resolution, smoothness=smoothness,
             refine=refine, loss=loss, lods=parse_lods(lods), color_space=color_space, file_format=usd_format,
-            usdz=usdz, budget=budget, format=format, judge=judge, progress=progress,
+            usdz=usdz, budget=budget, format=format, judge=judge, fallbacks=chosen, progress=progress,
         )
     if as_json:
         emit_json(report.to_dict())
@@ -72,6 +78,7 @@ def convert(
         f"factored {fit.layout} {fit.resolution}² render_rmse {fit.render_rmse:.4g} "
         f"(held out {(fit.holdout_errors or {}).get('render_rmse', float('nan')):.4g}); "
         f"fallback UsdPreviewSurface log_rmse {report.preview.errors['log_rmse']:.4g}"
+        + (f", OpenPBR log_rmse {report.openpbr.errors['log_rmse']:.4g}" if report.openpbr is not None else "")
     )
     if report.usdz is not None:
         console.print(f"packaged {report.usdz}")

@@ -102,6 +102,15 @@ def parse_setting(key: str, value, where: str):
             value = None if value in (None, "", "none") else float(value)
         except (TypeError, ValueError):
             raise InputError(f"{where}: smoothness must be a number, got {value!r}") from None
+    elif key == "fallbacks":
+        from ..settings import parse_fallbacks
+
+        if isinstance(value, (list, tuple)):  # a JSON manifest's list
+            value = ",".join(str(v) for v in value)
+        try:
+            value = parse_fallbacks(None if value is None else str(value))
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
     elif value is not None:
         value = str(value)
     return value

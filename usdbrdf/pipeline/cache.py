@@ -136,7 +136,8 @@ class Cache:
                 source, tmp / "asset", name=settings.name, layout=settings.layout,
                 resolution=settings.resolution, smoothness=settings.smoothness, refine=settings.refine,
                 loss=settings.loss, color_space=settings.color_space, file_format=settings.file_format,
-                format=settings.format, budget=settings.budget, judge=settings.judge, progress=progress,
+                format=settings.format, budget=settings.budget, judge=settings.judge,
+                fallbacks=settings.fallbacks, progress=progress,
             )
             asset, fit = report.asset, report.fit.to_dict()
             entry = {

@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import InputError
 from ..openpbr import OPENPBR_NODE_ID, OpenPbr
 
-__all__ = ["author_openpbr", "read_openpbr", "openpbr_problems", "OPENPBR_SHADER", "MTLX_CONTEXT",
+__all__ = ["author_openpbr", "read_openpbr", "has_openpbr", "openpbr_problems", "OPENPBR_SHADER", "MTLX_CONTEXT",
            "materialx_nodedef_inputs"]
 
 #: The OpenPBR Shader prim's name under the Material.
@@ -88,6 +88,11 @@ def _openpbr_shader(material):
         return None
     shader = UsdShade.Shader(sources[0].source.GetPrim())
     return shader if shader and shader.GetShaderId() == OPENPBR_NODE_ID else None
+
+
+def has_openpbr(material) -> bool:
+    """Whether ``material``'s ``outputs:mtlx:surface`` leads to an OpenPBR Surface shader."""
+    return _openpbr_shader(material) is not None
 
 
 def read_openpbr(material) -> OpenPbr | None:

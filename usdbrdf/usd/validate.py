@@ -125,8 +125,14 @@ def _factored_material_problems(prim) -> list[tuple[str, str, str, object]]:
         add("error", "BadResolution", "usdbrdf:resolution must be positive")
     fallback = material.ComputeSurfaceSource()[0]
     if not fallback or fallback.GetShaderId() != "UsdPreviewSurface":
-        add("error", "MissingFallback", "outputs:surface does not lead to a UsdPreviewSurface shader: a renderer "
-            "without this plugin draws the material as nothing")
+        from .mtlx import has_openpbr
+
+        if has_openpbr(material):  # convert --fallbacks openpbr: MaterialX renderers have their fallback
+            add("warning", "MissingFallback", "outputs:surface does not lead to a UsdPreviewSurface shader: a "
+                "renderer that reads neither this plugin, glslfx nor MaterialX draws the material as nothing")
+        else:
+            add("error", "MissingFallback", "outputs:surface does not lead to a UsdPreviewSurface shader: a "
+                "renderer without this plugin draws the material as nothing")
     if not is_ours or node is None:  # is_ours implies a node
         add("error", "MissingFactoredSurface", f"outputs:{RENDER_CONTEXT}:surface does not lead to a {_plugin.NODE_ID} shader")
         return out
