@@ -35,7 +35,7 @@ PREVIEW_FIT_SAMPLES = 20_000
 PREVIEW_FIT_TOL = 1e-10
 #: The OpenPBR fit's seeded subset (its BRDF costs several times the preview's per sample; fit times in
 #: docs/tuning.md).
-OPENPBR_FIT_SAMPLES = 20_000
+OPENPBR_FIT_SAMPLES = 10_000
 
 
 def asset_name_for(path: str | Path) -> str:

@@ -11,7 +11,9 @@ weight and roughness is a sigmoid (colours and weights in (0, 1); specular
 and fuzz roughness in (:data:`ROUGHNESS_MIN`, 1)); the specular IOR is
 1 + 2 sigmoid, (1, 3). The loss is not convex (a dielectric and a metal
 explain a grey highlight alike; roughness has local minima), so the fit runs
-from :data:`STARTS` and keeps the lowest loss.
+from every start of :data:`STARTS` for :data:`SCOUT_ITERATIONS` on a seeded
+quarter of the samples, and continues only the lowest to convergence on all
+of them (timings in docs/tuning.md).
 """
 
 from __future__ import annotations
@@ -27,12 +29,15 @@ from .metrics import brdf_errors, render_eps, render_weights
 from .openpbr import OpenPbr, openpbr_response
 from .samples import MeasuredBrdf
 
-__all__ = ["OpenPbrFit", "fit_openpbr", "STARTS", "ROUGHNESS_MIN"]
+__all__ = ["OpenPbrFit", "fit_openpbr", "STARTS", "ROUGHNESS_MIN", "SCOUT_ITERATIONS", "SCOUT_FRACTION"]
 
 #: Smallest specular / fuzz roughness the reparameterisation reaches (α = 1e-4: a mirror on any display).
 ROUGHNESS_MIN = 0.01
 #: Starts (metalness, specular roughness): a rough and a smooth dielectric, a rough and a smooth metal.
 STARTS = ((0.05, 0.5), (0.05, 0.15), (0.9, 0.4), (0.9, 0.1))
+#: L-BFGS-B iterations of each start before the best is continued, and the share of the samples they see.
+SCOUT_ITERATIONS = 40
+SCOUT_FRACTION = 0.25
 
 
 def _logit(p):
@@ -108,7 +113,7 @@ class OpenPbrFit:
         return {**self.params.inputs(), "errors": dict(self.errors)}
 
 
-def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 300, tol: float = 1e-10, starts=STARTS) -> OpenPbrFit:
+def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 150, tol: float = 1e-10, starts=STARTS) -> OpenPbrFit:
     """Fit OpenPBR Surface to the valid samples of ``brdf`` above the horizon (module docstring)."""
     import jax
     import jax.numpy as jnp
@@ -122,21 +127,28 @@ def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 300, tol: float = 1e-10, star
     wi_np, wo_np, f_np = brdf.wi[m], brdf.wo[m], brdf.values[m]
     w_np = render_weights(wi_np, wo_np, brdf.weights[m])
     eps = render_eps(f_np, wi_np, w_np)
-    args = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (wi_np, wo_np, f_np, w_np)) + (jnp.float64(eps),)
+    def arrays(keep):
+        return tuple(jnp.asarray(a[keep], dtype=jnp.float64) for a in (wi_np, wo_np, f_np, w_np)) + (jnp.float64(eps),)
+
+    args = arrays(slice(None))
+    scout = arrays(np.random.default_rng(0).random(len(wi_np)) < SCOUT_FRACTION) if len(wi_np) >= 256 else args
+    scout_solver, _ = _solver(c, SCOUT_ITERATIONS, float(tol))
     solver, objective = _solver(c, int(maxiter), float(tol))
     # a diffuse start from the data: π × a low quantile of f
     base0 = np.clip(np.pi * np.quantile(np.maximum(f_np, 0.0), 0.1, axis=0), 0.02, 0.95)
     tried, best = [], None
     for metalness, roughness in starts:
         theta0 = jnp.asarray(_theta0(c, base0 if metalness < 0.5 else np.full(c, 0.8), metalness, roughness))
-        theta, state = solver.run(theta0, *args)
-        value = float(objective(theta, *args))
-        tried.append({"metalness": metalness, "roughness": roughness, "loss": value, "iterations": int(state.iter_num)})
+        theta, state = scout_solver.run(theta0, *scout)
+        value = float(objective(theta, *scout))
+        tried.append({"metalness": metalness, "roughness": roughness, "scout_loss": value,
+                      "iterations": int(state.iter_num)})
         if np.isfinite(value) and (best is None or value < best[0]):
-            best = (value, theta, int(state.iter_num))
+            best = (value, theta)
     if best is None:
         raise InputError("fit_openpbr: the loss is not finite at any start (check the measurement's values)")
-    value, theta, iterations = best
+    theta, state = solver.run(best[1], *args)
+    value, iterations = float(objective(theta, *args)), int(state.iter_num)
     p = {k: np.asarray(v) for k, v in _unpack(theta, c).items()}
     params = OpenPbr(**{k: (tuple(float(x) for x in v) if v.ndim else float(v)) for k, v in p.items()})
     seconds = time.perf_counter() - t0
