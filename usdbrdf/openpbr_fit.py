@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -150,7 +151,8 @@ def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 150, tol: float = 1e-10, star
     theta, state = solver.run(best[1], *args)
     value, iterations = float(objective(theta, *args)), int(state.iter_num)
     p = {k: np.asarray(v) for k, v in _unpack(theta, c).items()}
-    params = OpenPbr(**{k: (tuple(float(x) for x in v) if v.ndim else float(v)) for k, v in p.items()})
+    fields: dict[str, Any] = {k: (tuple(float(x) for x in v) if v.ndim else float(v)) for k, v in p.items()}
+    params = OpenPbr(**fields)
     seconds = time.perf_counter() - t0
     valid = brdf.valid
     errors = brdf_errors(params.evaluate(brdf.wi[valid], brdf.wo[valid]), brdf.values[valid], brdf.wi[valid],

@@ -23,6 +23,8 @@ from .passes import PASSES, get_pass
 if TYPE_CHECKING:
     import moderngl
 
+    from ..openpbr import OpenPbr
+
 __all__ = ["MaterialGpu", "Renderer", "GBuffer"]
 
 
@@ -35,8 +37,8 @@ class MaterialGpu:
     table: np.ndarray | None = None
     #: The asset's dome table (:mod:`usdbrdf.dome`; zeros for an asset without one).
     dome_table: np.ndarray | None = None
-    #: The material's OpenPBR fallback (:class:`usdbrdf.openpbr.OpenPbr`; None: it has none, or it is not drawn).
-    openpbr: object | None = None
+    #: The material's OpenPBR fallback (None: it has none, or it is not drawn).
+    openpbr: OpenPbr | None = None
     _textures: list = field(default_factory=list)
     _table_tex: object = None
     _dome_tex: object = None
