@@ -109,13 +109,14 @@ def test_outputs_written(ggx_report):
 #: report.json's keys as the README's command reference documents them (typed reports keep the JSON).
 REPORT_KEYS = {"scene", "default_scene", "size", "image_size", "flip_mode", "max_flip", "passed", "flip_factored",
                "flip_fallback", "flip_tabulated", "psnr_factored", "psnr_fallback", "psnr_tabulated",
-               "gpu_cpu_max_rel_diff", "fallback_gpu_cpu_max_rel_diff", "gpu_cpu_rel_floor", "generic_max_rel_diff",
+               "flip_openpbr", "psnr_openpbr", "gpu_cpu_max_rel_diff", "fallback_gpu_cpu_max_rel_diff", "gpu_cpu_rel_floor", "generic_max_rel_diff",
                "texture_bytes", "tabulated_bytes", "timing", "materials", "lights", "camera", "triangles",
                "coverage", "notes", "exposure", "outputs", "seconds"}
 MATERIAL_KEYS = {"path", "factored", "preview", "layout", "resolution", "texture_bytes", "texture_bytes_half",
                  "source", "table", "pixels", "flip_factored", "psnr_factored", "flip_fallback", "psnr_fallback",
                  "flip_tabulated", "psnr_tabulated", "gpu_cpu_max_rel_diff", "fallback_gpu_cpu_max_rel_diff",
-                 "generic_max_rel_diff", "passed"}
+                 "generic_max_rel_diff", "passed", "openpbr", "flip_openpbr", "psnr_openpbr",
+                 "openpbr_gpu_cpu_max_rel_diff"}
 
 
 def test_report_json_keeps_its_keys(ggx_report):
@@ -403,8 +404,9 @@ def test_a_pass_that_cannot_draw_a_material_draws_it_with_its_fallback(tmp_path,
     plain = MaterialGpu(None, PreviewGgx.from_inputs({"diffuseColor": (0.5, 0.3, 0.2), "roughness": 0.4}), None)
     renderer = Renderer(scene, {p: plain for p in scene.materials}, 64)
     try:
-        # factored is compiled per material (its layout's code), so a plain material has none
-        assert {key[0] for key in renderer.programs} == {"gbuffer", "preview", "generic", "tabulated"}
+        # factored is compiled per material (its layout's code), so a plain material has none; a pass that draws
+        # no material of the scene itself (generic, tabulated, openpbr) is not compiled at all
+        assert {key[0] for key in renderer.programs} == {"gbuffer", "preview"}
         preview = renderer.render("preview")
         assert preview.max() > 0.01  # the sphere is lit
         for name in ("factored", "generic", "tabulated"):
@@ -602,5 +604,6 @@ def test_a_registered_pass_reaches_images_timings_and_the_report_without_touchin
     # the key set without the pass is today's (the JSON keys that exist stay as they are)
     plain = verify(ggx_asset, None, size=48, frames=0, table_shape=None).to_dict()
     assert {k for k in plain if k.startswith(("flip_", "psnr_")) and k != "flip_mode"} == {
-        "flip_factored", "flip_fallback", "flip_tabulated", "psnr_factored", "psnr_fallback", "psnr_tabulated"}
+        "flip_factored", "flip_fallback", "flip_tabulated", "psnr_factored", "psnr_fallback", "psnr_tabulated",
+        "flip_openpbr", "psnr_openpbr"}
     assert plain["flip_tabulated"] is None and plain["flip_factored"] == pytest.approx(report.flip_factored)

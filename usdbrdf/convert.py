@@ -255,7 +255,8 @@ def convert_measurement(
     preview_future = preview_pool.submit(fit_ggx, seeded_subset(brdf, PREVIEW_FIT_SAMPLES), model="preview",
                                         tol=PREVIEW_FIT_TOL)
     with_openpbr = "openpbr" in plan.settings.fallbacks
-    openpbr_future = (preview_pool.submit(fit_openpbr, seeded_subset(brdf, OPENPBR_FIT_SAMPLES))
+    openpbr_future = (preview_pool.submit(lambda: fit_openpbr(seeded_subset(brdf, OPENPBR_FIT_SAMPLES),
+                                                              preview=preview_future.result()))
                       if with_openpbr else None)
     preview_pool.shutdown(wait=False)
     fac, scorer = fit_judged(plan, brdf, progress=fit_progress)

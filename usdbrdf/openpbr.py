@@ -33,7 +33,10 @@ and the IOR; the graph's metal edge colour, which differs between OpenPBR 1.1
 and 1.1.1, then agrees), anisotropy, thin film, transmission, subsurface and
 emission stay 0. A node's ``response`` is f cosθ_i (``NdotL`` cancels in the
 microfacet lobes); :func:`openpbr_brdf` divides it out. Cosines are clamped
-to ``M_FLOAT_EPS`` as the GLSL clamps them. Everything takes numpy or JAX
+to ``M_FLOAT_EPS`` as the GLSL clamps them. Where the GLSL takes a square root
+or an arccosine at the end of its range (sin θ at normal incidence, the IOR's
+√F0 at IOR 1), the argument is kept :data:`GRADIENT_GUARD` inside it: the
+value moves by less than 1e-6, and the fit's gradient stays finite. Everything takes numpy or JAX
 arrays (:func:`usdbrdf.geometry.xp_of`), so the fit
 (:mod:`usdbrdf.openpbr_fit`) differentiates the same code that evaluates.
 """
@@ -55,6 +58,8 @@ __all__ = ["OpenPbr", "openpbr_response", "openpbr_brdf", "OPENPBR_NODE_ID", "OP
 OPENPBR_NODE_ID = "ND_open_pbr_surface_surfaceshader"
 #: MaterialX GLSL's ``M_FLOAT_EPS``: the floor of every clamped cosine and roughness.
 M_FLOAT_EPS = 1e-8
+#: How far inside its domain a square root's or arccosine's argument is kept (see the module docstring).
+GRADIENT_GUARD = 1e-12
 #: OpenPBR's default coat IOR, kept: the coat is a clear lacquer, its weight and roughness are fitted.
 COAT_IOR = 1.6
 #: Inputs written with these values whatever the fit (the module docstring says why).
@@ -182,8 +187,9 @@ def _oren_nayar_compensated(xp, n_v, n_l, l_v, roughness, color):
     single = color * a * (1.0 + roughness * stinv)
 
     def fujii_albedo(cos):
-        si = xp.sqrt(xp.maximum(0.0, 1.0 - cos * cos))
-        g = si * (xp.arccos(xp.clip(cos, -1.0, 1.0)) - si * cos) + 2.0 * ((si / cos) * (1.0 - si ** 3) - si) / 3.0
+        si = xp.sqrt(xp.maximum(GRADIENT_GUARD, 1.0 - cos * cos))
+        g = (si * (xp.arccos(xp.clip(cos, -1.0, 1.0 - GRADIENT_GUARD)) - si * cos)
+             + 2.0 * ((si / cos) * (1.0 - si ** 3) - si) / 3.0)
         return a + roughness * a * g / math.pi
 
     avg = a * (1.0 + c2 * roughness)
@@ -202,7 +208,7 @@ def _zeltner_sheen(xp, wi, wo, n_v, roughness):
     o = y * (0.000654023 + (-0.0207818 + 0.119681 * y) * y) / (1.26264 + y * (-1.92021 + y))
     albedo = xp.exp(-0.5 * _sq((x - m) / s)) / (s * math.sqrt(2.0 * math.pi)) + o
     a_inv = (2.58126 * x + 0.813703 * y) * y / (1.0 + 0.310327 * x * x + 2.60994 * x * y)
-    b_inv = xp.sqrt(xp.maximum(1.0 - x, 0.0)) * (y - 1.0) * y * y * y / (
+    b_inv = xp.sqrt(xp.maximum(1.0 - x, GRADIENT_GUARD)) * (y - 1.0) * y * y * y / (
         0.0000254053 + 1.71228 * x - 1.71506 * x * y + 1.34174 * y * y)
     # the LTC frame: X along wo's tangential part (any X when wo is the normal: b_inv is 0 there)
     t = wo[:, 0:2]
@@ -240,8 +246,10 @@ def openpbr_response(wi, wo, p: dict):
     # dielectric_reflection over the diffuse base
     ratio = p["specular_ior"] / COAT_IOR
     eta_s = _mix(xp, p["specular_ior"], xp.where(ratio > 1.0, ratio, 1.0 / ratio), coat_w)
-    f0_s = xp.clip(_ior_to_f0(eta_s), 0.0, 0.99999)  # × specular_weight = 1
-    e_mod = xp.sign(eta_s - 1.0) * xp.sqrt(f0_s)
+    # √(clamp(F0 · specular_weight)) with the weight 1: |η − 1| / (η + 1), written so (not √((η−1)²/(η+1)²))
+    # so that its gradient is finite at η = 1
+    root_f0 = xp.minimum(xp.abs(eta_s - 1.0) / (eta_s + 1.0), math.sqrt(0.99999))
+    e_mod = xp.sign(eta_s - 1.0) * root_f0
     eta = (1.0 + e_mod) / (1.0 - e_mod)
     f_d = _fresnel_dielectric(xp, v_h, eta)
     comp_d = _energy_compensation(xp, n_v, alpha, f_d)

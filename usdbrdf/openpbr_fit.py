@@ -11,9 +11,12 @@ weight and roughness is a sigmoid (colours and weights in (0, 1); specular
 and fuzz roughness in (:data:`ROUGHNESS_MIN`, 1)); the specular IOR is
 1 + 2 sigmoid, (1, 3). The loss is not convex (a dielectric and a metal
 explain a grey highlight alike; roughness has local minima), so the fit runs
-from every start of :data:`STARTS` for :data:`SCOUT_ITERATIONS` on a seeded
+from every start of :data:`STARTS` (and, given the UsdPreviewSurface fit, from
+its colour, roughness and IOR) for :data:`SCOUT_ITERATIONS` on a seeded
 quarter of the samples, and continues only the lowest to convergence on all
-of them (timings in docs/tuning.md).
+of them (timings in docs/tuning.md). The result is never worse than the point
+the continuation started from: a line search that ends somewhere worse is
+not taken.
 """
 
 from __future__ import annotations
@@ -72,10 +75,12 @@ def _LAYOUT(c: int) -> tuple[tuple[str, int], ...]:
             ("fuzz_weight", 1), ("fuzz_color", c), ("fuzz_roughness", 1))
 
 
-def _theta0(c: int, base_color, metalness: float, roughness: float) -> np.ndarray:
-    start = {"base_color": np.asarray(base_color), "base_metalness": metalness, "base_diffuse_roughness": 0.1,
-             "specular_color": np.full(c, 0.9), "specular_roughness": (roughness - ROUGHNESS_MIN) / (1 - ROUGHNESS_MIN),
-             "specular_ior": 0.25, "coat_weight": 0.02, "coat_roughness": 0.2, "fuzz_weight": 0.02,
+def _theta0(c: int, base_color, metalness: float, roughness: float, ior: float = 1.5) -> np.ndarray:
+    roughness = min(max(roughness, ROUGHNESS_MIN + 1e-3), 1.0 - 1e-3)
+    start = {"base_color": np.clip(np.asarray(base_color, dtype=np.float64), 0.02, 0.98), "base_metalness": metalness,
+             "base_diffuse_roughness": 0.1, "specular_color": np.full(c, 0.9),
+             "specular_roughness": (roughness - ROUGHNESS_MIN) / (1 - ROUGHNESS_MIN),
+             "specular_ior": (min(max(ior, 1.02), 2.98) - 1.0) / 2.0, "coat_weight": 0.02, "coat_roughness": 0.2, "fuzz_weight": 0.02,
              "fuzz_color": np.full(c, 0.5), "fuzz_roughness": 0.5}
     return np.concatenate([np.atleast_1d(_logit(start[name])).repeat(size if np.ndim(start[name]) == 0 else 1)
                            for name, size in _LAYOUT(c)])
@@ -114,8 +119,10 @@ class OpenPbrFit:
         return {**self.params.inputs(), "errors": dict(self.errors)}
 
 
-def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 150, tol: float = 1e-10, starts=STARTS) -> OpenPbrFit:
-    """Fit OpenPBR Surface to the valid samples of ``brdf`` above the horizon (module docstring)."""
+def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 150, tol: float = 1e-10, starts=STARTS,
+                preview=None) -> OpenPbrFit:
+    """Fit OpenPBR Surface to the valid samples of ``brdf`` above the horizon (module docstring); ``preview``
+    (a :class:`usdbrdf.ggx_fit.GgxFit` of the same measurement) adds a start at its parameters."""
     import jax
     import jax.numpy as jnp
 
@@ -137,19 +144,25 @@ def fit_openpbr(brdf: MeasuredBrdf, maxiter: int = 150, tol: float = 1e-10, star
     solver, objective = _solver(c, int(maxiter), float(tol))
     # a diffuse start from the data: π × a low quantile of f
     base0 = np.clip(np.pi * np.quantile(np.maximum(f_np, 0.0), 0.1, axis=0), 0.02, 0.95)
+    begin = [(f"metalness {m:g}, roughness {r:g}", _theta0(c, base0 if m < 0.5 else np.full(c, 0.8), m, r))
+             for m, r in starts]
+    if preview is not None:
+        begin.append(("UsdPreviewSurface fit", _theta0(c, np.resize(preview.diffuse_color, c), 0.05,
+                                                        preview.roughness, preview.ior)))
     tried, best = [], None
-    for metalness, roughness in starts:
-        theta0 = jnp.asarray(_theta0(c, base0 if metalness < 0.5 else np.full(c, 0.8), metalness, roughness))
-        theta, state = scout_solver.run(theta0, *scout)
+    for label, theta0 in begin:
+        theta, state = scout_solver.run(jnp.asarray(theta0), *scout)
         value = float(objective(theta, *scout))
-        tried.append({"metalness": metalness, "roughness": roughness, "scout_loss": value,
-                      "iterations": int(state.iter_num)})
+        tried.append({"start": label, "scout_loss": value, "iterations": int(state.iter_num)})
         if np.isfinite(value) and (best is None or value < best[0]):
             best = (value, theta)
     if best is None:
         raise InputError("fit_openpbr: the loss is not finite at any start (check the measurement's values)")
     theta, state = solver.run(best[1], *args)
     value, iterations = float(objective(theta, *args)), int(state.iter_num)
+    start_value = float(objective(best[1], *args))
+    if not value <= start_value:  # the continuation ended somewhere worse (or not finite): keep where it began
+        theta, value = best[1], start_value
     p = {k: np.asarray(v) for k, v in _unpack(theta, c).items()}
     fields: dict[str, Any] = {k: (tuple(float(x) for x in v) if v.ndim else float(v)) for k, v in p.items()}
     params = OpenPbr(**fields)

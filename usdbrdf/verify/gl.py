@@ -356,15 +356,7 @@ def set_dome(prog, dome, maps) -> None:
 
 
 def set_lights(prog, lights, eye) -> None:
-    """Light uniforms of a shading program: the verifier's own (``u_light_*``) or MaterialX's (``u_lightData``,
-    :func:`usdbrdf.verify.mtlx_gl.set_openpbr_lights`); a program without lights (the G-buffer) is left alone."""
-    if "u_numActiveLightSources" in prog:
-        from .mtlx_gl import set_openpbr_lights
-
-        set_openpbr_lights(prog, lights, eye)
-        return
-    if "u_light_count" not in prog:
-        return
+    """Light uniforms of a shading program."""
     if len(lights) > MAX_LIGHTS:
         raise InputError(f"{len(lights)} lights; the verifier draws at most {MAX_LIGHTS}")
     pos = np.zeros((MAX_LIGHTS, 4), dtype="f4")

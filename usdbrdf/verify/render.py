@@ -58,6 +58,17 @@ class GBuffer:
         return self.material >= 0
 
 
+def _set_lights(prog, lights, eye) -> None:
+    """Light a program with its own uniforms: the verifier's (``u_light_*``, :func:`usdbrdf.verify.gl.set_lights`)
+    or MaterialX's (``u_lightData``, :func:`usdbrdf.verify.mtlx_gl.set_openpbr_lights`); the G-buffer has none."""
+    if "u_numActiveLightSources" in prog:
+        from .mtlx_gl import set_openpbr_lights
+
+        set_openpbr_lights(prog, lights, eye)
+    elif "u_light_count" in prog:
+        _gl.set_lights(prog, lights, eye)
+
+
 class Renderer:
     """Draws a :class:`usdbrdf.verify.scene.Scene` headlessly, ``size`` pixels wide and as high as the camera's
     aspect makes it (:meth:`usdbrdf.verify.scene.Camera.image_size`): the G-buffer and every
@@ -114,7 +125,7 @@ class Renderer:
         """``prog`` with the camera and lights set, and its vertex array per mesh."""
         vp = np.ascontiguousarray(self.scene.camera.view_projection.T, dtype="f4")  # column-major for GL
         prog["u_view_proj"].write(vp.tobytes())
-        _gl.set_lights(prog, self.scene.lights, self.scene.camera.eye)
+        _set_lights(prog, self.scene.lights, self.scene.camera.eye)
         _gl.set_dome(prog, self.dome, self.dome_maps)
         attrs = [a for a in ("in_pos", "in_nrm", "in_tan") if a in prog]
         fmt = " ".join("3f" if a in attrs else "12x" for a in ("in_pos", "in_nrm", "in_tan"))
@@ -123,7 +134,7 @@ class Renderer:
     def set_lights(self, lights) -> None:
         """Light every shading program with ``lights`` (the scene's own are set at construction)."""
         for prog, _ in self.programs.values():
-            _gl.set_lights(prog, lights, self.scene.camera.eye)
+            _set_lights(prog, lights, self.scene.camera.eye)
 
     def set_dome(self, on: bool) -> None:
         """Switch the scene's DomeLight on or off in every shading program (on at construction)."""
