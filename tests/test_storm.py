@@ -327,3 +327,64 @@ def test_storms_materialx_point_lights_fall_off_as_one_over_d_plus_one_squared(t
     storm = _read(tmp_path / "v" / "storm" / "storm_openpbr.exr")[32, 32]
     moderngl = _read(tmp_path / "v" / "openpbr.exr")[32, 32]
     np.testing.assert_allclose(storm / moderngl, (d / (d + 1.0)) ** 2, rtol=0.02)
+
+
+#: tests/data/scenes (written by make_scenes.py there): one production-scene mechanism each.
+SCENES_DIR = Path(__file__).resolve().parent / "data" / "scenes"
+MECHANISMS = ["subsets", "instances", "instancer", "purpose", "double_sided",
+              pytest.param("subdivision", marks=pytest.mark.xfail(
+                  strict=True, reason="Storm shades a Catmull–Clark cage at its default complexity otherwise than "
+                                      "the cage with Hydra's smooth normals: same coverage (IoU 0.995), interior "
+                                      "HDR-FLIP 0.15 on a cube (the known gap of README's scene section)"))]
+
+
+def _verifier_images(stage: Path, size: int):
+    """The verifier's G-buffer and factored image of ``stage`` (its camera and lights), by its own stages."""
+    from usdbrdf.verify.run import VerifyOptions, load, render_passes
+
+    opts = VerifyOptions.checked(None, size=size, frames=0, table_shape=None)
+    loaded = load(stage, opts)
+    rendered = render_passes(loaded, opts)
+    return loaded, rendered.gbuf, rendered.images["factored"]
+
+
+@pytest.mark.slow
+@pytest.mark.storm
+@pytest.mark.parametrize("mechanism", MECHANISMS)
+def test_storm_draws_each_scene_mechanism_where_and_as_the_verifier_draws_it(mechanism, tmp_path):
+    """Each mechanism of a studio's scene (materialBind subsets, instance proxies, PointInstancer prototypes with
+    their own bindings, preview- over full-purpose bindings, a Catmull–Clark mesh, a double-sided sheet), the
+    scene itself rendered by Storm against the verifier's image of it: the same pixels covered (Storm's alpha,
+    which its multisampling makes fractional at edges, at ½ or more), every material's pixels alike inside
+    (HDR-FLIP ≤ 0.03, 3 pixels from any edge) and the mechanism's image alike overall (≤ 0.05). Storm draws an
+    implicit sphere as a 10 × 10 cage, a polygonal mesh without normals flat, and a Catmull–Clark mesh at its
+    default complexity as its cage (its shading there is the one known difference, xfail)."""
+    import OpenImageIO as oiio
+    from scipy import ndimage
+
+    from usdbrdf.verify import compare
+    from usdbrdf.verify.report import exposure_for
+
+    size = 256
+    stage = SCENES_DIR / f"{mechanism}.usda"
+    loaded, gbuf, moderngl = _verifier_images(stage, size)
+    proc = _storm(stage, tmp_path / "storm.exr", "--size", size)
+    assert proc.returncode == 0, proc.stderr
+    rgba = np.asarray(oiio.ImageBuf(str(tmp_path / "storm.exr")).get_pixels(oiio.FLOAT), dtype=np.float64)
+    storm, storm_covered = rgba[..., :3], rgba[..., 3] >= 0.5
+    assert storm.shape == moderngl.shape
+    covered = gbuf.covered
+    union = covered | storm_covered
+    iou = (covered & storm_covered).sum() / union.sum()
+    exposure = exposure_for(moderngl, covered)
+    fmap, overall = compare.flip(moderngl, storm, union, "HDR", exposure)
+    inside = {}
+    for k, mat in enumerate(loaded.materials):
+        interior = ndimage.binary_erosion(gbuf.material == k, iterations=3)
+        if interior.sum() >= 20:
+            inside[mat.path] = float(fmap[interior].mean())
+    print(mechanism, "coverage IoU", round(float(iou), 4), "overall", round(float(overall), 4),
+          {p: round(v, 4) for p, v in inside.items()})
+    assert iou > 0.97
+    assert float(overall) <= 0.05
+    assert inside and all(v <= 0.03 for v in inside.values()), inside

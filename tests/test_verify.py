@@ -441,7 +441,7 @@ def test_light_counts_time_every_pass_and_leave_the_images_alone(ggx_asset, tmp_
 
 def test_a_stage_camera_keeps_its_aperture_aspect(tmp_path):
     """The verifier's image has the camera's aspect (not a forced square), and its projection does not
-    stretch: a sphere on the view axis covers as many pixels across as up."""
+    stretch: a cube facing the camera on the view axis covers as many pixels across as up."""
     from pxr import Gf, Usd, UsdGeom
 
     from usdbrdf.verify.render import MaterialGpu, Renderer
@@ -449,7 +449,7 @@ def test_a_stage_camera_keeps_its_aperture_aspect(tmp_path):
     from usdbrdf.verify.scene import load_scene
 
     stage = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))
-    UsdGeom.Sphere.Define(stage, "/World/Ball")
+    UsdGeom.Cube.Define(stage, "/World/Ball")
     cam = UsdGeom.Camera.Define(stage, "/World/Camera")
     cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 20.0))  # the ball spans 5.7° of the 13.7° vertical view
     cam.CreateHorizontalApertureAttr(24.0)

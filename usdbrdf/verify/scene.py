@@ -268,6 +268,37 @@ def uv_sphere(radius: float = 1.0, segments: int = 96, rings: int = 48, up_axis:
     return radius * nn[keep], nn[keep], tt[keep]
 
 
+#: Storm's tessellation of a ``UsdGeom.Sphere`` (OpenUSD's implicit-surface scene index: GeomUtil's sphere mesh
+#: with 10 radial and 10 axial segments, pole on the local Z axis, a Catmull–Clark cage Storm draws unrefined at
+#: its default complexity).
+STORM_SPHERE_RADIAL = 10
+STORM_SPHERE_AXIAL = 10
+
+
+def storm_sphere(radius: float = 1.0, radial: int = STORM_SPHERE_RADIAL, axial: int = STORM_SPHERE_AXIAL):
+    """Unindexed triangles (positions, normals, tangents) of a ``UsdGeom.Sphere`` as Storm draws it: GeomUtil's
+    sphere mesh (a pole at −Z, ``axial − 1`` rings of ``radial`` points at latitudes (k / axial − ½) π, the
+    first point of each ring on +X, a pole at +Z; triangle fans at the poles, quads between the rings) with
+    Hydra's smooth normals of that cage (:func:`_hd_smooth_normals`) and the tangent along the parallels."""
+    phi = 2.0 * math.pi * np.arange(radial) / radial
+    lat = (np.arange(1, axial) / axial - 0.5) * math.pi
+    ring = np.stack([np.cos(lat)[:, None] * np.cos(phi)[None, :], np.cos(lat)[:, None] * np.sin(phi)[None, :],
+                     np.repeat(np.sin(lat)[:, None], radial, axis=1)], axis=-1).reshape(-1, 3)
+    points = radius * np.concatenate([[[0.0, 0.0, -1.0]], ring, [[0.0, 0.0, 1.0]]])
+    top = len(points) - 1
+    faces = [[0, 1 + (i + 1) % radial, 1 + i] for i in range(radial)]  # outward (right-handed) winding
+    for k in range(axial - 2):
+        a, b = 1 + k * radial, 1 + (k + 1) * radial
+        faces += [[a + i, a + (i + 1) % radial, b + (i + 1) % radial, b + i] for i in range(radial)]
+    faces += [[top, 1 + (axial - 2) * radial + i, 1 + (axial - 2) * radial + (i + 1) % radial] for i in range(radial)]
+    counts = np.array([len(f) for f in faces])
+    indices = np.array([v for f in faces for v in f])
+    normals = _hd_smooth_normals(points, counts, indices)
+    tris = np.array([(f[0], f[j], f[j + 1]) for f in faces for j in range(1, len(f) - 1)])
+    tangent = np.stack([-points[:, 1], points[:, 0], np.zeros(len(points))], axis=-1)  # d/dφ, 0 at the poles
+    return points[tris].reshape(-1, 3), normals[tris].reshape(-1, 3), tangent[tris].reshape(-1, 3)
+
+
 def _value(attr, time, default):
     """An attribute's value at ``time``, or ``default`` where it has none (an attribute the prim lacks)."""
     value = attr.Get(time)
@@ -373,6 +404,33 @@ def _transform(points, normals, tangents, matrix: np.ndarray):
     return p, normalize(n), normalize(t)
 
 
+def _hd_smooth_normals(points: np.ndarray, counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """Vertex normals as Hydra computes them for a mesh without usable normals (``Hd_SmoothNormals``): at every
+    corner of every face the cross product of its two edges, (next − curr) × (prev − curr), summed per vertex."""
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    k = np.repeat(counts, counts)  # each corner's face size
+    j = np.arange(len(indices)) - np.repeat(starts, counts)  # the corner's place in its face
+    base = np.repeat(starts, counts)
+    nxt = indices[base + (j + 1) % k]
+    prv = indices[base + (j - 1) % k]
+    cur = indices
+    cross = np.cross(points[nxt] - points[cur], points[prv] - points[cur])
+    out = np.zeros_like(points)
+    np.add.at(out, cur, cross)
+    return normalize(out)
+
+
+def _flat_normals(points: np.ndarray, tris_p: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) per-corner normals of each triangle's own plane: a polygonal mesh without normals, as Storm draws it."""
+    p0, p1, p2 = points[tris_p[:, 0]], points[tris_p[:, 1]], points[tris_p[:, 2]]
+    n = normalize(np.cross(p1 - p0, p2 - p0))
+    return np.repeat(n[:, None, :], 3, axis=1)
+
+
+#: Subdivision schemes Storm refines (and shades with its own smooth normals, whatever normals are authored).
+SUBDIVIDED_SCHEMES = ("catmullClark", "loop")
+
+
 def _smooth_normals(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals of an indexed triangle list."""
     p0, p1, p2 = points[tris[:, 0]], points[tris[:, 1]], points[tris[:, 2]]
@@ -458,9 +516,18 @@ def _mesh_triangles(prim, time):
         corners = corners[:, ::-1]
     tris_p = indices[corners]
 
+    # Normals as Storm shades them: a subdivision surface (the default scheme, catmullClark, or loop) with
+    # Hydra's smooth normals of its cage, authored normals ignored (as UsdGeomMesh says they are); a polygonal
+    # one (none, bilinear) with its authored normals, else flat
     normals = None
+    subdivided = str(mesh.GetSubdivisionSchemeAttr().Get(time) or "catmullClark") in SUBDIVIDED_SCHEMES
     pv = _primvar(prim, "normals")
-    if pv is not None:
+    if subdivided:
+        hd = _hd_smooth_normals(points, counts, indices)
+        if mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded:
+            hd = -hd
+        normals = hd[tris_p]
+    elif pv is not None:
         normals = _per_corner(*pv, counts, indices, "primvars:normals", prim)[corners]
     else:
         raw = mesh.GetNormalsAttr().Get(time)
@@ -468,7 +535,7 @@ def _mesh_triangles(prim, time):
             interp = str(mesh.GetNormalsInterpolation())
             normals = _per_corner(np.asarray(raw, dtype=np.float64), None, interp, counts, indices, "normals", prim)[corners]
     if normals is None:
-        normals = _smooth_normals(points, tris_p)[tris_p]
+        normals = _flat_normals(points, tris_p)
     normals = normalize(normals.reshape(-1, 3))
 
     tangents = None
@@ -762,14 +829,15 @@ def _gprim_pieces(prim, time, up: str, segments: int, rings: int, notes: list) -
         if tri is None:
             return []
         p, n, t, faces = tri
-        scheme = UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr()
-        if scheme.HasAuthoredValue() and str(scheme.Get(time)) != "none":
-            _note_once(notes, "subdivision", f"{prim.GetPath()}: a {scheme.Get(time)} subdivision surface is drawn "
-                       "as its cage (Storm refines it at higher complexity): silhouettes and normals differ where "
-                       "the cage is coarse")
+        scheme = str(UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(time) or "catmullClark")
+        if scheme in SUBDIVIDED_SCHEMES:
+            _note_once(notes, "subdivision", f"{prim.GetPath()}: a {scheme} subdivision surface is drawn as its "
+                       "cage with Hydra's smooth normals, as Storm draws it at its default complexity (usdview's "
+                       "low; authored normals are ignored, as Storm ignores them); Storm refines it at higher "
+                       "complexity, where silhouettes differ")
     elif prim.IsA(UsdGeom.Sphere):
         radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get(time) or 1.0)
-        p, n, t = uv_sphere(radius, segments, rings, up_axis=up)
+        p, n, t = storm_sphere(radius)
     else:
         shape = gprim_triangles(prim, time, segments, rings)
         if shape is None:
