@@ -106,6 +106,7 @@ def test_duplicate_names_get_suffixes_and_bad_settings_fail_alone(tmp_path, inpu
     assert (tmp_path / "out" / "paper_2" / "paper_2.usda").is_file()
 
 
+@pytest.mark.slow
 def test_a_damaged_cache_entry_is_converted_again(tmp_path, inputs):
     out = tmp_path / "out"
     first = bt.run_batch([inputs / "paper.bsdf"], out, workers=1, defaults={"resolution": 8, "refine": False})

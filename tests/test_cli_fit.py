@@ -77,6 +77,7 @@ def test_fit_bad_options(run_cli, ggx_file, tmp_path):
     assert code == 2 and "--budget 1000: layout pgp at 32² takes 12288 texture bytes" in err, err
 
 
+@pytest.mark.slow
 def test_fit_and_convert_make_the_same_factorization_through_one_plan(run_cli, ggx_file, tmp_path):
     """`fit --layout X` and `convert --layout X` with the same settings: the same textures and scales (the asset
     stores them in half float, so the factorization's own half-float rounding is the tolerance)."""

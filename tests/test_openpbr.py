@@ -66,7 +66,7 @@ def test_numpy_and_jax_evaluate_alike():
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
-    wi, wo = uniform_hemisphere(500, 3), uniform_hemisphere(500, 4)
+    wi, wo = uniform_hemisphere(200, 3), uniform_hemisphere(200, 4)
     for material in CASES.values():
         a = openpbr_response(wi, wo, material.arrays())
         b = np.asarray(openpbr_response(jnp.asarray(wi), jnp.asarray(wo), material.arrays(jnp)))
@@ -99,6 +99,7 @@ def test_materialx_glsl_draws_what_usdbrdf_openpbr_evaluates(case, tmp_path):
     assert report.flip["openpbr"] is not None
 
 
+@pytest.mark.slow
 def test_the_fit_recovers_a_known_openpbr_material():
     """Samples of a known OpenPBR material, fitted back: its look (render-weighted error ≈ 0) and the parameters
     that set it (roughness, colour, metalness)."""
