@@ -111,11 +111,11 @@ def _sq(x):
     return x * x
 
 
-def _mix(xp, a, b, t):
+def _mix(a, b, t):
     return a + (b - a) * t
 
 
-def _ggx_ndf(xp, h, alpha):
+def _ggx_ndf(h, alpha):
     """``mx_ggx_NDF`` for an isotropic α (h in the local frame)."""
     denom = (h[:, 0:1] ** 2 + h[:, 1:2] ** 2) / _sq(alpha) + h[:, 2:3] ** 2
     return 1.0 / (math.pi * _sq(alpha) * _sq(denom))
@@ -167,12 +167,12 @@ def _fresnel_f82(xp, c, f0, f82, f90):
     """``mx_fresnel_hoffman_schlick`` with exponent 5."""
     cos_max = 1.0 / 7.0
     factor = 1.0 / (cos_max * (1.0 - cos_max) ** 6)
-    a = _mix(xp, f0, f90, (1.0 - cos_max) ** 5) * (1.0 - f82) * factor
+    a = _mix(f0, f90, (1.0 - cos_max) ** 5) * (1.0 - f82) * factor
     x = xp.clip(c, 0.0, 1.0)
-    return _mix(xp, f0, f90, (1.0 - x) ** 5) - a * x * (1.0 - x) ** 6
+    return _mix(f0, f90, (1.0 - x) ** 5) - a * x * (1.0 - x) ** 6
 
 
-def _microfacet(xp, d, g, comp, f, n_v):
+def _microfacet(d, g, comp, f, n_v):
     """D F G comp / (4 N·V): a microfacet node's response (f cosθ_i)."""
     return d * f * g * comp / (4.0 * n_v)
 
@@ -239,13 +239,13 @@ def openpbr_response(wi, wo, p: dict):
     # main_roughness: the specular roughness widened by the coat, α = r² (isotropic open_pbr_anisotropy)
     spec_r = p["specular_roughness"]
     coated_r = xp.minimum(1.0, 2.0 * p["coat_roughness"] ** 4 + spec_r ** 4) ** 0.25
-    alpha = xp.clip(_sq(_mix(xp, spec_r, coated_r, coat_w)), eps, 1.0)
-    d = _ggx_ndf(xp, h, alpha)
+    alpha = xp.clip(_sq(_mix(spec_r, coated_r, coat_w)), eps, 1.0)
+    d = _ggx_ndf(h, alpha)
     g = _smith_g2(xp, n_l, n_v, alpha)
 
     # dielectric_reflection over the diffuse base
     ratio = p["specular_ior"] / COAT_IOR
-    eta_s = _mix(xp, p["specular_ior"], xp.where(ratio > 1.0, ratio, 1.0 / ratio), coat_w)
+    eta_s = _mix(p["specular_ior"], xp.where(ratio > 1.0, ratio, 1.0 / ratio), coat_w)
     # √(clamp(F0 · specular_weight)) with the weight 1: |η − 1| / (η + 1), written so (not √((η−1)²/(η+1)²))
     # so that its gradient is finite at η = 1
     root_f0 = xp.minimum(xp.abs(eta_s - 1.0) / (eta_s + 1.0), math.sqrt(0.99999))
@@ -254,7 +254,7 @@ def openpbr_response(wi, wo, p: dict):
     f_d = _fresnel_dielectric(xp, v_h, eta)
     comp_d = _energy_compensation(xp, n_v, alpha, f_d)
     a_ab, b_ab = _dir_albedo_ab(xp, n_v, alpha)
-    spec = _microfacet(xp, d, g, comp_d, f_d, n_v) * xp.maximum(p["specular_color"], 0.0)
+    spec = _microfacet(d, g, comp_d, f_d, n_v) * xp.maximum(p["specular_color"], 0.0)
     spec_throughput = 1.0 - (_ior_to_f0(eta) * a_ab + b_ab) * comp_d
     diffuse = _oren_nayar_compensated(xp, n_v, n_l, l_v, p["base_diffuse_roughness"],
                                       xp.maximum(p["base_color"], 0.0))
@@ -263,20 +263,20 @@ def openpbr_response(wi, wo, p: dict):
     # metal_bsdf: F82-tinted Schlick
     f0_m = xp.maximum(p["base_color"], 0.0)
     f_m = _fresnel_f82(xp, v_h, f0_m, xp.maximum(p["specular_color"], 0.0), 1.0)
-    metal = _microfacet(xp, d, g, _energy_compensation(xp, n_v, alpha, f_m), f_m, n_v)
-    base = _mix(xp, dielectric, metal, p["base_metalness"])
+    metal = _microfacet(d, g, _energy_compensation(xp, n_v, alpha, f_m), f_m, n_v)
+    base = _mix(dielectric, metal, p["base_metalness"])
 
     # coat_layer: the darkened base under a clear coat
     f0_c = _ior_to_f0(COAT_IOR)
     k_coat = 1.0 - (1.0 - f0_c) / (COAT_IOR * COAT_IOR)
     e_base = p["base_color"]  # Ebase = mix(base_color, base_color · specular_weight, metalness)
-    darkening = _mix(xp, 1.0, (1.0 - k_coat) / (1.0 - e_base * k_coat), coat_w)  # × coat_darkening = 1
+    darkening = _mix(1.0, (1.0 - k_coat) / (1.0 - e_base * k_coat), coat_w)  # × coat_darkening = 1
     base = base * xp.clip(darkening, 0.0, 1.0)
     alpha_c = xp.clip(_sq(p["coat_roughness"]), eps, 1.0)
     f_c = _fresnel_dielectric(xp, v_h, COAT_IOR)
     comp_c = _energy_compensation(xp, n_v, alpha_c, f_c)
     a_c, b_c = _dir_albedo_ab(xp, n_v, alpha_c)
-    coat = _microfacet(xp, _ggx_ndf(xp, h, alpha_c), _smith_g2(xp, n_l, n_v, alpha_c), comp_c, f_c, n_v) * coat_w
+    coat = _microfacet(_ggx_ndf(h, alpha_c), _smith_g2(xp, n_l, n_v, alpha_c), comp_c, f_c, n_v) * coat_w
     coated = coat + base * (1.0 - (f0_c * a_c + b_c) * comp_c * coat_w)
 
     # fuzz_layer: Zeltner sheen over everything
