@@ -107,7 +107,10 @@ def read_openpbr(material) -> OpenPbr | None:
         value = inp.Get() if inp else None
         if value is None:
             continue
-        values[name] = tuple(float(x) for x in value) if hasattr(value, "__len__") else float(value)
+        v = np.asarray(value, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(v)):
+            raise InputError(f"{inp.GetAttr().GetPath()}: not finite ({value}); the OpenPBR network is unreadable")
+        values[name] = tuple(float(x) for x in v) if hasattr(value, "__len__") else float(v[0])
     return OpenPbr(**values)
 
 
