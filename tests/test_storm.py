@@ -331,11 +331,7 @@ def test_storms_materialx_point_lights_fall_off_as_one_over_d_plus_one_squared(t
 
 #: tests/data/scenes (written by make_scenes.py there): one production-scene mechanism each.
 SCENES_DIR = Path(__file__).resolve().parent / "data" / "scenes"
-MECHANISMS = ["subsets", "instances", "instancer", "purpose", "double_sided",
-              pytest.param("subdivision", marks=pytest.mark.xfail(
-                  strict=True, reason="Storm shades a Catmull–Clark cage at its default complexity otherwise than "
-                                      "the cage with Hydra's smooth normals: same coverage (IoU 0.995), interior "
-                                      "HDR-FLIP 0.15 on a cube (the known gap of README's scene section)"))]
+MECHANISMS = ["subsets", "instances", "instancer", "purpose", "subdivision", "double_sided"]
 
 
 def _verifier_images(stage: Path, size: int):
@@ -358,7 +354,8 @@ def test_storm_draws_each_scene_mechanism_where_and_as_the_verifier_draws_it(mec
     which its multisampling makes fractional at edges, at ½ or more), every material's pixels alike inside
     (HDR-FLIP ≤ 0.03, 3 pixels from any edge) and the mechanism's image alike overall (≤ 0.05). Storm draws an
     implicit sphere as a 10 × 10 cage, a polygonal mesh without normals flat, and a Catmull–Clark mesh at its
-    default complexity as its cage (its shading there is the one known difference, xfail)."""
+    default complexity as its cage with smooth normals, unlit where a normal turns away from the eye (the
+    asset's glslfx draws nothing there; the verifier drew it lit, 0.15 FLIP on the Catmull–Clark cube)."""
     import OpenImageIO as oiio
     from scipy import ndimage
 

@@ -31,7 +31,10 @@ with the same interpolated values):
   where φ_d crosses 0.
 
 Every shading program computes, per light l, L += f(wi, wo) max(0, wi.z) E_l
-with the frame n = normalize(N), t = normalize(T − (T·n) n), b = n × t.
+with the frame n = normalize(N), t = normalize(T − (T·n) n), b = n × t, and
+nothing where the shading normal faces away from the viewer (wo.z ≤ 0), as
+the asset's Storm glslfx does (smooth normals on a coarse cage turn away
+from the eye before the silhouette).
 """
 
 from __future__ import annotations
@@ -132,7 +135,7 @@ void main()
     vec3 view = verify_view(wo);
     vec3 sum = vec3(0.0);
     for (int l = 0; l < VERIFY_MAX_LIGHTS; ++l) {
-        if (l >= u_light_count) break;
+        if (l >= u_light_count || wo.z <= 0.0) break;  // a shading normal facing away: unlit, as in the asset's glslfx
         vec3 e;
         vec3 lw = verify_light(l, v_pos, e);
         vec3 wi = vec3(dot(lw, t), dot(lw, b), dot(lw, n));

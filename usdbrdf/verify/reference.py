@@ -164,9 +164,9 @@ def shade(evaluate, gbuf, mask, lights, eye) -> np.ndarray:
     """Σ_l f(wi, wo) max(0, wi.z) E_l at the pixels ``mask`` of ``gbuf``: (M, 3) float64.
 
     ``evaluate`` maps local (N, 3) direction pairs to (N, C) values (C = 1 is
-    broadcast to grey). Pairs below the horizon are passed through; the
-    evaluator decides (a measurement returns 0 there, the factorization what
-    the shader computes).
+    broadcast to grey). A pixel whose shading normal faces away from the viewer
+    (wo.z ≤ 0) is unlit, as the asset's Storm glslfx and the verifier's passes
+    draw it.
     """
     p = gbuf.position[mask]
     t, b, n = _frames(gbuf, mask)
@@ -183,7 +183,7 @@ def shade(evaluate, gbuf, mask, lights, eye) -> np.ndarray:
             lw = np.broadcast_to(-np.asarray(light.direction, dtype=np.float64), p.shape)
             scale = np.broadcast_to(e, p.shape)
         wi = _local(lw, t, b, n)
-        lit = wi[:, 2] > 0
+        lit = (wi[:, 2] > 0) & (wo[:, 2] > 0)
         if not lit.any():
             continue
         idx = np.flatnonzero(lit)
