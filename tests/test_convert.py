@@ -97,7 +97,8 @@ def test_cli_convert_json_report_and_bad_input(tmp_path, run_cli, shared_data):
     report = json.loads(out)
     assert report["asset"]["resolution"] == 8 and report["preview"]["model"] == "preview"  # as Storm shades it
     # the keys the README's command reference documents
-    assert set(report) == {"asset", "fit", "preview", "color_space", "seconds"}  # no usdz without --usdz
+    assert set(report) == {"asset", "fit", "preview", "openpbr", "fallbacks", "color_space", "seconds"}  # no usdz
+    assert report["fallbacks"] == ["preview", "openpbr"] and report["openpbr"]["render_rmse"] > 0
     assert {"source", "layout", "resolution", "samples", "valid_samples", "log_rmse", "cos_nrmse", "rel_rmse",
             "render_rmse", "fit_seconds", "wall_seconds", "iterations", "converged", "texture_bytes",
             "holdout_errors", "fit_samples", "judge", "selected_by", "candidates"} == set(report["fit"])
