@@ -432,8 +432,8 @@ def test_light_counts_time_every_pass_and_leave_the_images_alone(ggx_asset, tmp_
     rows = timed.timing["by_lights"]
     assert list(rows) == ["1", "4"]
     for row in rows.values():
-        assert set(row) == {"factored_ms", "fallback_ms", "tabulated_ms"}
-        assert row["tabulated_ms"] is None and all(row[k] > 0 for k in ("factored_ms", "fallback_ms"))
+        assert set(row) == {"factored_ms", "fallback_ms", "openpbr_ms", "tabulated_ms"}
+        assert row["tabulated_ms"] is None and all(row[k] > 0 for k in ("factored_ms", "fallback_ms", "openpbr_ms"))
     assert timed.flip_factored == plain.flip_factored  # drawn with the scene's own lights
     with pytest.raises(InputError, match="light counts"):
         verify(ggx_asset, None, size=32, frames=1, table_shape=None, light_counts=(17,))
@@ -553,8 +553,9 @@ def test_instance_proxies_and_point_instancers_are_drawn_where_storm_draws_them(
     pawns = [m for m in scene.meshes if m.material == "/World/B"]
     assert len(bishops) == 2 and sorted(round(float(m.positions.mean(axis=0)[2]), 3) for m in bishops) == [-5.0, 5.0]
     assert len(pawns) == 3 and sorted(round(float(m.positions.mean(axis=0)[0]), 3) for m in pawns) == [-2.0, 2.0, 4.0]
-    for m in pawns:  # the prototype's radius, at each instance's place
-        assert np.ptp(m.positions[:, 1]) == pytest.approx(0.5, abs=1e-6)
+    for m in pawns:  # the prototype's radius (every vertex of its cage on the sphere), at each instance's place
+        centre = np.array([m.positions[:, 0].min() + m.positions[:, 0].max(), 0.0, 0.0]) / 2.0
+        np.testing.assert_allclose(np.linalg.norm(m.positions - centre, axis=1), 0.25, atol=1e-6)
     assert len(centres) == 5
 
 
