@@ -331,7 +331,8 @@ def test_storms_materialx_point_lights_fall_off_as_one_over_d_plus_one_squared(t
 
 #: tests/data/scenes (written by make_scenes.py there): one production-scene mechanism each.
 SCENES_DIR = Path(__file__).resolve().parent / "data" / "scenes"
-MECHANISMS = ["subsets", "instances", "instancer", "purpose", "subdivision", "double_sided"]
+MECHANISMS = ["subsets", "instances", "instancer", "purpose", "subdivision", "double_sided", "double_sided_back",
+              "single_sided_back"]
 
 
 def _verifier_images(stage: Path, size: int):

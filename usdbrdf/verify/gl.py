@@ -84,6 +84,7 @@ in vec3 v_nrm;
 in vec3 v_tan;
 out vec4 frag_color;
 uniform vec3 u_eye;
+uniform int u_double_sided;
 uniform int u_light_count;
 uniform vec4 u_light_pos[VERIFY_MAX_LIGHTS];      // w = 1: point at xyz; w = 0: distant, xyz = direction of travel
 uniform vec3 u_light_intensity[VERIFY_MAX_LIGHTS];
@@ -128,6 +129,7 @@ vec3 usdbrdf_dome_prefilter(vec2 latlong, float roughness)
 void main()
 {
     vec3 n = normalize(v_nrm);
+    if (u_double_sided == 1 && !gl_FrontFacing) n = -n;  // a double-sided gprim's back, as Storm shades it
     vec3 t = normalize(v_tan - dot(v_tan, n) * n);
     vec3 b = cross(n, t);
     vec3 vw = normalize(u_eye - v_pos);
@@ -205,13 +207,14 @@ in vec3 v_pos;
 in vec3 v_nrm;
 in vec3 v_tan;
 uniform float u_material_id;
+uniform int u_double_sided;
 layout(location = 0) out vec4 g_pos;
 layout(location = 1) out vec4 g_nrm;
 layout(location = 2) out vec4 g_tan;
 void main()
 {
     g_pos = vec4(v_pos, u_material_id);
-    g_nrm = vec4(v_nrm, 1.0);
+    g_nrm = vec4((u_double_sided == 1 && !gl_FrontFacing) ? -v_nrm : v_nrm, 1.0);
     g_tan = vec4(v_tan, 1.0);
 }
 """

@@ -162,6 +162,8 @@ class Renderer:
             prog, vaos = self.programs[("gbuffer", None)]
             for mesh, vao in zip(self.scene.meshes, vaos):
                 cast("moderngl.Uniform", prog["u_material_id"]).value = float(self._index(mesh.material) + 1)
+                if "u_double_sided" in prog:
+                    cast("moderngl.Uniform", prog["u_double_sided"]).value = int(mesh.double_sided)
                 vao.render(self._moderngl.TRIANGLES)
             return
         self.fbo.use()
@@ -173,6 +175,8 @@ class Renderer:
             rp, key = self._drawn_by(kind, mesh.material)
             prog, vaos = self.programs[key]
             rp.bind(prog, self.materials.get(mesh.material))
+            if "u_double_sided" in prog:
+                cast("moderngl.Uniform", prog["u_double_sided"]).value = int(mesh.double_sided)
             vaos[k].render(self._moderngl.TRIANGLES)
 
     def _index(self, material) -> int:

@@ -159,13 +159,17 @@ class Camera:
 
 @dataclass
 class DrawMesh:
-    """Unindexed world-space triangles: ``positions``, ``normals``, ``tangents`` (3T, 3) float64; ``material`` path."""
+    """Unindexed world-space triangles: ``positions``, ``normals``, ``tangents`` (3T, 3) float64; ``material`` path;
+    ``double_sided``: the gprim's ``doubleSided`` (its back faces are shaded with the normal turned, as Storm
+    does; a single-sided one is not culled there, only unlit from behind). Each triangle winds counter-clockwise
+    seen from its front."""
 
     name: str
     positions: np.ndarray
     normals: np.ndarray
     tangents: np.ndarray
     material: str | None
+    double_sided: bool = False
 
     @property
     def triangle_count(self) -> int:
@@ -814,7 +818,14 @@ def _drawn(prim, time) -> bool:
 
 def _draw_gprim(prim, matrix: np.ndarray, time, up: str, segments: int, rings: int, notes: list) -> list:
     """The :class:`DrawMesh` es of one gprim under the world ``matrix`` (:func:`_gprim_pieces`, placed once)."""
-    return _place(_gprim_pieces(prim, time, up, segments, rings, notes), matrix, str(prim.GetPath()))
+    return _place(_gprim_pieces(prim, time, up, segments, rings, notes), matrix, str(prim.GetPath()),
+                  _double_sided(prim, time))
+
+
+def _double_sided(prim, time) -> bool:
+    from pxr import UsdGeom
+
+    return bool(UsdGeom.Gprim(prim).GetDoubleSidedAttr().Get(time))
 
 
 def _gprim_pieces(prim, time, up: str, segments: int, rings: int, notes: list) -> list:
@@ -872,12 +883,17 @@ def _gprim_pieces(prim, time, up: str, segments: int, rings: int, notes: list) -
     return pieces
 
 
-def _place(pieces: list, matrix: np.ndarray, name: str) -> list:
-    """:class:`DrawMesh` es of :func:`_gprim_pieces` under the world ``matrix``, named ``name`` + their suffix."""
+def _place(pieces: list, matrix: np.ndarray, name: str, double_sided: bool = False) -> list:
+    """:class:`DrawMesh` es of :func:`_gprim_pieces` under the world ``matrix``, named ``name`` + their suffix (a
+    mirroring ``matrix`` reverses each triangle, so that its front stays the gprim's front)."""
     out = []
+    mirrored = float(np.linalg.det(np.asarray(matrix, dtype=np.float64)[:3, :3])) < 0.0
     for suffix, p, n, t, material in pieces:
         wp, wn, wt = _transform(p, n, t, matrix)
-        out.append(DrawMesh(name + suffix, wp, wn, _complete_tangents(wn, wt), material))
+        if mirrored:
+            order = np.arange(len(wp)).reshape(-1, 3)[:, [0, 2, 1]].reshape(-1)
+            wp, wn, wt = wp[order], wn[order], wt[order]
+        out.append(DrawMesh(name + suffix, wp, wn, _complete_tangents(wn, wt), material, double_sided))
     return out
 
 
@@ -915,7 +931,7 @@ def _draw_instances(instancer, xcache, time, up: str, segments: int, rings: int,
             pieces = _gprim_pieces(prim, time, up, segments, rings, notes)  # once, whatever the instance count
             for i in which:
                 out += _place(pieces, world @ _gf_to_np(xforms[int(i)]) @ relative,
-                              f"{instancer.GetPath()}[{int(i)}]{prim.GetPath()}")
+                              f"{instancer.GetPath()}[{int(i)}]{prim.GetPath()}", _double_sided(prim, time))
     return out
 
 

@@ -88,7 +88,7 @@ def write_storm_stage(scene, path: Path) -> Path:
         prim.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n // 3, 3, dtype=np.int32)))
         prim.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.arange(n, dtype=np.int32)))
         prim.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        prim.CreateDoubleSidedAttr(True)
+        prim.CreateDoubleSidedAttr(bool(mesh.double_sided))
         if mesh.material in looks:
             UsdShade.MaterialBindingAPI.Apply(prim.GetPrim()).Bind(looks[mesh.material])
     cam = UsdGeom.Camera.Define(stage, "/World/Camera")

@@ -5,7 +5,9 @@
 Each scene is one mechanism a production scene uses, on a camera and two distant lights: ``subsets.usda``
 (a materialBind GeomSubset), ``instances.usda`` (instanceable references of ``proto.usda``), ``instancer.usda``
 (a PointInstancer), ``purpose.usda`` (preview- and full-purpose bindings), ``subdivision.usda`` (a
-Catmull–Clark mesh without normals) and ``double_sided.usda`` (an open surface seen from both sides).
+Catmull–Clark mesh without normals), ``double_sided.usda`` (an open surface seen from its front) and
+``double_sided_back.usda`` / ``single_sided_back.usda`` (seen from behind: shaded with the normal turned, or
+unlit, as Storm draws them).
 Every scene binds the factored material of ``lambert/`` (a Lambertian written by usdbrdf; its measurement is
 ``lambert.npz``) beside plain UsdPreviewSurface materials of distinct colours, so a wrong binding shows.
 Written by the usdbrdf authors for these tests; no third-party data.
@@ -85,6 +87,21 @@ def _cube(name: str, binding: str, at=(0.0, 0.0, 0.0), scheme: str = "none", ext
 '''
 
 
+def _sheet(binding: str, double_sided: bool, turned: bool) -> str:
+    """An open, folded sheet facing the camera (its front, concave side) or, ``turned``, showing its back."""
+    return f'''    def Mesh "Sheet" (prepend apiSchemas = ["MaterialBindingAPI"]) {{
+        int[] faceVertexCounts = [4, 4, 4]
+        int[] faceVertexIndices = [0, 1, 5, 4, 1, 2, 6, 5, 2, 3, 7, 6]
+        point3f[] points = [(-2, -1, 0.8), (-0.7, -1, -0.4), (0.7, -1, -0.4), (2, -1, 0.8),
+                            (-2, 1, 0.8), (-0.7, 1, -0.4), (0.7, 1, -0.4), (2, 1, 0.8)]
+        uniform bool doubleSided = {int(double_sided)}
+        rel material:binding = <{binding}>
+        float3 xformOp:rotateXYZ = (0, {180 if turned else 0}, 0)
+        uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]
+    }}
+'''
+
+
 def scenes() -> dict[str, str]:
     measured = "/World/Looks/Measured"
     subset = '''        def GeomSubset "Top" (prepend apiSchemas = ["MaterialBindingAPI"]) {
@@ -139,17 +156,9 @@ def scenes() -> dict[str, str]:
     }}
 '''),
         "subdivision.usda": _world(_cube("Cage", measured, scheme="catmullClark", size=1.2)),
-        "double_sided.usda": _world(f'''    def Mesh "Sheet" (prepend apiSchemas = ["MaterialBindingAPI"]) {{
-        int[] faceVertexCounts = [4, 4, 4]
-        int[] faceVertexIndices = [0, 1, 5, 4, 1, 2, 6, 5, 2, 3, 7, 6]
-        point3f[] points = [(-2, -1, 0.8), (-0.7, -1, -0.4), (0.7, -1, -0.4), (2, -1, 0.8),
-                            (-2, 1, 0.8), (-0.7, 1, -0.4), (0.7, 1, -0.4), (2, 1, 0.8)]
-        uniform bool doubleSided = 1
-        rel material:binding = <{measured}>
-        float3 xformOp:rotateXYZ = (0, 0, 0)
-        uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]
-    }}
-'''),
+        "double_sided.usda": _world(_sheet(measured, double_sided=True, turned=False)),
+        "double_sided_back.usda": _world(_sheet(measured, double_sided=True, turned=True)),
+        "single_sided_back.usda": _world(_sheet(measured, double_sided=False, turned=True)),
         "proto.usda": _header().replace('defaultPrim = "World"', 'defaultPrim = "Proto"')
         + 'def Xform "Proto" {\n    def Sphere "Ball" {\n        double radius = 0.7\n    }\n}\n',
     }
