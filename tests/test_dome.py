@@ -14,6 +14,10 @@ import usdbrdf.usd  # noqa: F401  (registers the schema before any stage is open
 from conftest import RGL_FILES
 from usdbrdf.dome import (
     Environment,
+    DOME_TABLE_LOBES,
+    DOME_TABLE_ROWS,
+    dome_table_lobes,
+    dome_table_shade,
     fit_dome_table,
     latlong_direction,
     latlong_uv,
@@ -112,16 +116,18 @@ def test_reference_of_a_lambertian_is_its_albedo_times_the_irradiance(alpha):
 
 
 def test_dome_table_of_a_lambertian_is_all_diffuse():
-    """g = ρ cos θ_i / π is the diffuse kernel itself: T_d = ρ, T_s = 0 at every θ_o."""
+    """g = ρ cos θ_i / π is the diffuse kernel itself: T_d = ρ and every lobe's weight 0 at every θ_o."""
     rho = np.array([0.7, 0.4, 0.1])
     table = fit_dome_table(lambda wi, wo: np.broadcast_to(rho / math.pi, (len(wi), 3)), 3, bins=8, azimuths=1)
+    assert table.shape == (DOME_TABLE_ROWS, 8, 3) and dome_table_lobes(table.shape[0]) == DOME_TABLE_LOBES
     np.testing.assert_allclose(table[0], np.broadcast_to(rho, (8, 3)), rtol=2e-3)
-    np.testing.assert_allclose(table[1], 0.0, atol=2e-3)
+    np.testing.assert_allclose(table[1::2], 0.0, atol=2e-3)
 
 
 def test_dome_table_keeps_the_albedo_of_a_glossy_brdf():
-    """T_d + T_s is the directional albedo of the BRDF (a constant dome is exact), here a GGX with Fresnel
-    whose albedo comes from an independent quadrature; its lobe is narrow (r well below 1)."""
+    """T_d + Σ T_k is the directional albedo of the BRDF (a constant dome is exact), here a GGX with Fresnel
+    whose albedo comes from an independent quadrature; its narrowest lobe is narrow (r well below 1), each
+    lobe's (r, β) is the same in every bin, and no two lobes are the same."""
     from usdbrdf.analytic import make_model
 
     model = make_model("ggx", alpha_x=0.15, f0=0.9)
@@ -134,8 +140,29 @@ def test_dome_table_keeps_the_albedo_of_a_glossy_brdf():
             continue
         wo = np.broadcast_to([math.sin(theta), 0.0, math.cos(theta)], wi.shape)
         albedo = float(np.mean(np.asarray(model(wi, wo))[:, 0] * wi[:, 2]) * 2 * math.pi)
-        assert table[0, k, 0] + table[1, k, 0] == pytest.approx(albedo, rel=0.03)
-        assert table[2, k, 0] < 0.5
+        assert table[0, k, 0] + table[1::2, k, 0].sum() == pytest.approx(albedo, rel=0.03)
+    params = table[2::2]  # (K, bins, 3): (r, β, 0)
+    assert np.all(params == params[:, :1]) and params[:, 0, 0].min() < 0.5
+    assert len({(float(r), float(b)) for r, b, _ in params[:, 0]}) == DOME_TABLE_LOBES
+
+
+def test_dome_table_rows_and_shading_by_lobe_count():
+    """A table of K lobes has 1 + 2K rows; the reader's count, and dome_table_shade's split, follow the rows
+    (a one-lobe table, as assets wrote before, included); other row counts are no table."""
+    assert [dome_table_lobes(r) for r in (1, 2, 3, 4, 5, 13, 17, 18, 19)] == [0, 0, 1, 0, 2, 6, 8, 0, 0]
+    for lobes in (1, DOME_TABLE_LOBES):
+        table = np.zeros((1 + 2 * lobes, 4, 3))
+        table[0] = 0.5
+        for k in range(lobes):
+            table[1 + 2 * k] = 0.1 * (k + 1)
+            table[2 + 2 * k] = (0.2 + 0.1 * k, 0.5, 0.0)
+        td, t, r, beta = dome_table_shade(table, np.array([1.0, 0.5]))
+        assert td.shape == (2, 3) and t.shape == (lobes, 2, 3) and r.shape == (lobes, 2)
+        np.testing.assert_allclose(t[:, 0, 0], 0.1 * (np.arange(lobes) + 1))
+        np.testing.assert_allclose(r[:, 1], 0.2 + 0.1 * np.arange(lobes))
+        np.testing.assert_allclose(beta, 0.5)
+    with pytest.raises(ValueError):
+        dome_table_shade(np.zeros((4, 4, 3)), np.array([1.0]))
 
 
 def _storm_irradiance_factor() -> float:
@@ -259,6 +286,41 @@ def test_factored_and_fallback_under_a_constant_dome_are_the_albedo(tmp_path, gl
         np.testing.assert_allclose(np.median(img[inner], axis=0), expected, rtol=0.05)
     finally:
         renderer.release()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lobes", [1, DOME_TABLE_LOBES])
+def test_factored_pass_reads_every_lobe_of_a_signed_table(tmp_path, gl, lobes):
+    """Under a constant dome L every prefiltered lookup is L and the irradiance L × Storm's sum, so a hand-made table
+    draws (T_d × sum + Σ_k T_k) L wherever it is read, whatever the lobes' (r, β): the shader reads all 1 + 2K rows,
+    a lobe's weight may be negative, and the sum is clamped at 0 (a one-lobe table, as older assets carry, too)."""
+    import usdbrdf.usd as uu
+    from usdbrdf.verify.reference import PreviewGgx
+    from usdbrdf.verify.render import MaterialGpu, Renderer
+    from usdbrdf.verify.scene import DomeLight, load_scene
+
+    layer = _write_lambert_asset(tmp_path, np.array([0.5, 0.5, 0.5]))
+    env = Environment(np.full((32, 64, 3), 1.5))
+    scene = load_scene(layer, dome=DomeLight((1.0, 1.0, 1.0), env, np.eye(3)))
+    td = np.array([0.30, 0.20, 0.05])
+    weights = [np.array([0.40, 0.10, -0.30]), np.array([-0.15, 0.05, 0.02]), np.array([0.05, 0.05, 0.01])][:lobes]
+    table = np.zeros((1 + 2 * lobes, 6, 3))
+    table[0] = td
+    for k, w in enumerate(weights):
+        table[1 + 2 * k] = w
+        table[2 + 2 * k] = (0.15 + 0.25 * k, [1.0, 0.5, 0.0][k], 0.0)
+    mpath = scene.materials[0]
+    fac = uu.read_material_asset(layer)
+    renderer = Renderer(scene, {mpath: MaterialGpu(fac, PreviewGgx.from_inputs({}), None, table)}, 48, ctx=gl)
+    try:
+        gbuf = renderer.gbuffer()
+        inner = gbuf.covered & (gbuf.normal[..., 2] > 0.3)
+        img = renderer.render("factored")
+    finally:
+        renderer.release()
+    expected = np.maximum(1.5 * (td * _storm_irradiance_factor() + np.sum(weights, axis=0)), 0.0)
+    np.testing.assert_allclose(np.median(img[inner], axis=0), expected, rtol=0.005, atol=1e-4)
+    assert np.percentile(np.abs(img[inner] - expected), 99) < 0.01 * expected.max()
 
 
 def _verify_dome(asset, out, size=128, rounds=32, storm=False):

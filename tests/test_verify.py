@@ -608,3 +608,29 @@ def test_a_registered_pass_reaches_images_timings_and_the_report_without_touchin
         "flip_factored", "flip_fallback", "flip_tabulated", "psnr_factored", "psnr_fallback", "psnr_tabulated",
         "flip_openpbr", "psnr_openpbr"}
     assert plain["flip_tabulated"] is None and plain["flip_factored"] == pytest.approx(report.flip_factored)
+
+
+def test_a_textured_preview_surface_input_is_said_not_drawn_silently(tmp_path):
+    """A plain material whose UsdPreviewSurface diffuseColor comes from a UsdUVTexture is drawn at the input's
+    default by the verifier: its notes name the material, the input and the texture node."""
+    from pathlib import Path
+
+    from pxr import Sdf, Usd, UsdShade
+
+    from usdbrdf.verify.run import VerifyOptions, load
+
+    scenes = Path(__file__).resolve().parent / "data" / "scenes"
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "textured.usda"))
+    layer.subLayerPaths.append(str(scenes / "subsets.usda"))
+    stage = Usd.Stage.Open(layer)
+    tex = UsdShade.Shader.Define(stage, "/World/Looks/Blue/Tex")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("./wood.png")
+    rgb = tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    UsdShade.Shader(stage.GetPrimAtPath("/World/Looks/Blue/S")).CreateInput(
+        "diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    layer.Save()
+    loaded = load(tmp_path / "textured.usda", VerifyOptions(size=32, table_shape=None))
+    said = [n for n in loaded.scene.notes if n.startswith("/World/Looks/Blue:")]
+    assert len(said) == 1 and "diffuseColor <- /World/Looks/Blue/Tex" in said[0], loaded.scene.notes
+    assert not any("Measured:" in n for n in loaded.scene.notes)

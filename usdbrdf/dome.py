@@ -21,21 +21,22 @@ solid angle, for the verifier's Monte Carlo reference
 
 **The dome table.** Under a dome the factored node shades, per pixel,
 
-    L = T_d(θ_o) · Irr(n) + T_s(θ_o) · Pref(c, r(θ_o)),   c = normalize((1 − β(θ_o)) n + β(θ_o) R)
+    L = max(0, T_d(θ_o) · Irr(n) + Σ_k T_k(θ_o) · Pref(c_k, r_k)),   c_k = normalize((1 − β_k) n + β_k R)
 
 with Irr and Pref the maps Storm computes from the dome (irradiance ÷ π and
 GGX-prefiltered radiance, read at lod = r × (mip levels − 1): the mip Storm
 prefiltered at roughness r) and R the mirror direction of the view. The table
 (:func:`fit_dome_table`) is baked at convert time from the factorization:
 for each θ_o bin it projects the cosine-weighted slice g(w_i) = f(w_i, w_o)
-cos θ_i onto the two kernels Storm's maps integrate against — cos θ_i / π
-about n and the GGX prefilter lobe D_r(normalize(c + w_i)) (c · w_i)₊ about c
-— in least squares over the sphere relative to g, with T_d + T_s equal to the
-directional albedo ∫ g (so a constant dome is exact), one r for every bin and
-β per bin, from grids.
-This is the split-sum idea with the material's own lobe in place of GGX's
-(Kautz and McCool 2000 prefilter radially symmetric lobes; Karis 2013's split
-sum): two map lookups, whatever the layout.
+cos θ_i onto the kernels Storm's maps integrate against — cos θ_i / π about n
+and K GGX prefilter lobes D_r(normalize(c + w_i)) (c · w_i)₊ about c_k — in
+least squares over the sphere relative to g, with the weights summing to the
+directional albedo ∫ g (so a constant dome is exact); the weights are signed
+(a difference of lobes draws what a sum cannot), the K lobes (r_k, β_k) the
+same in every bin, chosen greedily from grids.
+This is the split-sum idea with the material's own slice expanded on
+prefiltered lobes in place of GGX's (Kautz and McCool 2000 prefilter radially
+symmetric lobes; Karis 2013's split sum): 1 + K map lookups, whatever the layout.
 """
 
 from __future__ import annotations
@@ -58,9 +59,13 @@ __all__ = [
     "MAX_ENVIRONMENT_SIDE",
     "ggx_d",
     "DOME_TABLE_BINS",
+    "DOME_TABLE_LOBES",
+    "DOME_TABLE_MAX_LOBES",
     "DOME_TABLE_ROWS",
+    "dome_table_lobes",
     "dome_table_theta",
     "prefilter_kernel",
+    "storm_prefilter_kernel",
     "fit_dome_table",
     "dome_table_shade",
 ]
@@ -278,15 +283,32 @@ def ggx_d(cos_h, roughness) -> np.ndarray:
     return a2 / (math.pi * (c * c * (a2 - 1.0) + 1.0) ** 2)
 
 
-#: θ_o bins of the dome table (centres at (k + ½) / N · π/2) and its rows: T_d, T_s, (r, β, 0).
+#: θ_o bins of the dome table (centres at (k + ½) / N · π/2), its lobes, and its rows: T_d, then per lobe
+#: T_k and (r_k, β_k, 0). An asset written with one lobe has 3 rows; readers take any 1 + 2K rows, K ≤ the max.
 DOME_TABLE_BINS = 32
-DOME_TABLE_ROWS = 3
-#: Roughness range of the prefilter lobe: a mirror's lobe is one texel of the finest mip anyway, and past
-#: about 0.75 the mip it reads is a few texels across, a coarser blur than the lobe (the cosine does better).
+DOME_TABLE_LOBES = 6
+DOME_TABLE_MAX_LOBES = 8
+DOME_TABLE_ROWS = 1 + 2 * DOME_TABLE_LOBES
+#: The lobes' roughness grid, and the roughness mip 0 stands for (the environment itself, about a texel's blur).
+#: Wider lobes read mips a few texels across, and a fit that set them against the cosine lobe drew the matte
+#: felt worse (0.14 -> 0.23 FLIP under the sky); a 0.04 lobe bought nothing (cc_ibiza_sunset 0.175 with it, 0.172
+#: without).
+_ROUGHNESSES = (0.08, 0.12, 0.16, 0.2, 0.24, 0.28, 0.32, 0.36, 0.4, 0.44, 0.5)
 _MIN_ROUGHNESS = 0.04
-_MAX_ROUGHNESS = 0.75
+#: Storm prefilters one mip per 1 / (levels − 1) of roughness (levels = ⌊log2 of the environment's larger side⌋:
+#: 8 for a 256-wide sky, 11 for a 2K one) and a lookup between two mips blends them, so the fit takes each lobe
+#: as that blend, for both chains at once (:func:`_slice_normal_equations`).
+_DESIGN_LEVELS = (8, 11)
 #: Range of the residual's scale floor, in units of a Lambertian of the slice's albedo (:func:`fit_dome_table`).
 _RELATIVE_FLOOR = (0.03, 1.0)
+#: Ridge on the lobes' weights, relative to the mean of their Gram's diagonal (:func:`_constrained_solve`).
+_LOBE_RIDGE = 1e-3
+
+
+def dome_table_lobes(rows: int) -> int:
+    """The number of prefilter lobes of a table with ``rows`` rows (1 + 2K); 0 where ``rows`` is no table's."""
+    k, odd = divmod(int(rows) - 1, 2)
+    return k if odd == 0 and 1 <= k <= DOME_TABLE_MAX_LOBES else 0
 
 
 def dome_table_theta(bins: int = DOME_TABLE_BINS) -> np.ndarray:
@@ -324,25 +346,45 @@ def prefilter_kernel(centre, dirs, roughness, weight) -> np.ndarray:
     return k / np.maximum((k * weight).sum(axis=1, keepdims=True), 1e-300)
 
 
-def fit_dome_table(evaluate, channels: int = 3, bins: int = DOME_TABLE_BINS, azimuths: int = 4) -> np.ndarray:
-    """The dome table of a BRDF (module docstring): (DOME_TABLE_ROWS, bins, 3) float64.
+def storm_prefilter_kernel(centre, dirs, roughness, weight, levels: int = 11) -> np.ndarray:
+    """What a lookup of Storm's prefiltered chain at lod = r (levels − 1) integrates against: the linear blend of
+    the two mips' :func:`prefilter_kernel` about it (mip m prefiltered at roughness m / (levels − 1); mip 0, the
+    environment itself, taken as roughness :data:`_MIN_ROUGHNESS`, about a texel's blur). (R,) → (R, M)."""
+    lod = np.clip(np.atleast_1d(np.asarray(roughness, dtype=np.float64)), 0.0, 1.0) * (levels - 1)
+    m0 = np.minimum(np.floor(lod).astype(np.int64), levels - 2)
+    t = (lod - m0)[:, None]
+    mips = prefilter_kernel(centre, dirs, np.maximum(np.arange(levels) / (levels - 1), _MIN_ROUGHNESS), weight)
+    return (1.0 - t) * mips[m0] + t * mips[m0 + 1]
+
+
+def fit_dome_table(evaluate, channels: int = 3, bins: int = DOME_TABLE_BINS, azimuths: int = 4,
+                   lobes: int = DOME_TABLE_LOBES) -> np.ndarray:
+    """The dome table of a BRDF (module docstring): (1 + 2 ``lobes``, bins, 3) float64.
 
     ``evaluate(wi, wo)`` gives (N, C) values (C = 1 or 3) at local direction
     pairs. For each θ_o bin the slice g = f cos θ_i is averaged over
     ``azimuths`` azimuths of w_o (exact for isotropic BRDFs, the azimuthal mean
     for anisotropic ones), the albedo A = ∫ g is the constant-dome answer, and
-    g ≈ T_d cos θ_i / π + T_s K_{r,β} is fitted in least squares over the sphere
-    with T_d + T_s = A (T_d clamped to [0, A] per channel), the residual taken
+    g ≈ T_d cos θ_i / π + Σ_k T_k K_{r_k,β_k} is fitted per channel in least
+    squares over the sphere with T_d + Σ T_k = A (exactly), the residual taken
     relative to g (with a floor that falls as the lobe is more peaked), so the
-    lobe's dim tails count beside its core. One roughness r serves every bin —
-    the one whose best centre per bin leaves the least residual summed over the
-    bins (chosen bin by bin, the split between two nearly alike kernels jumps,
-    and each jump draws a ring on a sphere) — and the centre β is chosen per
-    bin at that r, smoothed over θ_o.
-    Rows: T_d, T_s, (r, β, 0).
+    lobe's dim tails, which the dim parts of a sky reach, count beside its core.
+    The weights are signed: a narrow lobe taken from a wider one draws a slice
+    that is dim at the mirror direction and bright around it (a gold paint's blue),
+    which no sum of lobes can; the shader clamps the sum at 0, and a ridge on the
+    weights keeps two alike lobes from cancelling. Each lobe is the blend of
+    Storm's two prefiltered mips a lookup at r_k reads
+    (:func:`storm_prefilter_kernel`). The lobes (r_k, β_k)
+    are the same in every bin (a bin-to-bin change of lobe draws a ring on a
+    sphere), chosen one after another from a grid of roughnesses and centres,
+    each the one that leaves the least residual summed over the bins.
+    Rows: T_d, then per lobe T_k and (r_k, β_k, 0).
     """
-    rough = np.concatenate([[_MIN_ROUGHNESS], np.linspace(0.08, _MAX_ROUGHNESS, 18)])
+    if not 1 <= lobes <= DOME_TABLE_MAX_LOBES:
+        raise ValueError(f"lobes must be in [1, {DOME_TABLE_MAX_LOBES}], got {lobes!r}")
+    rough = np.array(_ROUGHNESSES)
     betas = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+    candidates = [(float(r), float(b)) for b in betas for r in rough]  # β-major, as _slice_normal_equations
     lum = np.array([0.2126, 0.7152, 0.0722]) if channels == 3 else np.ones(1)
     slices = [_slice(evaluate, channels, theta_o, azimuths) for theta_o in dome_table_theta(bins)]
     # how peaked the lobe is: the slice's maximum over a Lambertian's level of the same albedo (1 for a Lambertian,
@@ -350,31 +392,75 @@ def fit_dome_table(evaluate, channels: int = 3, bins: int = DOME_TABLE_BINS, azi
     # glossy lobe is fitted down into its dim tails and a matte one in plain least squares
     peaked = [float((sl[3] @ lum).max()) / (float(sl[2] @ lum) / math.pi) for sl in slices if float(sl[2] @ lum) > 0]
     floor = float(np.clip(1.0 / float(np.median(peaked)), *_RELATIVE_FLOOR)) if peaked else 1.0
-    scores, splits = zip(*(_lobe_scores(sl, rough, betas, lum, floor) for sl in slices))  # (β, R), (β, R, C) each
-    # relative residuals, so that the bright bins do not alone decide; one roughness for every bin (its width
-    # decides the highlight's size; a jump draws a ring), the one whose best centre per bin leaves the least
-    # residual summed over the bins; then the centre β per bin at that roughness, smoothed over θ_o by a running
-    # median (it moves towards n at grazing angles, where the mirror direction's lobe reaches below the horizon)
-    relative = [sc / float(sc.min()) if sc.min() > 0 else np.zeros_like(sc) for sc in scores]
-    jr = int(np.argmin(np.sum([r.min(axis=0) for r in relative], axis=0)))
-    beta_bins = _running_median([betas[int(np.argmin(r[:, jr]))] for r in relative], width=7)
-    out = np.zeros((DOME_TABLE_ROWS, bins, 3))
-    for k, sl in enumerate(slices):
-        jb = int(np.argmin(np.abs(betas - beta_bins[k])))
-        albedo = sl[2]
-        td = splits[k][jb, jr]
-        td3 = np.broadcast_to(td, 3) if channels == 1 else td
-        a3 = np.broadcast_to(albedo, 3) if channels == 1 else albedo
-        out[0, k] = td3
-        out[1, k] = np.maximum(a3 - td3, 0.0)
-        out[2, k] = (rough[jr], betas[jb], 0.0)
+    gram, rhs, gg, albedo = (np.stack(a) for a in zip(*(_slice_normal_equations(sl, rough, betas, lum, floor)
+                                                          for sl in slices)))
+    chosen: list[int] = []
+    weights = np.zeros((bins, 1, rhs.shape[2]))
+    for _ in range(lobes):
+        best = None
+        for j in range(len(candidates)):
+            if j in chosen:
+                continue
+            cols = [0] + [1 + i for i in chosen + [j]]
+            x, score = _constrained_solve(gram, rhs, gg, albedo, cols, lum)
+            if best is None or score < best[0]:
+                best = (score, j, x)
+        assert best is not None
+        chosen.append(best[1])
+        weights = best[2]
+    out = np.zeros((1 + 2 * lobes, bins, 3))
+    bc = (lambda a: np.broadcast_to(a, a.shape[:-1] + (3,))) if channels == 1 else (lambda a: a)
+    out[0] = bc(weights[:, 0])
+    for k, j in enumerate(chosen):
+        out[1 + 2 * k] = bc(weights[:, 1 + k])
+        out[2 + 2 * k] = (candidates[j][0], candidates[j][1], 0.0)
     return out
 
 
-def _running_median(values, width: int = 5) -> np.ndarray:
-    v = np.asarray(values, dtype=np.float64)
-    half = width // 2
-    return np.array([np.median(v[max(0, k - half):k + half + 1]) for k in range(len(v))])
+def _slice_normal_equations(sl, rough, betas, lum, floor: float):
+    """The weighted normal equations of slice ``sl`` (:func:`_slice`) on the kernels [cos θ_i / π, K_{r,β} for β
+    in ``betas``, r in ``rough``] of every chain in :data:`_DESIGN_LEVELS`, summed over the chains: Gram (P, P),
+    right-hand sides (P, C), Σ w g² (C), and the albedo (C). Each direction weighs its quadrature weight over
+    (g's luminance there + ``floor`` × a Lambertian's of the slice's albedo)² (weighing each channel by its own
+    level instead drew vch_golden_yellow's highlight worse: FLIP 0.14 -> 0.26)."""
+    dirs, w, albedo, g, mirror = sl
+    n = np.array([0.0, 0.0, 1.0])
+    kernels = [np.maximum(dirs[:, 2], 0.0)[None, :] / math.pi]
+    for beta in betas:
+        centre = (1.0 - beta) * n + beta * mirror
+        kernels.append(np.stack([storm_prefilter_kernel(centre / np.linalg.norm(centre), dirs, rough, w, levels)
+                                 for levels in _DESIGN_LEVELS]))
+    kd = np.broadcast_to(kernels[0][None], (len(_DESIGN_LEVELS),) + kernels[0].shape)
+    a = np.concatenate([kd] + kernels[1:], axis=1)  # (chains, P, M)
+    level = float(albedo @ lum) / math.pi
+    w_fit = w / (g @ lum + floor * level) ** 2 if level > 0.0 else np.zeros_like(w)
+    # one table for every chain: the normal equations summed over them, so the residual is their mean's
+    aw = a * w_fit[None, None, :]
+    chains = len(_DESIGN_LEVELS)
+    gram = np.einsum("lpm,lqm->pq", aw, a) / chains
+    rhs = np.einsum("lpm,mc->pc", aw, g) / chains
+    return gram, rhs, (g * g * w_fit[:, None]).sum(axis=0), albedo
+
+
+def _constrained_solve(gram, rhs, gg, albedo, cols, lum):
+    """Per bin and channel, the weights on kernels ``cols`` minimising the normal equations' residual with the
+    weights summing to the albedo (KKT system), and the residual summed over bins and channels (luminance-weighted).
+    A black bin (zero Gram) gets zero weights."""
+    g = gram[:, cols][:, :, cols]  # (B, P, P)
+    b = rhs[:, cols]  # (B, P, C)
+    bins, p = g.shape[0], len(cols)
+    # a ridge on the lobes' weights (relative to their Gram's scale): two nearly alike lobes never cancel each
+    # other with large weights of opposite sign, which Storm's coarse chain of prefiltered mips would not resolve
+    scale = np.maximum(np.trace(g, axis1=1, axis2=2) / p, 1e-300)
+    ridge = np.full(p, _LOBE_RIDGE)
+    ridge[0] = 1e-10
+    kkt = np.zeros((bins, p + 1, p + 1))
+    kkt[:, :p, :p] = g + scale[:, None, None] * np.diag(ridge)[None]
+    kkt[:, :p, p] = kkt[:, p, :p] = 1.0
+    right = np.concatenate([b, albedo[:, None, :]], axis=1)  # (B, P+1, C)
+    x = np.linalg.solve(kkt, right)[:, :p]  # (B, P, C)
+    resid = gg - 2.0 * np.einsum("bpc,bpc->bc", x, b) + np.einsum("bpc,bpq,bqc->bc", x, g, x)
+    return x, float((np.maximum(resid, 0.0) @ lum).sum())
 
 
 def _slice(evaluate, channels: int, theta_o: float, azimuths: int):
@@ -397,39 +483,13 @@ def _slice(evaluate, channels: int, theta_o: float, azimuths: int):
     return dirs, w, albedo, g, mirror
 
 
-def _lobe_scores(sl, rough, betas, lum, floor: float = 1.0):
-    """Relative luminance residual (β, r) and T_d (β, r, C) of g ≈ T_d K_d + (A − T_d) K_{r,β} for slice ``sl``
-    (:func:`_slice`) over the grid ``betas`` × ``rough``: each direction's residual over g there plus ``floor`` ×
-    the level of a Lambertian of the slice's albedo."""
-    dirs, w, albedo, g, mirror = sl
-    n = np.array([0.0, 0.0, 1.0])
-    kd = np.maximum(dirs[:, 2], 0.0) / math.pi
-    # relative least squares, so a lobe's dim tails, which the dim parts of a sky reach, count beside its core
-    level = float(albedo @ lum) / math.pi
-    scores = np.zeros((len(betas), len(rough)))
-    splits = np.zeros((len(betas), len(rough), g.shape[1]))
-    if not level > 0.0:  # a black slice: nothing to fit (T_d = T_s = 0)
-        return scores, splits
-    w_fit = w / (g @ lum + floor * level) ** 2
-    for i, beta in enumerate(betas):
-        centre = (1.0 - beta) * n + beta * mirror
-        centre /= np.linalg.norm(centre)
-        ks = prefilter_kernel(centre, dirs, rough, w)  # (R, M)
-        diff = kd[None, :] - ks  # the T_d direction once T_s = A − T_d
-        denom = np.maximum((diff * diff * w_fit).sum(axis=1), 1e-300)  # (R,)
-        # per channel: residual g − A ks − T_d diff, T_d = <g − A ks, diff> / |diff|², clamped to [0, A]
-        resid_base = g.T[None, :, :] - albedo[None, :, None] * ks[:, None, :]  # (R, C, M)
-        td = np.einsum("rcm,rm->rc", resid_base * w_fit, diff) / denom[:, None]
-        td = np.clip(td, 0.0, albedo[None, :])
-        resid = resid_base - td[:, :, None] * diff[:, None, :]
-        scores[i] = np.einsum("rcm,m,c->r", resid * resid, w_fit, lum)
-        splits[i] = td
-    return scores, splits
-
-
 def dome_table_shade(table, cos_o) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(T_d, T_s, r, β) at cos θ_o (...,) as the shader reads the table: linear between bin centres, clamped."""
+    """(T_d (..., 3), T (K, ..., 3), r (K, ...), β (K, ...)) at cos θ_o (...,) as the shader reads a table of K
+    lobes: linear between bin centres, clamped."""
     table = np.asarray(table, dtype=np.float64)
+    lobes = dome_table_lobes(table.shape[0])
+    if not lobes:
+        raise ValueError(f"a dome table has 1 + 2K rows (K in [1, {DOME_TABLE_MAX_LOBES}]), got {table.shape[0]}")
     bins = table.shape[1]
     theta = np.arccos(np.clip(np.asarray(cos_o, dtype=np.float64), 0.0, 1.0))
     x = np.clip(theta / (0.5 * math.pi) * bins - 0.5, 0.0, bins - 1.0)
@@ -437,4 +497,4 @@ def dome_table_shade(table, cos_o) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     i1 = np.minimum(i0 + 1, bins - 1)
     f = (x - i0)[..., None]
     rows = table[:, i0] * (1 - f) + table[:, i1] * f  # (ROWS, ..., 3)
-    return rows[0], rows[1], rows[2][..., 0], rows[2][..., 1]
+    return rows[0], rows[1::2], rows[2::2][..., 0], rows[2::2][..., 1]

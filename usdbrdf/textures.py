@@ -216,7 +216,7 @@ def read_factor_texture(path: str | Path, square: bool = True) -> tuple[np.ndarr
     Refused with :class:`TextureError` naming the file: not a regular file,
     larger than :data:`MAX_TEXTURE_BYTES`, unreadable, not OpenEXR, not square, not 1, 3 or
     4 channels, larger than ``MAX_RESOLUTION`` texels per side, non-finite or
-    negative texels (factors are positive), or metadata that is not JSON.
+    negative texels (factors are positive; a dome table's lobe weights are signed), or metadata that is not JSON.
     """
     from .factor.layouts import MAX_RESOLUTION
 
@@ -228,7 +228,8 @@ def read_factor_texture(path: str | Path, square: bool = True) -> tuple[np.ndarr
                                "float)")
         spec = inp.spec()
         raw = spec.getattribute("usdbrdf:metadata")
-        if square and _metadata_format(raw) == DOME_TABLE_FORMAT:
+        signed = _metadata_format(raw) == DOME_TABLE_FORMAT  # the dome table's lobe weights are signed
+        if square and signed:
             square = False  # the dome table (usdbrdf.dome) is the one texture of an asset that is not square
         if square and (spec.width != spec.height or spec.nchannels not in (1, 3, 4)
                        or not 2 <= spec.width <= MAX_RESOLUTION):
@@ -244,9 +245,10 @@ def read_factor_texture(path: str | Path, square: bool = True) -> tuple[np.ndarr
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float64).reshape(spec.height, spec.width, spec.nchannels)
-    bad = ~np.isfinite(pixels) | (pixels < 0)
+    bad = ~np.isfinite(pixels) | ((pixels < 0) & (not signed))
     if bad.any():
-        raise TextureError(f"{path}: {int(bad.sum())} texels are non-finite or negative; factors are positive")
+        raise TextureError(f"{path}: {int(bad.sum())} texels are non-finite or negative; factors are positive"
+                           if not signed else f"{path}: {int(bad.sum())} texels are non-finite")
     try:
         meta = json.loads(raw) if raw else {}
     except json.JSONDecodeError as exc:

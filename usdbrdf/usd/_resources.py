@@ -178,10 +178,26 @@ def _storm_bindings() -> str:
         "#ifdef USDBRDF_DOME",
         "// The dome: the asset's table through its texture (domeTable), Storm's irradiance and prefiltered",
         "// maps of the DomeLight (hdSt domeLight.glslfx), the prefilter at lod = r x (levels - 1).",
+        "int usdbrdf_dome_rows()",
+        "{",
+        "#ifdef HD_HAS_COORD_domeTable",
+        "    return textureSize(HdGetSampler_domeTable(), 0).y;",
+        "#else",
+        "    return 1;",
+        "#endif",
+        "}",
+        "",
+        "// Row `row` at s, linear between bin centres and clamped: two taps (the row is exact).",
         "vec3 usdbrdf_dome_table(int row, float s)",
         "{",
         "#ifdef HD_HAS_COORD_domeTable",
-        "    return usdbrdf_texel_fetch(HdGetSampler_domeTable(), vec2(s, (float(row) + 0.5) / float(USDBRDF_DOME_ROWS)));",
+        "    int bins = textureSize(HdGetSampler_domeTable(), 0).x;",
+        "    float x = s * float(bins) - 0.5;",
+        "    float x0 = floor(x);",
+        "    int a = clamp(int(x0), 0, bins - 1);",
+        "    int b = clamp(int(x0) + 1, 0, bins - 1);",
+        "    return mix(texelFetch(HdGetSampler_domeTable(), ivec2(a, row), 0).xyz,",
+        "               texelFetch(HdGetSampler_domeTable(), ivec2(b, row), 0).xyz, x - x0);",
         "#else",
         "    return vec3(0.0);",
         "#endif",
@@ -264,7 +280,7 @@ def glslfx_text() -> str:
                         "default": [1.0, 1.0, 1.0]}
             for t in range(MAX_TEXTURES)
         } | {
-            "domeTable": {"documentation": "The dome table (usdbrdf.dome: rows T_d, T_s, (r, beta)), raw, clamp.",
+            "domeTable": {"documentation": "The dome table (usdbrdf.dome: rows T_d, then per lobe T_k and (r_k, beta_k)), raw, clamp.",
                           "default": [0.0, 0.0, 0.0]}
         },
         "techniques": {

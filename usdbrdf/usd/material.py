@@ -448,8 +448,8 @@ def write_material_asset(
 
         dome_table = fit_dome_table(factorization.evaluate, factorization.num_channels)
     dome_table = np.asarray(dome_table, dtype=np.float64)
-    if not np.all(np.isfinite(dome_table)) or (dome_table < 0).any() or dome_table.max(initial=0.0) > FLOAT32_MAX:
-        raise InputError(f"{name}: the dome table is not finite and in [0, {FLOAT32_MAX:.4g}] (the factorization's "
+    if not np.all(np.isfinite(dome_table)) or np.abs(dome_table).max(initial=0.0) > FLOAT32_MAX:
+        raise InputError(f"{name}: the dome table is not finite and within ±{FLOAT32_MAX:.4g} (the factorization's "
                          "albedo overflows); the asset is not written")
     with atomic_dir(out_dir) as tmp:
         rel = f"textures/{dome_table_file_name(name)}"
@@ -725,7 +725,7 @@ def read_dome_table(path: str | Path, material: str | None = None) -> np.ndarray
     written before assets carried one (its ``domeTable`` input unconnected)."""
     from pxr import UsdShade
 
-    from ..dome import DOME_TABLE_ROWS
+    from ..dome import DOME_TABLE_MAX_LOBES, dome_table_lobes
 
     _plugin.register()
     path = Path(path)
@@ -743,8 +743,9 @@ def read_dome_table(path: str | Path, material: str | None = None) -> np.ndarray
     if asset is None or not asset.resolvedPath:
         raise InputError(f"{path}: the dome table ({asset.path if asset else None}) does not resolve")
     texels, _ = _read_texture(asset.resolvedPath, square=False)
-    if texels.shape[0] != DOME_TABLE_ROWS or texels.shape[2] < 3:
-        raise InputError(f"{asset.resolvedPath}: a dome table has {DOME_TABLE_ROWS} rows of RGB, got {texels.shape}")
+    if not dome_table_lobes(texels.shape[0]) or texels.shape[2] < 3:
+        raise InputError(f"{asset.resolvedPath}: a dome table has 1 + 2K rows of RGB (K lobes, 1 to "
+                         f"{DOME_TABLE_MAX_LOBES}), got {texels.shape}")
     return texels[..., :3]
 
 

@@ -73,6 +73,26 @@ class PreviewGgx:
                         values[name] = value
         return cls.from_inputs(values)
 
+    @staticmethod
+    def unread_inputs(material) -> list[str]:
+        """The inputs of a Material's UsdPreviewSurface that :meth:`from_material` does not read — those whose value
+        comes from another shader (a UsdUVTexture, a primvar reader) — as ``name <- source prim``; the verifier
+        draws them at the schema's default and names them in its notes."""
+        from pxr import UsdShade
+
+        source = material.ComputeSurfaceSource()[0] if material else None
+        if not source or UsdShade.Shader(source.GetPrim()).GetShaderId() != "UsdPreviewSurface":
+            return []
+        out = []
+        for inp in UsdShade.Shader(source.GetPrim()).GetInputs():
+            name = inp.GetBaseName()
+            if name not in ("diffuseColor", "specularColor", "roughness", "metallic", "ior", "useSpecularWorkflow"):
+                continue
+            attrs = inp.GetValueProducingAttributes()
+            if attrs and UsdShade.Output.IsOutput(attrs[0]):
+                out.append(f"{name} <- {attrs[0].GetPrim().GetPath()}")
+        return out
+
     @classmethod
     def from_inputs(cls, values: dict) -> "PreviewGgx":
         from ..preview_surface import workflow_colors

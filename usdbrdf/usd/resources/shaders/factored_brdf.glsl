@@ -27,7 +27,7 @@
 #define USDBRDF_MAX_TEXTURES 5
 #define USDBRDF_MAX_TERMS 6
 #define USDBRDF_MAX_ADDITIVE 2
-#define USDBRDF_DOME_ROWS 3
+#define USDBRDF_DOME_MAX_LOBES 8
 
 #define USDBRDF_PROJ_WO 0
 #define USDBRDF_PROJ_WI 1
@@ -267,10 +267,15 @@ UsdBrdfParams usdbrdf_params()
 #ifdef USDBRDF_DOME
 uniform sampler2D usdbrdf_dome_tex;
 
-// Row `row` of the asset's dome table at s = theta_o / (pi/2) (linear between bin centres, clamped).
+// Rows of the asset's dome table, and row `row` at s = theta_o / (pi/2) (linear between bin centres, clamped).
+int usdbrdf_dome_rows()
+{
+    return textureSize(usdbrdf_dome_tex, 0).y;
+}
+
 vec3 usdbrdf_dome_table(int row, float s)
 {
-    return textureLod(usdbrdf_dome_tex, vec2(s, (float(row) + 0.5) / float(USDBRDF_DOME_ROWS)), 0.0).rgb;
+    return textureLod(usdbrdf_dome_tex, vec2(s, (float(row) + 0.5) / float(usdbrdf_dome_rows())), 0.0).rgb;
 }
 #endif
 
@@ -342,30 +347,35 @@ vec2 usdbrdf_latlong(vec3 d)
 
 
 #ifdef USDBRDF_DOME
-// Provided by the bindings: the asset's dome table (rows T_d, T_s, (r, beta, 0)); and, from the
-// lighting, the dome's irradiance / pi and its GGX-prefiltered radiance at roughness r (the mip
-// level prefiltered at roughness r, Storm's chain: mip m holds roughness m / (levels - 1)), both
-// at lat-long coordinates.
+// Provided by the bindings: the asset's dome table (rows T_d, then per lobe T_k and (r_k, beta_k, 0)) and its
+// row count; and, from the lighting, the dome's irradiance / pi and its GGX-prefiltered radiance at roughness r
+// (the mip level prefiltered at roughness r, Storm's chain: mip m holds roughness m / (levels - 1)), both at
+// lat-long coordinates.
+int usdbrdf_dome_rows();
 vec3 usdbrdf_dome_table(int row, float s);
 vec3 usdbrdf_dome_irradiance(vec2 latlong);
 vec3 usdbrdf_dome_prefilter(vec2 latlong, float roughness);
 
-// Reflected radiance of a dome (usdbrdf.dome): T_d(theta_o) Irr(n) + T_s(theta_o) Pref(c, r(theta_o)),
-// c = normalize(mix(n, R, beta(theta_o))), R the mirror direction of e. n and e (towards the viewer)
-// are unit vectors in the render's space; to_dome takes that space into the dome's frame; diffuse
-// and specular scale the two parts (the light's colour, as Storm's UsdPreviewSurface uses them).
+// Reflected radiance of a dome (usdbrdf.dome): max(0, T_d(theta_o) Irr(n) + sum_k T_k(theta_o) Pref(c_k, r_k)),
+// c_k = normalize(mix(n, R, beta_k)), R the mirror direction of e; the lobes' weights are signed. n and e
+// (towards the viewer) are unit vectors in the render's space; to_dome takes that space into the dome's frame;
+// diffuse and specular scale the two parts (the light's colour, as Storm's UsdPreviewSurface uses them).
 vec3 usdbrdf_dome_light(vec3 n, vec3 e, mat3 to_dome, vec3 diffuse, vec3 specular)
 {
     float cos_o = dot(n, e);
     if (cos_o <= 0.0) return vec3(0.0);
     float s = acos(min(cos_o, 1.0)) / USDBRDF_HALF_PI;
-    vec3 td = usdbrdf_dome_table(0, s);
-    vec3 ts = usdbrdf_dome_table(1, s);
-    vec3 rb = usdbrdf_dome_table(2, s);
-    vec3 c = normalize(mix(n, 2.0 * cos_o * n - e, rb.y));
+    int lobes = min((usdbrdf_dome_rows() - 1) / 2, USDBRDF_DOME_MAX_LOBES);
+    vec3 mirror = 2.0 * cos_o * n - e;
     vec3 irradiance = usdbrdf_dome_irradiance(usdbrdf_latlong(normalize(to_dome * n)));
-    vec3 prefiltered = usdbrdf_dome_prefilter(usdbrdf_latlong(normalize(to_dome * c)), rb.x);
-    return td * irradiance * diffuse + ts * prefiltered * specular;
+    vec3 c = usdbrdf_dome_table(0, s) * irradiance * diffuse;
+    for (int k = 0; k < lobes; ++k) {
+        vec3 t = usdbrdf_dome_table(1 + 2 * k, s);
+        vec3 rb = usdbrdf_dome_table(2 + 2 * k, s);
+        vec3 centre = normalize(mix(n, mirror, rb.y));
+        c += t * usdbrdf_dome_prefilter(usdbrdf_latlong(normalize(to_dome * centre)), rb.x) * specular;
+    }
+    return max(c, vec3(0.0));
 }
 #endif
 
