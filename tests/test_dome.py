@@ -349,12 +349,17 @@ def converted(tmp_path_factory):
 @pytest.mark.slow
 def test_factored_under_the_sky_beats_its_fallback_on_every_rgl_material(converted, tmp_path):
     """Lit only by the bundled sky dome, the factored look is closer to the measurement than UsdPreviewSurface on
-    each of the four real materials, never black, and the reference's noise is below both errors."""
+    each of the four real materials, never black, and the reference's noise is below both errors; the glossy and
+    colour-shifting paints within bounds that the six-lobe dome table meets (measured here 0.060 / 0.140 / 0.142 /
+    0.172) and the earlier one-lobe table did not (vch_golden_yellow 0.181, cc_ibiza_sunset 0.212)."""
+    bounds = {"paper_white_rgb": 0.07, "acrylic_felt_green_rgb": 0.155, "vch_golden_yellow_rgb": 0.16,
+              "cc_ibiza_sunset_rgb": 0.19}
     for name, asset in converted.items():
         report = _verify_dome(asset, tmp_path / name)
         d = report.dome
         assert d is not None and d["reference"]["samples_per_pixel"] == 96
         assert report.flip_factored < report.flip_fallback, name
+        assert report.flip_factored <= bounds[name], (name, report.flip_factored)
         assert d["flip_factored"] == pytest.approx(report.flip_factored)  # the dome alone lights the stage
         assert d["reference"]["noise_flip"] < report.flip_factored, name
         img = np.asarray(__import__("usdbrdf.verify.report", fromlist=["read_exr"]).read_exr(
