@@ -146,6 +146,18 @@ def test_dome_table_keeps_the_albedo_of_a_glossy_brdf():
     assert len({(float(r), float(b)) for r, b, _ in params[:, 0]}) == DOME_TABLE_LOBES
 
 
+def test_a_sharp_lobe_of_the_dome_table_takes_no_negative_weight():
+    """A near-mirror GGX (α = 0.01, Storm's roughness 0.1) is drawn with lobes sharper than 0.2; none takes a
+    negative weight in any bin or channel (one would draw a hole in the middle of a small bright light's highlight)."""
+    from usdbrdf.analytic import make_model
+
+    table = fit_dome_table(make_model("ggx", alpha_x=0.01, f0=0.9), 3, bins=8, azimuths=1)
+    params = table[2::2, 0]  # (K, 3): (r, β, 0)
+    sharp = params[:, 0] < 0.2
+    assert sharp.any(), params
+    assert np.all(table[1::2][sharp] >= 0.0)
+
+
 def test_dome_table_rows_and_shading_by_lobe_count():
     """A table of K lobes has 1 + 2K rows; the reader's count, and dome_table_shade's split, follow the rows
     (a one-lobe table, as assets wrote before, included); other row counts are no table."""
@@ -350,8 +362,8 @@ def converted(tmp_path_factory):
 def test_factored_under_the_sky_beats_its_fallback_on_every_rgl_material(converted, tmp_path):
     """Lit only by the bundled sky dome, the factored look is closer to the measurement than UsdPreviewSurface on
     each of the four real materials, never black, and the reference's noise is below both errors; the glossy and
-    colour-shifting paints within bounds that the six-lobe dome table meets (measured here 0.060 / 0.140 / 0.142 /
-    0.172) and the earlier one-lobe table did not (vch_golden_yellow 0.181, cc_ibiza_sunset 0.212)."""
+    colour-shifting paints within bounds that the six-lobe dome table meets (measured here 0.060 / 0.140 / 0.143 /
+    0.167) and the earlier one-lobe table did not (vch_golden_yellow 0.181, cc_ibiza_sunset 0.212)."""
     bounds = {"paper_white_rgb": 0.07, "acrylic_felt_green_rgb": 0.155, "vch_golden_yellow_rgb": 0.16,
               "cc_ibiza_sunset_rgb": 0.19}
     for name, asset in converted.items():

@@ -303,6 +303,9 @@ _DESIGN_LEVELS = (8, 11)
 _RELATIVE_FLOOR = (0.03, 1.0)
 #: Ridge on the lobes' weights, relative to the mean of their Gram's diagonal (:func:`_constrained_solve`).
 _LOBE_RIDGE = 1e-3
+#: Lobes sharper than this take no negative weight (:func:`_constrained_solve`): one drew a hole of a few pixels in
+#: the centre of cc_ibiza_sunset's sun highlight (FLIP 0.172 with it, 0.166 without).
+_SHARP_ROUGHNESS = 0.2
 
 
 def dome_table_lobes(rows: int) -> int:
@@ -402,7 +405,8 @@ def fit_dome_table(evaluate, channels: int = 3, bins: int = DOME_TABLE_BINS, azi
             if j in chosen:
                 continue
             cols = [0] + [1 + i for i in chosen + [j]]
-            x, score = _constrained_solve(gram, rhs, gg, albedo, cols, lum)
+            sharp = [False] + [candidates[i][0] < _SHARP_ROUGHNESS for i in chosen + [j]]
+            x, score = _constrained_solve(gram, rhs, gg, albedo, cols, lum, sharp)
             if best is None or score < best[0]:
                 best = (score, j, x)
         assert best is not None
@@ -442,10 +446,11 @@ def _slice_normal_equations(sl, rough, betas, lum, floor: float):
     return gram, rhs, (g * g * w_fit[:, None]).sum(axis=0), albedo
 
 
-def _constrained_solve(gram, rhs, gg, albedo, cols, lum):
+def _constrained_solve(gram, rhs, gg, albedo, cols, lum, sharp_cols=None):
     """Per bin and channel, the weights on kernels ``cols`` minimising the normal equations' residual with the
     weights summing to the albedo (KKT system), and the residual summed over bins and channels (luminance-weighted).
-    A black bin (zero Gram) gets zero weights."""
+    Where a kernel flagged in ``sharp_cols`` would take a negative weight, the sharp kernels leave that bin and
+    channel's fit. A black bin (zero Gram) gets zero weights."""
     g = gram[:, cols][:, :, cols]  # (B, P, P)
     b = rhs[:, cols]  # (B, P, C)
     bins, p = g.shape[0], len(cols)
@@ -459,6 +464,18 @@ def _constrained_solve(gram, rhs, gg, albedo, cols, lum):
     kkt[:, :p, p] = kkt[:, p, :p] = 1.0
     right = np.concatenate([b, albedo[:, None, :]], axis=1)  # (B, P+1, C)
     x = np.linalg.solve(kkt, right)[:, :p]  # (B, P, C)
+    sharp = np.asarray(sharp_cols if sharp_cols is not None else [], dtype=bool)
+    if sharp.any():
+        # a sharp lobe's negative weight draws a hole in a small bright light's highlight: where one has one,
+        # those lobes leave the fit of that bin and channel
+        bad = (x[:, sharp, :] < 0).any(axis=1)  # (B, C)
+        for bi, ci in zip(*np.nonzero(bad)):
+            keep = np.concatenate([~sharp, [True]])
+            sub = kkt[bi][np.ix_(keep, keep)]
+            sol = np.linalg.solve(sub, right[bi, keep, ci])
+            full = np.zeros(p + 1)
+            full[keep] = sol
+            x[bi, :, ci] = full[:p]
     resid = gg - 2.0 * np.einsum("bpc,bpc->bc", x, b) + np.einsum("bpc,bpq,bqc->bc", x, g, x)
     return x, float((np.maximum(resid, 0.0) @ lum).sum())
 
