@@ -6,6 +6,8 @@ Skipped where the Storm environment is missing (``bash scripts/setup.sh --storm`
 
 from __future__ import annotations
 
+import math
+
 import subprocess
 from pathlib import Path
 
@@ -332,7 +334,7 @@ def test_storms_materialx_point_lights_fall_off_as_one_over_d_plus_one_squared(t
 #: tests/data/scenes (written by make_scenes.py there): one production-scene mechanism each.
 SCENES_DIR = Path(__file__).resolve().parent / "data" / "scenes"
 MECHANISMS = ["subsets", "instances", "instancer", "purpose", "subdivision", "double_sided", "double_sided_back",
-              "single_sided_back"]
+              "single_sided_back", "textured", "textured_srgb"]
 
 
 def _verifier_images(stage: Path, size: int):
@@ -350,10 +352,12 @@ def _verifier_images(stage: Path, size: int):
 @pytest.mark.parametrize("mechanism", MECHANISMS)
 def test_storm_draws_each_scene_mechanism_where_and_as_the_verifier_draws_it(mechanism, tmp_path):
     """Each mechanism of a studio's scene (materialBind subsets, instance proxies, PointInstancer prototypes with
-    their own bindings, preview- over full-purpose bindings, a Catmull–Clark mesh, a double-sided sheet), the
+    their own bindings, preview- over full-purpose bindings, a Catmull–Clark mesh, a double-sided sheet,
+    UsdPreviewSurface materials with a diffuseColor texture under four wrap modes, linear and sRGB), the
     scene itself rendered by Storm against the verifier's image of it: the same pixels covered (Storm's alpha,
     which its multisampling makes fractional at edges, at ½ or more), every material's pixels alike inside
-    (HDR-FLIP ≤ 0.03, 3 pixels from any edge) and the mechanism's image alike overall (≤ 0.05). Storm draws an
+    (HDR-FLIP ≤ 0.03, 3 pixels from any edge: of the material, or a crease where the normal turns by 10° or
+    more, which Storm's multisampling blends) and the mechanism's image alike overall (≤ 0.05). Storm draws an
     implicit sphere as a 10 × 10 cage, a polygonal mesh without normals flat, and a Catmull–Clark mesh at its
     default complexity as its cage with smooth normals, unlit where a normal turns away from the eye (the
     asset's glslfx draws nothing there; the verifier drew it lit, 0.15 FLIP on the Catmull–Clark cube)."""
@@ -377,12 +381,27 @@ def test_storm_draws_each_scene_mechanism_where_and_as_the_verifier_draws_it(mec
     exposure = exposure_for(moderngl, covered)
     fmap, overall = compare.flip(moderngl, storm, union, "HDR", exposure)
     inside = {}
+    n = gbuf.normal / np.maximum(np.linalg.norm(gbuf.normal, axis=-1, keepdims=True), 1e-12)
+    crease = np.zeros(covered.shape, dtype=bool)  # where the shading jumps inside a material: a cube's edges
+    for axis in (0, 1):
+        turn = np.sum(n * np.roll(n, 1, axis=axis), axis=-1) < math.cos(math.radians(10.0))
+        crease |= turn | np.roll(turn, -1, axis=axis)
+    near_crease = ndimage.binary_dilation(crease & covered, iterations=3)
     for k, mat in enumerate(loaded.materials):
-        interior = ndimage.binary_erosion(gbuf.material == k, iterations=3)
+        interior = ndimage.binary_erosion(gbuf.material == k, iterations=3) & ~near_crease
         if interior.sum() >= 20:
             inside[mat.path] = float(fmap[interior].mean())
     print(mechanism, "coverage IoU", round(float(iou), 4), "overall", round(float(overall), 4),
           {p: round(v, 4) for p, v in inside.items()})
     assert iou > 0.97
+    if mechanism == "textured_srgb":
+        # llvmpipe filters an 8-bit texture in 8-bit steps: Storm's label shows contour bands a texel wide
+        # (0.04 FLIP inside) where the verifier's float bilinear is smooth; the colours agree on average
+        label = loaded.materials.index(next(m for m in loaded.materials if m.path.endswith("/Label")))
+        mask = gbuf.material == label
+        np.testing.assert_allclose(storm[mask].mean(axis=0), moderngl[mask].mean(axis=0), rtol=0.02)
+        assert float(overall) <= 0.06
+        assert inside and all(v <= 0.05 for v in inside.values()), inside
+        return
     assert float(overall) <= 0.05
     assert inside and all(v <= 0.03 for v in inside.values()), inside

@@ -71,9 +71,10 @@ def shade_dome(evaluate, gbuf, mask, dome, eye, alpha: float, rounds: int = DEFA
 
     ``dome`` is a :class:`usdbrdf.verify.scene.DomeLight`; ``alpha`` the GGX
     width of the BRDF-lobe strategy (clamped to [0.02, 1]); ``evaluate`` maps
-    local direction pairs to (N, C) values as for :func:`~usdbrdf.verify.reference.shade`.
+    local direction pairs to (N, C) values (or is a :class:`~usdbrdf.verify.reference.PixelBrdf` of those pixels)
+    as for :func:`~usdbrdf.verify.reference.shade`.
     """
-    from .reference import _frames, _local
+    from .reference import _frames, _local, brdf_values
 
     rng = np.random.default_rng(seed)
     alpha = float(min(max(alpha, 0.02), 1.0))
@@ -122,9 +123,8 @@ def shade_dome(evaluate, gbuf, mask, dome, eye, alpha: float, rounds: int = DEFA
             if not lit.any():
                 continue
             f = np.zeros((k, rounds, 3))
-            fv = np.asarray(evaluate(w[lit], wo[lit]), dtype=np.float64)
-            fv = fv.reshape(len(fv), -1)
-            f[lit] = np.repeat(fv, 3, axis=1) if fv.shape[1] == 1 else fv[:, :3]
+            rows = np.broadcast_to(np.arange(sl.start, sl.stop)[:, None], (k, rounds))[lit]
+            f[lit] = brdf_values(evaluate, w[lit], wo[lit], rows)
             radiance = env.texel_radiance(dome_w[lit])
             contrib = np.zeros((k, rounds, 3))
             contrib[lit] = f[lit] * radiance * (z[lit] / np.maximum(pdf[lit], 1e-300))[:, None]

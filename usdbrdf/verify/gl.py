@@ -4,7 +4,8 @@ Programs (one vertex shader for all, so every pass rasterises the same pixels
 with the same interpolated values):
 
 * ``gbuffer`` — writes the raw interpolated world position (w = material
-  index + 1), normal and tangent into three RGBA32F attachments. The CPU
+  index + 1), normal and tangent into three RGBA32F attachments, the
+  normal's and tangent's w holding ``primvars:st``. The CPU
   paths build their shading frames from exactly these numbers.
 * ``factored`` (:func:`factored_program`, one per layout) — the shader the
   asset ships: the shared definition ``usdbrdf.usd.glsl_source()``
@@ -55,6 +56,7 @@ __all__ = [
     "upload_factor_textures",
     "upload_table",
     "upload_dome_table",
+    "upload_uv_texture",
     "set_dome",
     "set_lights",
 ]
@@ -66,13 +68,16 @@ uniform mat4 u_view_proj;
 in vec3 in_pos;
 in vec3 in_nrm;
 in vec3 in_tan;
+in vec2 in_st;
 out vec3 v_pos;
 out vec3 v_nrm;
 out vec3 v_tan;
+out vec2 v_st;
 void main() {
     v_pos = in_pos;
     v_nrm = in_nrm;
     v_tan = in_tan;
+    v_st = in_st;
     gl_Position = u_view_proj * vec4(in_pos, 1.0);
 }
 """
@@ -82,6 +87,7 @@ _LIGHTING = """
 in vec3 v_pos;
 in vec3 v_nrm;
 in vec3 v_tan;
+in vec2 v_st;
 out vec4 frag_color;
 uniform vec3 u_eye;
 uniform int u_double_sided;
@@ -167,8 +173,20 @@ uniform vec3 u_diffuse;
 uniform vec3 u_f0;
 uniform vec3 u_f90;
 uniform float u_alpha;
+// A diffuseColor texture (u_uv_on = 1): each colour is u_X + u_X_slope * diffuseColor (usdbrdf.verify.reference.PreviewGgx)
+uniform int u_uv_on;
+uniform vec3 u_diffuse_slope;
+uniform vec3 u_f0_slope;
+uniform vec3 u_f90_slope;
 
-vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo) { return usdbrdf_preview_brdf(wi, wo, u_diffuse, u_f0, u_f90, u_alpha); }
+vec3 verify_diffuse_color() { return u_uv_on == 1 ? verify_uv_texture(v_st).rgb : vec3(0.0); }
+
+vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo)
+{
+    vec3 c = verify_diffuse_color();
+    return usdbrdf_preview_brdf(wi, wo, u_diffuse + u_diffuse_slope * c, u_f0 + u_f0_slope * c,
+                                u_f90 + u_f90_slope * c, u_alpha);
+}
 
 // Storm's UsdPreviewSurface under a dome (usdShaders previewSurface.glslfx, evaluateIndirectLighting): the
 // dome enters its light loop as a light at the eye, so EdotH = 1 and F = F0; d (1 - F0) Irr(n)
@@ -182,7 +200,9 @@ vec3 verify_dome(vec3 n, vec3 e)
     vec3 prefiltered = textureLod(u_dome_prefilter, usdbrdf_latlong(normalize(u_to_dome * r)),
                                   roughness * u_dome_levels).rgb;
     vec2 ab = textureLod(u_dome_brdf, vec2(ne, roughness), 0.0).rg;
-    return (u_diffuse * (1.0 - u_f0) * irradiance + prefiltered * (u_f0 * ab.x + ab.y)) * u_dome_radiance;
+    vec3 c = verify_diffuse_color();
+    vec3 kd = u_diffuse + u_diffuse_slope * c, f0 = u_f0 + u_f0_slope * c;
+    return (kd * (1.0 - f0) * irradiance + prefiltered * (f0 * ab.x + ab.y)) * u_dome_radiance;
 }
 """
 
@@ -206,6 +226,7 @@ _GBUFFER = """#version 330 core
 in vec3 v_pos;
 in vec3 v_nrm;
 in vec3 v_tan;
+in vec2 v_st;
 uniform float u_material_id;
 uniform int u_double_sided;
 layout(location = 0) out vec4 g_pos;
@@ -214,8 +235,8 @@ layout(location = 2) out vec4 g_tan;
 void main()
 {
     g_pos = vec4(v_pos, u_material_id);
-    g_nrm = vec4((u_double_sided == 1 && !gl_FrontFacing) ? -v_nrm : v_nrm, 1.0);
-    g_tan = vec4(v_tan, 1.0);
+    g_nrm = vec4((u_double_sided == 1 && !gl_FrontFacing) ? -v_nrm : v_nrm, v_st.x);
+    g_tan = vec4(v_tan, v_st.y);
 }
 """
 
@@ -237,7 +258,9 @@ def _fragment(kind: str) -> str:
     if kind == "preview":
         from ..preview_surface import PREVIEW_GLSL
 
-        return head + _NO_VIEW + PREVIEW_GLSL + _PREVIEW
+        from .uv_texture import UV_TEXTURE_GLSL
+
+        return head + _NO_VIEW + PREVIEW_GLSL + UV_TEXTURE_GLSL + _PREVIEW
     if kind == "tabulated":
         return head + _NO_VIEW + _NO_DOME + _TABULATED
     raise ValueError(f"unknown program {kind!r}")
@@ -328,6 +351,21 @@ def upload_table(ctx, table: np.ndarray):
 #: Texture units of the dome: the material's dome table, then Storm's three maps.
 DOME_TABLE_UNIT = 5
 DOME_MAP_UNITS = {"u_dome_irradiance": 6, "u_dome_prefilter": 7, "u_dome_brdf": 8}
+
+
+def upload_uv_texture(ctx, texture):
+    """A :class:`usdbrdf.verify.uv_texture.UvTexture` as RGBA32F (row 0 at t = 0, as it holds them); the
+    preview program fetches its texels itself (``texelFetch``), so filtering and wrap are the GLSL's."""
+    import moderngl
+
+    w, h = texture.size
+    tex = ctx.texture((w, h), 4, np.ascontiguousarray(texture.texels, dtype="f4").tobytes(), dtype="f4")
+    tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+    return tex
+
+
+#: Texture unit of a plain material's diffuseColor texture in the preview program.
+UV_TEXTURE_UNIT = 9
 
 
 def upload_dome_table(ctx, table: np.ndarray):

@@ -107,11 +107,25 @@ def get_pass(name: str) -> RenderPass:
 
 
 def _bind_preview(prog, mat) -> None:
+    from .uv_texture import WRAP_MODES
+
     p = mat.preview
     prog["u_diffuse"].value = tuple(float(x) for x in p.diffuse)
     prog["u_f0"].value = tuple(float(x) for x in p.f0)
     prog["u_f90"].value = tuple(float(x) for x in p.f90)
     prog["u_alpha"].value = float(p.alpha)
+    for name, slope in zip(("u_diffuse_slope", "u_f0_slope", "u_f90_slope"), p.slopes):
+        if name in prog:
+            prog[name].value = tuple(float(x) for x in slope)
+    texture, uploaded = p.texture, mat._uv_tex
+    if "u_uv_on" in prog:
+        prog["u_uv_on"].value = int(texture is not None and uploaded is not None)
+    if texture is not None and uploaded is not None:
+        uploaded.use(_gl.UV_TEXTURE_UNIT)
+        prog["u_uv_tex"].value = _gl.UV_TEXTURE_UNIT
+        prog["u_uv_wrap"].value = tuple(WRAP_MODES.index(m) for m in texture.wrap)
+        prog["u_uv_scale"].value = texture.scale
+        prog["u_uv_bias"].value = texture.bias
 
 
 def bind_factored(prog, factorization, textures, dome_table=None) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from ..geometry import from_rusinkiewicz, normalize
 
 __all__ = [
     "PreviewGgx",
+    "PixelBrdf",
+    "brdf_values",
+    "diffuse_texture_of",
     "resolve_source",
     "load_measurement",
     "shade",
@@ -44,53 +48,146 @@ _CHUNK = 1 << 18
 # --- the preview fallback -------------------------------------------------------------------
 
 
+#: The UsdPreviewSurface inputs the verifier reads as values.
+_PREVIEW_INPUTS = ("diffuseColor", "specularColor", "roughness", "metallic", "ior", "useSpecularWorkflow")
+
+
+def _surface_shader(material):
+    """The UsdPreviewSurface on a Material's universal ``outputs:surface``, or None."""
+    from pxr import UsdShade
+
+    source = material.ComputeSurfaceSource()[0] if material else None
+    if source and UsdShade.Shader(source.GetPrim()).GetShaderId() == "UsdPreviewSurface":
+        return UsdShade.Shader(source.GetPrim())
+    return None
+
+
+def _input_source(inp):
+    """(shader, output name) an input's value comes from through its connections, or None for a value."""
+    from pxr import UsdShade
+
+    attrs = inp.GetValueProducingAttributes()
+    if attrs and UsdShade.Output.IsOutput(attrs[0]):
+        return UsdShade.Shader(attrs[0].GetPrim()), UsdShade.Output(attrs[0]).GetBaseName()
+    return None
+
+
+def _token(shader, name: str, default: str) -> str:
+    inp = shader.GetInput(name)
+    attrs = inp.GetValueProducingAttributes() if inp else []
+    value = attrs[0].Get() if attrs else None
+    return str(value) if value else default
+
+
+def diffuse_texture_of(shader) -> tuple:
+    """(UsdUVTexture shader, None) where ``diffuseColor`` of a UsdPreviewSurface is a texture the verifier draws
+    (:mod:`usdbrdf.verify.uv_texture`: a UsdUVTexture's ``rgb`` read at ``primvars:st`` through a
+    UsdPrimvarReader_float2), (None, why not) where it is connected otherwise, (None, None) where it is a value."""
+    from pxr import UsdShade
+
+    inp = shader.GetInput("diffuseColor")
+    src = _input_source(inp) if inp else None
+    if src is None:
+        return None, None
+    tex, output = src
+    if tex.GetShaderId() != "UsdUVTexture" or output != "rgb":
+        return None, f"{tex.GetShaderId() or 'a shader'} output {output}"
+    file_input = tex.GetInput("file")
+    value = file_input.Get() if file_input else None
+    if not value or not getattr(value, "resolvedPath", ""):
+        return None, f"{tex.GetPath()}: inputs:file does not resolve"
+    if "<UDIM>" in str(value.path):
+        return None, f"{tex.GetPath()}: a UDIM texture"
+    st = tex.GetInput("st")
+    reader = _input_source(st) if st else None
+    if reader is None or reader[0].GetShaderId() != "UsdPrimvarReader_float2":
+        return None, f"{tex.GetPath()}: inputs:st is not read by a UsdPrimvarReader_float2"
+    if _token(reader[0], "varname", "") != "st":
+        return None, f"{tex.GetPath()}: texture coordinates from a primvar other than st"
+    return tex, None
+
+
+def _uv_texture(tex):
+    from .uv_texture import read_uv_texture
+
+    def value4(name, default):
+        inp = tex.GetInput(name)
+        attrs = inp.GetValueProducingAttributes() if inp else []
+        v = attrs[0].Get() if attrs else None
+        return tuple(float(x) for x in v) if v is not None else default
+
+    return read_uv_texture(Path(tex.GetInput("file").Get().resolvedPath),
+                           (_token(tex, "wrapS", "useMetadata"), _token(tex, "wrapT", "useMetadata")),
+                           value4("scale", (1.0, 1.0, 1.0, 1.0)), value4("bias", (0.0, 0.0, 0.0, 0.0)),
+                           _token(tex, "sourceColorSpace", "auto"))
+
+
 @dataclass(frozen=True)
 class PreviewGgx:
     """The UsdPreviewSurface fallback as Hydra Storm shades it (:mod:`usdbrdf.preview_surface`): diffuse k_d,
-    F0 and F90 (RGB) and α = roughness², from either workflow; unset inputs take the schema's defaults."""
+    F0 and F90 (RGB) and α = roughness², from either workflow; unset inputs take the schema's defaults.
+
+    With ``texture`` (a :class:`usdbrdf.verify.uv_texture.UvTexture` on ``diffuseColor``) the three colours
+    vary over the surface: each is affine in diffuseColor (:func:`usdbrdf.preview_surface.workflow_colors`),
+    ``diffuse`` / ``f0`` / ``f90`` their values at diffuseColor 0 and ``slopes`` (3 × RGB) what one unit of
+    diffuseColor adds; :meth:`at` gives them at texture coordinates."""
 
     diffuse: tuple
     f0: tuple
     f90: tuple
     alpha: float
     inputs: dict
+    texture: Any = None
+    slopes: tuple = ((0.0,) * 3,) * 3
 
     @classmethod
     def from_material(cls, material) -> "PreviewGgx":
         """From the UsdPreviewSurface connected to a UsdShade.Material's universal ``outputs:surface``."""
-        from pxr import UsdShade
-
         values = {}
-        source = material.ComputeSurfaceSource()[0] if material else None
-        if source and UsdShade.Shader(source.GetPrim()).GetShaderId() == "UsdPreviewSurface":
-            shader = UsdShade.Shader(source.GetPrim())
-            for name in ("diffuseColor", "specularColor", "roughness", "metallic", "ior", "useSpecularWorkflow"):
+        shader = _surface_shader(material)
+        texture = None
+        if shader is not None:
+            for name in _PREVIEW_INPUTS:
                 inp = shader.GetInput(name)
                 if inp:
                     attrs = inp.GetValueProducingAttributes()
                     value = attrs[0].Get() if attrs else inp.Get()
                     if value is not None and not hasattr(value, "resolvedPath"):
                         values[name] = value
-        return cls.from_inputs(values)
+            tex, _ = diffuse_texture_of(shader)
+            texture = _uv_texture(tex) if tex is not None else None
+        if texture is None:
+            return cls.from_inputs(values)
+        base = cls.from_inputs({**values, "diffuseColor": (0.0, 0.0, 0.0)})
+        unit = cls.from_inputs({**values, "diffuseColor": (1.0, 1.0, 1.0)})
+        slopes = tuple(tuple(u - b for u, b in zip(getattr(unit, k), getattr(base, k))) for k in ("diffuse", "f0", "f90"))
+        inputs = {**base.inputs, "diffuseColor": f"texture {Path(texture.file).name}"}
+        return cls(base.diffuse, base.f0, base.f90, base.alpha, inputs, texture, slopes)
 
     @staticmethod
     def unread_inputs(material) -> list[str]:
         """The inputs of a Material's UsdPreviewSurface that :meth:`from_material` does not read — those whose value
-        comes from another shader (a UsdUVTexture, a primvar reader) — as ``name <- source prim``; the verifier
-        draws them at the schema's default and names them in its notes."""
-        from pxr import UsdShade
-
-        source = material.ComputeSurfaceSource()[0] if material else None
-        if not source or UsdShade.Shader(source.GetPrim()).GetShaderId() != "UsdPreviewSurface":
+        comes from another shader (a UsdUVTexture, a primvar reader) other than a ``diffuseColor`` texture
+        (:func:`diffuse_texture_of`) — as ``name <- source prim``; the verifier draws them at the schema's
+        default and names them in its notes."""
+        shader = _surface_shader(material)
+        if shader is None:
             return []
         out = []
-        for inp in UsdShade.Shader(source.GetPrim()).GetInputs():
+        for inp in shader.GetInputs():
             name = inp.GetBaseName()
-            if name not in ("diffuseColor", "specularColor", "roughness", "metallic", "ior", "useSpecularWorkflow"):
+            if name not in _PREVIEW_INPUTS:
                 continue
-            attrs = inp.GetValueProducingAttributes()
-            if attrs and UsdShade.Output.IsOutput(attrs[0]):
-                out.append(f"{name} <- {attrs[0].GetPrim().GetPath()}")
+            src = _input_source(inp)
+            if src is None:
+                continue
+            if name == "diffuseColor":
+                tex, why = diffuse_texture_of(shader)
+                if tex is not None:
+                    continue
+                out.append(f"{name} <- {src[0].GetPath()} ({why})")
+            else:
+                out.append(f"{name} <- {src[0].GetPath()}")
         return out
 
     @classmethod
@@ -101,6 +198,25 @@ class PreviewGgx:
         clean = {k: (list(v) if hasattr(v, "__len__") else v) for k, v in values.items()}
         as_tuple = lambda v: tuple(float(x) for x in v)  # noqa: E731
         return cls(as_tuple(kd), as_tuple(f0), as_tuple(f90), float(alpha), clean)
+
+    def at(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(k_d, F0, F90), each (M, 3), at texture coordinates ``st`` (M, 2)."""
+        st = np.asarray(st, dtype=np.float64).reshape(-1, 2)
+        colour = self.texture.sample(st)[:, :3] if self.texture is not None else np.zeros((len(st), 3))
+        return tuple(np.asarray(c)[None, :] + colour * np.asarray(s)[None, :]  # type: ignore[return-value]
+                     for c, s in zip((self.diffuse, self.f0, self.f90), self.slopes))
+
+    def on_pixels(self, st):
+        """What :func:`shade` evaluates for this material at pixels with texture coordinates ``st`` (M, 2):
+        :meth:`evaluate` itself without a texture, else a :class:`PixelBrdf` of the colours there."""
+        if self.texture is None:
+            return self.evaluate
+        from ..preview_surface import preview_brdf
+
+        kd, f0, f90 = self.at(st)
+        return PixelBrdf(lambda wi, wo, rows: preview_brdf(np.asarray(wi, dtype=np.float64),
+                                                           np.asarray(wo, dtype=np.float64),
+                                                           kd[rows], f0[rows], f90[rows], self.alpha))
 
     def evaluate(self, wi, wo) -> np.ndarray:
         """f (N, 3) through :func:`usdbrdf.preview_surface.preview_brdf`; 0 below the horizon."""
@@ -168,6 +284,24 @@ def load_measurement(path: Path, color_space: str):
 # --- shading --------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class PixelBrdf:
+    """A BRDF whose parameters vary over the pixels of a mask (a textured UsdPreviewSurface):
+    ``evaluate(wi, wo, rows)``, ``rows`` the pairs' pixels as places in the mask."""
+
+    evaluate: Callable
+
+
+def brdf_values(evaluate, wi, wo, rows) -> np.ndarray:
+    """(N, 3) values of ``evaluate`` — local pairs to (N, C), C = 1 broadcast to grey, or a :class:`PixelBrdf`
+    given the pairs' pixels ``rows`` — at the pairs (wi, wo)."""
+    f = evaluate.evaluate(wi, wo, rows) if isinstance(evaluate, PixelBrdf) else evaluate(wi, wo)
+    f = np.asarray(f, dtype=np.float64)
+    if f.ndim == 1 or f.shape[1] == 1:
+        f = np.repeat(f.reshape(-1, 1), 3, axis=1)
+    return f[:, :3]
+
+
 def _frames(gbuf, mask):
     n = normalize(gbuf.normal[mask])
     traw = gbuf.tangent[mask]
@@ -184,7 +318,7 @@ def shade(evaluate, gbuf, mask, lights, eye) -> np.ndarray:
     """Σ_l f(wi, wo) max(0, wi.z) E_l at the pixels ``mask`` of ``gbuf``: (M, 3) float64.
 
     ``evaluate`` maps local (N, 3) direction pairs to (N, C) values (C = 1 is
-    broadcast to grey). A pixel whose shading normal faces away from the viewer
+    broadcast to grey), or is a :class:`PixelBrdf` of those pixels. A pixel whose shading normal faces away from the viewer
     (wo.z ≤ 0) is unlit, as the asset's Storm glslfx and the verifier's passes
     draw it.
     """
@@ -209,10 +343,7 @@ def shade(evaluate, gbuf, mask, lights, eye) -> np.ndarray:
         idx = np.flatnonzero(lit)
         for start in range(0, len(idx), _CHUNK):
             sl = idx[start:start + _CHUNK]
-            f = np.asarray(evaluate(wi[sl], wo[sl]), dtype=np.float64)
-            if f.ndim == 1 or f.shape[1] == 1:
-                f = np.repeat(f.reshape(-1, 1), 3, axis=1)
-            out[sl] += f[:, :3] * wi[sl, 2:3] * scale[sl]
+            out[sl] += brdf_values(evaluate, wi[sl], wo[sl], sl) * wi[sl, 2:3] * scale[sl]
     return out
 
 

@@ -42,16 +42,19 @@ class MaterialGpu:
     _textures: list = field(default_factory=list)
     _table_tex: object = None
     _dome_tex: object = None
+    _uv_tex: object = None  # the preview's diffuseColor texture (usdbrdf.verify.uv_texture), if it has one
 
 
 @dataclass
 class GBuffer:
-    """Per-pixel raw interpolated world position, normal, tangent (H, W, 3) and material index (H, W; −1 = empty)."""
+    """Per-pixel raw interpolated world position, normal, tangent (H, W, 3), material index (H, W; −1 = empty)
+    and texture coordinates ``primvars:st`` (H, W, 2; zeros where a gprim has none; None: not drawn)."""
 
     position: np.ndarray
     normal: np.ndarray
     tangent: np.ndarray
     material: np.ndarray
+    st: np.ndarray | None = None
 
     @property
     def covered(self) -> np.ndarray:
@@ -86,7 +89,8 @@ class Renderer:
         ctx = self.ctx
         self.buffers = []
         for mesh in scene.meshes:
-            data = np.concatenate([mesh.positions, mesh.normals, mesh.tangents], axis=1).astype("f4")
+            st = mesh.st if mesh.st is not None else np.zeros((len(mesh.positions), 2))
+            data = np.concatenate([mesh.positions, mesh.normals, mesh.tangents, st], axis=1).astype("f4")
             self.buffers.append(ctx.buffer(np.ascontiguousarray(data).tobytes()))
         self.dome = scene.dome
         self.dome_maps = None
@@ -101,6 +105,9 @@ class Renderer:
                 mat._dome_tex = _gl.upload_dome_table(ctx, table)
             if mat.table is not None:
                 mat._table_tex = _gl.upload_table(ctx, mat.table)
+            texture = getattr(mat.preview, "texture", None)
+            if texture is not None:
+                mat._uv_tex = _gl.upload_uv_texture(ctx, texture)
         # (pass name, material path or None) -> (program, [vertex array per mesh])
         self.programs: dict[tuple[str, str | None], tuple[moderngl.Program, list]] = {
             ("gbuffer", None): self._program(_gl.program(ctx, "gbuffer"))
@@ -127,8 +134,9 @@ class Renderer:
         prog["u_view_proj"].write(vp.tobytes())
         _set_lights(prog, self.scene.lights, self.scene.camera.eye)
         _gl.set_dome(prog, self.dome, self.dome_maps)
-        attrs = [a for a in ("in_pos", "in_nrm", "in_tan") if a in prog]
-        fmt = " ".join("3f" if a in attrs else "12x" for a in ("in_pos", "in_nrm", "in_tan"))
+        layout = (("in_pos", "3f", "12x"), ("in_nrm", "3f", "12x"), ("in_tan", "3f", "12x"), ("in_st", "2f", "8x"))
+        attrs = [a for a, _, _ in layout if a in prog]
+        fmt = " ".join(used if a in attrs else skipped for a, used, skipped in layout)
         return prog, [self.ctx.vertex_array(prog, [(buf, fmt, *attrs)]) for buf in self.buffers]
 
     def set_lights(self, lights) -> None:
@@ -196,7 +204,7 @@ class Renderer:
         self._draw("gbuffer")
         pos, nrm, tan = (self._read(self.gfbo, k) for k in range(3))
         material = np.rint(pos[..., 3]).astype(np.int64) - 1
-        return GBuffer(pos[..., :3], nrm[..., :3], tan[..., :3], material)
+        return GBuffer(pos[..., :3], nrm[..., :3], tan[..., :3], material, np.stack([nrm[..., 3], tan[..., 3]], -1))
 
     def time(self, kinds, frames: int = 10, warmup: int = 2) -> dict:
         """Median milliseconds per frame of each pass in ``kinds`` (draw + finish, no readback), same context.
@@ -223,6 +231,8 @@ class Renderer:
                 mat._table_tex.release()
             if mat._dome_tex is not None:
                 mat._dome_tex.release()
+            if mat._uv_tex is not None:
+                mat._uv_tex.release()
         if self.dome_maps is not None:
             self.dome_maps.release()
         for prog, vaos in self.programs.values():

@@ -188,10 +188,10 @@ class LoadedMaterial:
     factorization: Any = None
     measurement: Any = None
 
-    @property
-    def truth(self):
-        """What the reference evaluates: the measurement, or for a plain material its preview."""
-        return self.measurement.evaluate if self.factorization is not None else self.preview.evaluate
+    def truth(self, st):
+        """What the reference evaluates at pixels with texture coordinates ``st`` (M, 2): the measurement, or for
+        a plain material its preview there (:meth:`PreviewGgx.on_pixels`)."""
+        return self.measurement.evaluate if self.factorization is not None else self.preview.on_pixels(st)
 
 
 @dataclass
@@ -376,6 +376,19 @@ class Reference:
     dome_stderr: np.ndarray | None = None
 
 
+def _note_minified(notes: list, mat: LoadedMaterial, gbuf: GBuffer, mask: np.ndarray) -> None:
+    """Note a textured plain material drawn smaller than its texels (more than one texel a pixel at a tenth of
+    its pixels or more): Storm filters it through a mip chain there, the verifier through the top level."""
+    if gbuf.st is None or mask.sum() < 4:
+        return
+    w, h = mat.preview.texture.size
+    inner = mask & np.roll(mask, 1, 0) & np.roll(mask, 1, 1)
+    texels = np.stack([np.abs(np.diff(gbuf.st, axis=a, prepend=0.0)) * (w, h) for a in (0, 1)]).max(axis=(0, 3))
+    if inner.any() and float(np.mean(texels[inner] > 1.0)) >= 0.1:
+        notes.append(f"{mat.path}: its diffuseColor texture is drawn smaller than its texels; Storm filters it "
+                     "through a mip chain, the verifier through its top level (the same on average, not in detail)")
+
+
 def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, progress=_no_progress) -> Reference:
     """Shade the measurement (and the CPU twins) from the G-buffer, material by material."""
     scene, gbuf = loaded.scene, rendered.gbuf
@@ -393,11 +406,18 @@ def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, 
             continue
         stage_name = f"reference {_material_name(mat.path)}"
         progress(stage_name, 0.0)
-        reference[mask] = shade(mat.truth, gbuf, mask, scene.lights, eye)
+        st = gbuf.st[mask] if gbuf.st is not None else np.zeros((int(mask.sum()), 2))
+        truth, plain = mat.truth(st), mat.preview.on_pixels(st)
+        if mat.preview.texture is not None:
+            _note_minified(scene.notes, mat, gbuf, mask)
+            if "mirror" in mat.preview.texture.wrap:
+                scene.notes.append(f"{mat.path}: its diffuseColor texture wraps by mirror, drawn by OpenGL's rule; "
+                                   "Storm's mirror differs beyond st in [0, 1] (usdbrdf.verify.uv_texture)")
+        reference[mask] = shade(truth, gbuf, mask, scene.lights, eye)
         if dome is not None and halves is not None and stderr is not None:
             variance = np.zeros((int(mask.sum()), 3))
             for half in (0, 1):  # two independent halves of the samples: their FLIP is the reference's noise
-                est = shade_dome(mat.truth, gbuf, mask, scene.dome, eye, mat.preview.alpha,
+                est = shade_dome(truth, gbuf, mask, scene.dome, eye, mat.preview.alpha,
                                  rounds=opts.dome_rounds // 2, seed=2 * k + half)
                 halves[half][mask] = est.radiance
                 variance += (est.stderr / 2.0) ** 2  # of the mean of the two halves
@@ -407,12 +427,12 @@ def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, 
             reference[mask] += dome[mask]
             mat.entry.dome_rel_stderr = _rel_stderr(stderr[mask], dome[mask])
         progress(stage_name, 0.7)
-        own = mat.factorization.evaluate if mat.factorization is not None else mat.preview.evaluate
+        own = mat.factorization.evaluate if mat.factorization is not None else plain
         cpu["factored"][mask] = shade(own, gbuf, mask, rendered.check_lights, eye)
         if mat.factorization is not None:
             cpu["preview"][mask] = shade(mat.preview.evaluate, gbuf, mask, rendered.check_lights, eye)
         if "openpbr" in rendered.checks:  # a material without OpenPBR is drawn by the preview pass there
-            openpbr = mat.gpu.openpbr.evaluate if mat.gpu.openpbr is not None else mat.preview.evaluate
+            openpbr = mat.gpu.openpbr.evaluate if mat.gpu.openpbr is not None else plain
             cpu["openpbr"][mask] = shade(openpbr, gbuf, mask, rendered.check_lights, eye)
         progress(stage_name, 1.0)
     return Reference(reference, cpu, dome, halves, stderr)

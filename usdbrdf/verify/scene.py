@@ -170,6 +170,8 @@ class DrawMesh:
     tangents: np.ndarray
     material: str | None
     double_sided: bool = False
+    #: ``primvars:st`` per corner (3T, 2), None where the gprim has none (a textured material reads (0, 0)).
+    st: np.ndarray | None = None
 
     @property
     def triangle_count(self) -> int:
@@ -494,8 +496,8 @@ def _per_corner(values, indices, interpolation, face_counts, face_indices, what:
 
 
 def _mesh_triangles(prim, time):
-    """(positions, normals, tangents) per triangle corner of a UsdGeom.Mesh, in its local space, and (T,) the face
-    of each triangle (its GeomSubsets name faces)."""
+    """(positions, normals, tangents) per triangle corner of a UsdGeom.Mesh, in its local space, (T,) the face
+    of each triangle (its GeomSubsets name faces) and ``primvars:st`` per corner (None where it has none)."""
     from pxr import UsdGeom
 
     mesh = UsdGeom.Mesh(prim)
@@ -543,11 +545,14 @@ def _mesh_triangles(prim, time):
     normals = normalize(normals.reshape(-1, 3))
 
     tangents = None
+    st = _primvar(prim, "st")
+    uv = None
+    if st is not None and st[0].ndim == 2 and st[0].shape[1] >= 2:
+        uv = _per_corner(st[0][:, :2], *st[1:], counts, indices, "primvars:st", prim)[corners].reshape(-1, 2)
     tv = _primvar(prim, "tangents")
     if tv is not None:
         tangents = _per_corner(*tv, counts, indices, "primvars:tangents", prim)[corners][..., :3]
     else:
-        st = _primvar(prim, "st")
         if st is not None and st[0].ndim == 2 and st[0].shape[1] >= 2:
             values, idx, interp = st
             if idx is not None:
@@ -559,7 +564,7 @@ def _mesh_triangles(prim, time):
                 tan = _tangents_from_uv(points, values[:, :2], tris_p, corners)
                 tangents = tan[corners]
     tangents = np.zeros_like(normals) if tangents is None else tangents.reshape(-1, 3)
-    return points[tris_p].reshape(-1, 3), normals, tangents, np.asarray(faces, dtype=np.int64)
+    return points[tris_p].reshape(-1, 3), normals, tangents, np.asarray(faces, dtype=np.int64), uv
 
 
 def _complete_tangents(normals: np.ndarray, tangents: np.ndarray) -> np.ndarray:
@@ -830,16 +835,16 @@ def _double_sided(prim, time) -> bool:
 
 def _gprim_pieces(prim, time, up: str, segments: int, rings: int, notes: list) -> list:
     """One gprim in its local space, tessellated and bound once: (name suffix, positions, normals, tangents,
-    material) per material it shows (a Mesh's materialBind GeomSubsets each bring their own; the faces in none
+    material, st or None) per material it shows (a Mesh's materialBind GeomSubsets each bring their own; the faces in none
     keep the prim's). A PointInstancer places the same pieces under every instance's transform."""
     from pxr import UsdGeom, UsdShade
 
-    faces = None
+    faces = uv = None
     if prim.IsA(UsdGeom.Mesh):
         tri = _mesh_triangles(prim, time)
         if tri is None:
             return []
-        p, n, t, faces = tri
+        p, n, t, faces, uv = tri
         scheme = str(UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(time) or "catmullClark")
         if scheme in SUBDIVIDED_SCHEMES:
             _note_once(notes, "subdivision", f"{prim.GetPath()}: a {scheme} subdivision surface is drawn as its "
@@ -876,10 +881,10 @@ def _gprim_pieces(prim, time, up: str, segments: int, rings: int, notes: list) -
             rest &= ~tris
             corners = np.repeat(tris, 3)
             pieces.append((f"/{subset.GetPrim().GetName()}", p[corners], n[corners], t[corners],
-                           str(sub_mat.GetPath()) if sub_mat else material))
+                           str(sub_mat.GetPath()) if sub_mat else material, uv[corners] if uv is not None else None))
     if rest.any():
         corners = np.repeat(rest, 3)
-        pieces.append(("", p[corners], n[corners], t[corners], material))
+        pieces.append(("", p[corners], n[corners], t[corners], material, uv[corners] if uv is not None else None))
     return pieces
 
 
@@ -888,12 +893,13 @@ def _place(pieces: list, matrix: np.ndarray, name: str, double_sided: bool = Fal
     mirroring ``matrix`` reverses each triangle, so that its front stays the gprim's front)."""
     out = []
     mirrored = float(np.linalg.det(np.asarray(matrix, dtype=np.float64)[:3, :3])) < 0.0
-    for suffix, p, n, t, material in pieces:
+    for suffix, p, n, t, material, uv in pieces:
         wp, wn, wt = _transform(p, n, t, matrix)
         if mirrored:
             order = np.arange(len(wp)).reshape(-1, 3)[:, [0, 2, 1]].reshape(-1)
             wp, wn, wt = wp[order], wn[order], wt[order]
-        out.append(DrawMesh(name + suffix, wp, wn, _complete_tangents(wn, wt), material, double_sided))
+            uv = uv[order] if uv is not None else None
+        out.append(DrawMesh(name + suffix, wp, wn, _complete_tangents(wn, wt), material, double_sided, uv))
     return out
 
 

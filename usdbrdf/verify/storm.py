@@ -5,7 +5,7 @@ with usd-core's, so it runs in its own environment and process:
 ``bash scripts/setup.sh --storm`` creates ``.venv-storm``, and
 :func:`storm_python` finds its interpreter (``USDBRDF_STORM_PYTHON`` names
 another). :func:`write_storm_stage` writes what the verifier drew as a USD
-stage — its triangles as meshes with their normals, the camera, the lights as
+stage — its triangles as meshes with their normals (and ``primvars:st``), the camera, the lights as
 normalized ``SphereLight`` / ``DistantLight`` (read back by
 :mod:`usdbrdf.verify.scene` as the same lights) and its DomeLight (the
 environment written beside the stage as ``dome.exr``), each mesh bound to a
@@ -89,6 +89,10 @@ def write_storm_stage(scene, path: Path) -> Path:
         prim.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.arange(n, dtype=np.int32)))
         prim.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         prim.CreateDoubleSidedAttr(bool(mesh.double_sided))
+        if mesh.st is not None:  # what a textured UsdPreviewSurface reads
+            UsdGeom.PrimvarsAPI(prim).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                    UsdGeom.Tokens.vertex).Set(
+                Vt.Vec2fArray.FromNumpy(np.asarray(mesh.st, dtype=np.float32)))
         if mesh.material in looks:
             UsdShade.MaterialBindingAPI.Apply(prim.GetPrim()).Bind(looks[mesh.material])
     cam = UsdGeom.Camera.Define(stage, "/World/Camera")

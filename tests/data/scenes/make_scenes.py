@@ -7,7 +7,9 @@ Each scene is one mechanism a production scene uses, on a camera and two distant
 (a PointInstancer), ``purpose.usda`` (preview- and full-purpose bindings), ``subdivision.usda`` (a
 Catmull–Clark mesh without normals), ``double_sided.usda`` (an open surface seen from its front) and
 ``double_sided_back.usda`` / ``single_sided_back.usda`` (seen from behind: shaded with the normal turned, or
-unlit, as Storm draws them).
+unlit, as Storm draws them), ``textured.usda`` and ``textured_srgb.usda`` (a UsdPreviewSurface whose
+diffuseColor is a UsdUVTexture read at ``primvars:st``: a linear EXR with repeat / useMetadata (Storm: clamp)
+wrap, scale and bias on a cube; an 8-bit sRGB PNG with clamp / black wrap on a quad; both written here, 16 × 16 texels, into ``textures/``).
 Every scene binds the factored material of ``lambert/`` (a Lambertian written by usdbrdf; its measurement is
 ``lambert.npz``) beside plain UsdPreviewSurface materials of distinct colours, so a wrong binding shows.
 Written by the usdbrdf authors for these tests; no third-party data.
@@ -102,6 +104,92 @@ def _sheet(binding: str, double_sided: bool, turned: bool) -> str:
 '''
 
 
+#: The textured scene's two UsdPreviewSurface materials: (name, file, wrapS, wrapT, scale, bias).
+TEXTURED = (("Tiles", "textures/tiles.exr", "repeat", "useMetadata", (0.9, 0.9, 0.9, 1.0), (0.05, 0.05, 0.05, 0.0)),
+            ("Label", "textures/label.png", "clamp", "black", (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 0.0)))
+
+
+def _textured_looks(which: str) -> str:
+    out = ""
+    for name, file, wrap_s, wrap_t, scale, bias in (t for t in TEXTURED if t[0] == which):
+        out += f'''    def Material "{name}" {{
+        token outputs:surface.connect = </World/TexLooks/{name}/S.outputs:surface>
+        def Shader "S" {{
+            uniform token info:id = "UsdPreviewSurface"
+            color3f inputs:diffuseColor.connect = </World/TexLooks/{name}/Tex.outputs:rgb>
+            float inputs:roughness = 0.6
+            token outputs:surface
+        }}
+        def Shader "Tex" {{
+            uniform token info:id = "UsdUVTexture"
+            asset inputs:file = @./{file}@
+            float2 inputs:st.connect = </World/TexLooks/{name}/Uv.outputs:result>
+            token inputs:wrapS = "{wrap_s}"
+            token inputs:wrapT = "{wrap_t}"
+            float4 inputs:scale = {scale}
+            float4 inputs:bias = {bias}
+            float3 outputs:rgb
+        }}
+        def Shader "Uv" {{
+            uniform token info:id = "UsdPrimvarReader_float2"
+            string inputs:varname = "st"
+            float2 outputs:result
+        }}
+    }}
+'''
+    return '    def Scope "TexLooks" {\n' + out + "    }\n"
+
+
+def _textured(which: str) -> str:
+    """A measured sphere beside a textured cube (``Tiles``: st beyond [0, 1] on every face, so the wraps show)
+    or quad (``Label``)."""
+    st = ", ".join(["(-0.5, -0.5), (1.5, -0.5), (1.5, 1.5), (-0.5, 1.5)"] * 6)
+    cube = _cube("Tiles", "/World/TexLooks/Tiles", at=(0.0, 0.0, 0.0), size=0.7, extra=f'''        texCoord2f[] primvars:st = [{st}] (
+            interpolation = "faceVarying"
+        )
+''')
+    quad = '''    def Mesh "Quad" (prepend apiSchemas = ["MaterialBindingAPI"]) {
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(-0.8, -0.8, 0), (0.8, -0.8, 0), (0.8, 0.8, 0), (-0.8, 0.8, 0)]
+        texCoord2f[] primvars:st = [(-0.25, -0.25), (1.25, -0.25), (1.25, 1.25), (-0.25, 1.25)] (
+            interpolation = "vertex"
+        )
+        normal3f[] normals = [(0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1)] (interpolation = "vertex")
+        uniform token subdivisionScheme = "none"
+        rel material:binding = </World/TexLooks/Label>
+        double3 xformOp:translate = (2.1, 0, 0)
+        float3 xformOp:rotateXYZ = (0, -20, 0)
+        uniform token[] xformOpOrder = ["xformOp:translate", "xformOp:rotateXYZ"]
+    }
+'''
+    ball = '''    def Sphere "Ball" (prepend apiSchemas = ["MaterialBindingAPI"]) {
+        double radius = 0.8
+        rel material:binding = </World/Looks/Measured>
+        double3 xformOp:translate = (-2.1, 0, 0)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }
+'''
+    return _world(_textured_looks(which) + ball + (cube if which == "Tiles" else quad), eye=(0.0, 1.0, 10.0))
+
+
+def write_textures() -> None:
+    """``textures/tiles.exr`` (linear, half) and ``textures/label.png`` (8-bit sRGB): 16 × 16 texels of smooth
+    colour waves, each texel distinct (the first row of the file is the image's top, t = 1)."""
+    import OpenImageIO as oiio
+
+    (HERE / "textures").mkdir(exist_ok=True)
+    j, i = np.mgrid[0:16, 0:16] / 15.0
+    tiles = np.stack([0.45 + 0.3 * np.sin(2.0 * np.pi * i), 0.15 + 0.6 * j, 0.45 + 0.3 * np.cos(np.pi * (i + j))], -1)
+    label = np.stack([40 + 180 * i, 230 - 160 * j, 120 + 100 * np.sin(np.pi * (2 * i - j))], axis=-1)
+    for name, pixels, fmt in (("tiles.exr", tiles.astype(np.float32), "half"),
+                              ("label.png", np.rint(label).astype(np.uint8), "uint8")):
+        out = oiio.ImageOutput.create(str(HERE / "textures" / name))
+        out.open(str(HERE / "textures" / name), oiio.ImageSpec(16, 16, 3, fmt))
+        out.write_image(pixels)
+        out.close()
+
+
 def scenes() -> dict[str, str]:
     measured = "/World/Looks/Measured"
     subset = '''        def GeomSubset "Top" (prepend apiSchemas = ["MaterialBindingAPI"]) {
@@ -159,6 +247,8 @@ def scenes() -> dict[str, str]:
         "double_sided.usda": _world(_sheet(measured, double_sided=True, turned=False)),
         "double_sided_back.usda": _world(_sheet(measured, double_sided=True, turned=True)),
         "single_sided_back.usda": _world(_sheet(measured, double_sided=False, turned=True)),
+        "textured.usda": _textured("Tiles"),
+        "textured_srgb.usda": _textured("Label"),
         "proto.usda": _header().replace('defaultPrim = "World"', 'defaultPrim = "Proto"')
         + 'def Xform "Proto" {\n    def Sphere "Ball" {\n        double radius = 0.7\n    }\n}\n',
     }
@@ -184,6 +274,7 @@ def write_lambert() -> None:
 
 def main() -> int:
     write_lambert()
+    write_textures()
     for name, text in scenes().items():
         (HERE / name).write_text(text, encoding="utf-8")
     return 0
