@@ -5,8 +5,9 @@ default) is lit by a lat-long sky (default the bundled ``examples/data/sky_sun.e
 on the dome table's sphere grid (:func:`usdbrdf.dome._sphere_grid`, the table's θ_o bins, nearest bin): the
 truth is the BRDF slice f cos θ_i integrated against the sky; the table's image integrates its kernels (cos θ_i / π
 and the K prefilter lobes, each exactly, without mips) against the same sky, weighted as the table weighs them.
-A third image puts a weight on every lobe of a 19 × 5 grid of (r, β), fitted per bin as the table is: the bound
-of expanding the slice on prefiltered lobes at all. HDR-FLIP of each against the truth. The gap between these
+A third image puts a weight on every lobe of a 19 × 5 grid of (r, β), fitted per bin as the table is (its
+residual floor, its constrained solve with the lobes' ridge and sharp lobes' sign): the bound of expanding the slice on prefiltered
+lobes at all. HDR-FLIP of each against the truth. The gap between these
 and ``usdbrdf verify --dome`` is what Storm's prefiltered chain (its mips, their resolution) costs.
 
     .venv/bin/python benchmarks/bench_dome_kernels.py ASSET ... [--size 48] [--sky ENV.exr]
@@ -120,22 +121,21 @@ def measure(asset: Path, sky: Path, size: int) -> dict:
         kd = np.maximum(slices[k][0][:, 2], 0.0) / math.pi
         return np.stack([kd] + [lobe(k, r, beta) for r, beta in grid], axis=1)
 
-    full = np.zeros((bins, 1 + len(grid), channels))
+    # the grid's weights fitted as fit_dome_table fits the table's: its floor, its constrained solve
+    floor = D.relative_floor(slices, lum)
+    p = 1 + len(grid)
+    gram, rhs = np.zeros((bins, p, p)), np.zeros((bins, p, channels))
+    gg, albedos = np.zeros((bins, channels)), np.zeros((bins, channels))
     for k, (dirs, w, albedo, g, _mirror) in enumerate(slices):
         level = float(albedo @ lum) / math.pi
         if not level > 0:
             continue
-        floor = 0.03
         w_fit = w / (g @ lum + floor * level) ** 2
         a = grid_kernels(k)
-        gram = (a * w_fit[:, None]).T @ a
-        gram += 1e-6 * np.trace(gram) / len(gram) * np.eye(len(gram))
-        rhs = (a * w_fit[:, None]).T @ g
-        p = len(gram)
-        kkt = np.zeros((p + 1, p + 1))
-        kkt[:p, :p], kkt[:p, p], kkt[p, :p] = gram, 1.0, 1.0
-        for c in range(channels):
-            full[k, :, c] = np.linalg.solve(kkt, np.concatenate([rhs[:, c], [albedo[c]]]))[:p]
+        gram[k], rhs[k] = (a * w_fit[:, None]).T @ a, (a * w_fit[:, None]).T @ g
+        gg[k], albedos[k] = (g * g * w_fit[:, None]).sum(axis=0), albedo
+    sharp = [False] + [r < D.SHARP_ROUGHNESS for r, _ in grid]
+    full, _ = D.constrained_solve(gram, rhs, gg, albedos, list(range(p)), lum, sharp)
     grid_flip = flip(per_channel(_integrate(env, slices, nearest, frames, grid_kernels), full[nearest]))
     return {"asset": asset.name, "lobes": lobes, "table": table_flip, "grid": grid_flip}
 

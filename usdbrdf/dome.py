@@ -67,6 +67,9 @@ __all__ = [
     "prefilter_kernel",
     "storm_prefilter_kernel",
     "fit_dome_table",
+    "relative_floor",
+    "constrained_solve",
+    "SHARP_ROUGHNESS",
     "dome_table_shade",
 ]
 
@@ -301,11 +304,11 @@ _MIN_ROUGHNESS = 0.04
 _DESIGN_LEVELS = (8, 11)
 #: Range of the residual's scale floor, in units of a Lambertian of the slice's albedo (:func:`fit_dome_table`).
 _RELATIVE_FLOOR = (0.03, 1.0)
-#: Ridge on the lobes' weights, relative to the mean of their Gram's diagonal (:func:`_constrained_solve`).
+#: Ridge on the lobes' weights, relative to the mean of their Gram's diagonal (:func:`constrained_solve`).
 _LOBE_RIDGE = 1e-3
-#: Lobes sharper than this take no negative weight (:func:`_constrained_solve`): one drew a hole of a few pixels in
+#: Lobes sharper than this take no negative weight (:func:`constrained_solve`): one drew a hole of a few pixels in
 #: the centre of cc_ibiza_sunset's sun highlight (FLIP 0.172 with it, 0.166 without).
-_SHARP_ROUGHNESS = 0.2
+SHARP_ROUGHNESS = 0.2
 
 
 def dome_table_lobes(rows: int) -> int:
@@ -390,11 +393,7 @@ def fit_dome_table(evaluate, channels: int = 3, bins: int = DOME_TABLE_BINS, azi
     candidates = [(float(r), float(b)) for b in betas for r in rough]  # β-major, as _slice_normal_equations
     lum = np.array([0.2126, 0.7152, 0.0722]) if channels == 3 else np.ones(1)
     slices = [_slice(evaluate, channels, theta_o, azimuths) for theta_o in dome_table_theta(bins)]
-    # how peaked the lobe is: the slice's maximum over a Lambertian's level of the same albedo (1 for a Lambertian,
-    # 20-60 for the glossy RGL paints); the relative residual's floor is that level over the peakedness, so a
-    # glossy lobe is fitted down into its dim tails and a matte one in plain least squares
-    peaked = [float((sl[3] @ lum).max()) / (float(sl[2] @ lum) / math.pi) for sl in slices if float(sl[2] @ lum) > 0]
-    floor = float(np.clip(1.0 / float(np.median(peaked)), *_RELATIVE_FLOOR)) if peaked else 1.0
+    floor = relative_floor(slices, lum)
     gram, rhs, gg, albedo = (np.stack(a) for a in zip(*(_slice_normal_equations(sl, rough, betas, lum, floor)
                                                           for sl in slices)))
     chosen: list[int] = []
@@ -405,8 +404,8 @@ def fit_dome_table(evaluate, channels: int = 3, bins: int = DOME_TABLE_BINS, azi
             if j in chosen:
                 continue
             cols = [0] + [1 + i for i in chosen + [j]]
-            sharp = [False] + [candidates[i][0] < _SHARP_ROUGHNESS for i in chosen + [j]]
-            x, score = _constrained_solve(gram, rhs, gg, albedo, cols, lum, sharp)
+            sharp = [False] + [candidates[i][0] < SHARP_ROUGHNESS for i in chosen + [j]]
+            x, score = constrained_solve(gram, rhs, gg, albedo, cols, lum, sharp)
             if best is None or score < best[0]:
                 best = (score, j, x)
         assert best is not None
@@ -419,6 +418,16 @@ def fit_dome_table(evaluate, channels: int = 3, bins: int = DOME_TABLE_BINS, azi
         out[1 + 2 * k] = bc(weights[:, 1 + k])
         out[2 + 2 * k] = (candidates[j][0], candidates[j][1], 0.0)
     return out
+
+
+def relative_floor(slices, lum) -> float:
+    """The relative residual's floor of :func:`fit_dome_table` for its ``slices`` (:func:`_slice`), in units of a
+    Lambertian's level of the slice's albedo: one over how peaked the lobe is (the slice's maximum over that
+    level, median over the bins: 1 for a Lambertian, 20-60 for the glossy RGL paints), clipped to
+    :data:`_RELATIVE_FLOOR` — so a glossy lobe is fitted down into its dim tails and a matte one in plain least
+    squares."""
+    peaked = [float((sl[3] @ lum).max()) / (float(sl[2] @ lum) / math.pi) for sl in slices if float(sl[2] @ lum) > 0]
+    return float(np.clip(1.0 / float(np.median(peaked)), *_RELATIVE_FLOOR)) if peaked else 1.0
 
 
 def _slice_normal_equations(sl, rough, betas, lum, floor: float):
@@ -446,7 +455,7 @@ def _slice_normal_equations(sl, rough, betas, lum, floor: float):
     return gram, rhs, (g * g * w_fit[:, None]).sum(axis=0), albedo
 
 
-def _constrained_solve(gram, rhs, gg, albedo, cols, lum, sharp_cols=None):
+def constrained_solve(gram, rhs, gg, albedo, cols, lum, sharp_cols=None):
     """Per bin and channel, the weights on kernels ``cols`` minimising the normal equations' residual with the
     weights summing to the albedo (KKT system), and the residual summed over bins and channels (luminance-weighted).
     Where a kernel flagged in ``sharp_cols`` would take a negative weight, the sharp kernels leave that bin and
@@ -469,8 +478,8 @@ def _constrained_solve(gram, rhs, gg, albedo, cols, lum, sharp_cols=None):
         # a sharp lobe's negative weight draws a hole in a small bright light's highlight: where one has one,
         # those lobes leave the fit of that bin and channel
         bad = (x[:, sharp, :] < 0).any(axis=1)  # (B, C)
+        keep = np.concatenate([~sharp, [True]])
         for bi, ci in zip(*np.nonzero(bad)):
-            keep = np.concatenate([~sharp, [True]])
             sub = kkt[bi][np.ix_(keep, keep)]
             sol = np.linalg.solve(sub, right[bi, keep, ci])
             full = np.zeros(p + 1)

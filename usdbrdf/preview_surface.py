@@ -35,8 +35,8 @@ import numpy as np
 
 from .geometry import xp_of
 
-__all__ = ["preview_geometry", "preview_from_geometry", "preview_brdf", "workflow_colors", "STORM_EPSILON",
-           "PREVIEW_GLSL"]
+__all__ = ["preview_geometry", "preview_from_geometry", "preview_brdf", "workflow_colors", "workflow_arrays",
+           "PREVIEW_DEFAULTS", "STORM_EPSILON", "PREVIEW_GLSL"]
 
 #: The constant Storm adds to D's numerator and to the specular denominator.
 STORM_EPSILON = 1e-3
@@ -56,6 +56,17 @@ def _geometry(ops, wi, wo) -> tuple[Any, Any, Any, Any]:
     w = ops.let("w", 1.0 - ops.clamp(ops.dot(wo, h), 0.0, 1.0))
     w2 = ops.let("w2", w * w)
     return n_l, n_e, n_h, ops.let("fresnel", w2 * w2 * w)
+
+
+def _workflow(ops, diffuse, specular, metallic, ior, roughness, specular_workflow):
+    """(k_d, F0, F90, α) of UsdPreviewSurface's inputs in either workflow (module docstring)."""
+    alpha = ops.let("alpha", ops.max(roughness, 0.001) * ops.max(roughness, 0.001))
+    r = ops.let("r", (1.0 - ior) / (1.0 + ior))
+    spec = ops.let("spec", (1.0 - metallic) + metallic * diffuse)
+    kd = ops.select(specular_workflow, diffuse, diffuse * (1.0 - metallic))
+    f0 = ops.select(specular_workflow, specular, (1.0 - metallic) * (r * r * spec) + metallic * spec)
+    f90 = ops.select(specular_workflow, ops.vec3(1.0, spec), spec)
+    return kd, f0, f90, alpha
 
 
 def _from_geometry(ops, n_l, n_e, n_h, fresnel, kd, f0, f90, alpha):
@@ -95,6 +106,12 @@ class _ArrayOps:
 
     def lit(self, n_l, n_e, value):
         return self.xp.where((n_l > 0.0) & (n_e > 0.0), value, 0.0)
+
+    def select(self, flag, a, b):
+        return self.xp.where(flag, a, b)
+
+    def vec3(self, x, like):
+        return x + 0.0 * like
 
 
 def preview_geometry(wi, wo) -> tuple:
@@ -161,6 +178,12 @@ class _GlslOps:
         self.lines.append(f"    return ({n_l.code} > 0.0 && {n_e.code} > 0.0) ? {value.code} : vec3(0.0);")
         return value
 
+    def select(self, flag, a, b):
+        return _Glsl(f"({flag.code} ? {a.code} : {b.code})", a.kind)
+
+    def vec3(self, x, like):
+        return _Glsl(f"vec3({_Glsl.of(x).code})", "vec3")
+
 
 def _preview_glsl() -> str:
     """``usdbrdf_preview_brdf`` in GLSL, recorded from :func:`_geometry` and :func:`_from_geometry`."""
@@ -174,9 +197,23 @@ def _preview_glsl() -> str:
             f"{body}\n}}\n")
 
 
-#: ``vec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)``: the BRDF above,
-#: generated from the same definition the numpy/JAX functions evaluate.
-PREVIEW_GLSL = _preview_glsl()
+def _workflow_glsl() -> str:
+    """``usdbrdf_preview_workflow`` in GLSL, recorded from :func:`_workflow`."""
+    ops = _GlslOps()
+    kd, f0, f90, alpha = _workflow(ops, _Glsl("diffuse", "vec3"), _Glsl("specular", "vec3"),
+                                   _Glsl("metallic", "float"), _Glsl("ior", "float"), _Glsl("roughness", "float"),
+                                   _Glsl("(specular_workflow != 0)", "bool"))
+    body = "\n".join(ops.lines + [f"    kd = {kd.code};", f"    f0 = {f0.code};", f"    f90 = {f90.code};",
+                                  f"    alpha_out = {alpha.code};"])
+    return ("\nvoid usdbrdf_preview_workflow(vec3 diffuse, vec3 specular, float metallic, float ior, float roughness, "
+            "int specular_workflow,\n                              out vec3 kd, out vec3 f0, out vec3 f90, "
+            f"out float alpha_out)\n{{\n{body}\n}}\n")
+
+
+#: ``vec3 usdbrdf_preview_brdf(vec3 wi, vec3 wo, vec3 kd, vec3 f0, vec3 f90, float alpha)``: the BRDF above, and
+#: ``void usdbrdf_preview_workflow(diffuse, specular, metallic, ior, roughness, specular_workflow, out kd, out f0,
+#: out f90, out alpha)``: the workflow; both generated from the same definitions the numpy/JAX functions evaluate.
+PREVIEW_GLSL = _preview_glsl() + _workflow_glsl()
 
 
 def preview_brdf(wi, wo, kd, f0, f90, alpha):
@@ -184,20 +221,30 @@ def preview_brdf(wi, wo, kd, f0, f90, alpha):
     return preview_from_geometry(preview_geometry(wi, wo), kd, f0, f90, alpha)
 
 
+#: UsdPreviewSurface's defaults of the inputs the workflow reads.
+PREVIEW_DEFAULTS = {"diffuseColor": (0.18, 0.18, 0.18), "specularColor": (0.0, 0.0, 0.0), "roughness": 0.5,
+                    "metallic": 0.0, "ior": 1.5, "useSpecularWorkflow": 0}
+
+
 def workflow_colors(values: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """(k_d, F0, F90, α) (RGB, RGB, RGB, scalar) of UsdPreviewSurface input values (module docstring);
     unset inputs take the schema's defaults."""
-    def rgb(name, default):
-        v = np.asarray(values.get(name, default), dtype=np.float64).reshape(-1)
+    def rgb(name):
+        v = np.asarray(values.get(name, PREVIEW_DEFAULTS[name]), dtype=np.float64).reshape(-1)
         return np.repeat(v, 3) if v.size == 1 else v[:3]
 
-    diffuse = rgb("diffuseColor", (0.18, 0.18, 0.18))
-    alpha = max(float(values.get("roughness", 0.5)), 0.001) ** 2
-    if int(values.get("useSpecularWorkflow", 0)):
-        return diffuse, rgb("specularColor", (0.0, 0.0, 0.0)), np.ones(3), alpha
-    metallic = float(values.get("metallic", 0.0))
-    ior = float(values.get("ior", 1.5))
-    r = (1.0 - ior) / (1.0 + ior)
-    spec = (1.0 - metallic) + metallic * diffuse
-    f0 = (1.0 - metallic) * (r * r * spec) + metallic * spec
-    return diffuse * (1.0 - metallic), f0, spec, alpha
+    scalar = lambda name: float(values.get(name, PREVIEW_DEFAULTS[name]))  # noqa: E731
+    kd, f0, f90, alpha = _workflow(_ArrayOps(np), rgb("diffuseColor"), rgb("specularColor"), scalar("metallic"),
+                                   scalar("ior"), scalar("roughness"), bool(int(values.get("useSpecularWorkflow", 0))))
+    return np.asarray(kd, dtype=np.float64), np.asarray(f0, dtype=np.float64), np.asarray(f90, dtype=np.float64), \
+        float(alpha)
+
+
+def workflow_arrays(diffuse, specular, metallic, ior, roughness, specular_workflow: bool):
+    """:func:`workflow_colors` of per-pixel inputs: colours (M, 3), scalars (M,) → k_d, F0, F90 (M, 3), α (M,)."""
+    m = np.asarray(metallic, dtype=np.float64)[:, None]
+    rough = np.asarray(roughness, dtype=np.float64)
+    kd, f0, f90, alpha = _workflow(_ArrayOps(np), np.asarray(diffuse, dtype=np.float64),
+                                   np.asarray(specular, dtype=np.float64), m,
+                                   np.asarray(ior, dtype=np.float64)[:, None], rough, bool(specular_workflow))
+    return kd, f0, np.broadcast_to(f90, np.shape(kd)), alpha

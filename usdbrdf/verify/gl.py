@@ -169,23 +169,36 @@ vec3 verify_dome(vec3 n, vec3 e) { return vec3(0.0); }
 """
 
 _PREVIEW = """
-uniform vec3 u_diffuse;
-uniform vec3 u_f0;
-uniform vec3 u_f90;
-uniform float u_alpha;
-// A diffuseColor texture (u_uv_on = 1): each colour is u_X + u_X_slope * diffuseColor (usdbrdf.verify.reference.PreviewGgx)
-uniform int u_uv_on;
-uniform vec3 u_diffuse_slope;
-uniform vec3 u_f0_slope;
-uniform vec3 u_f90_slope;
+// UsdPreviewSurface's inputs: values, or (u_uv_on[k] = 1) textures k = diffuseColor, specularColor, roughness,
+// metallic (usdbrdf.verify.reference.TEXTURED_INPUTS; a scalar's channel picked by u_uv_pick[k])
+uniform vec3 u_diffuse_color;
+uniform vec3 u_specular_color;
+uniform float u_roughness;
+uniform float u_metallic;
+uniform float u_ior;
+uniform int u_specular_workflow;
+uniform int u_uv_on[4];
+uniform vec4 u_uv_pick[4];
+uniform sampler2D u_uv_tex0;
+uniform sampler2D u_uv_tex1;
+uniform sampler2D u_uv_tex2;
+uniform sampler2D u_uv_tex3;
 
-vec3 verify_diffuse_color() { return u_uv_on == 1 ? verify_uv_texture(v_st).rgb : vec3(0.0); }
+void verify_preview(out vec3 kd, out vec3 f0, out vec3 f90, out float alpha)
+{
+    vec3 diffuse = u_uv_on[0] == 1 ? verify_uv_texture(u_uv_tex0, 0, v_st).rgb : u_diffuse_color;
+    vec3 specular = u_uv_on[1] == 1 ? verify_uv_texture(u_uv_tex1, 1, v_st).rgb : u_specular_color;
+    float roughness = u_uv_on[2] == 1 ? dot(verify_uv_texture(u_uv_tex2, 2, v_st), u_uv_pick[2]) : u_roughness;
+    float metallic = u_uv_on[3] == 1 ? dot(verify_uv_texture(u_uv_tex3, 3, v_st), u_uv_pick[3]) : u_metallic;
+    usdbrdf_preview_workflow(diffuse, specular, metallic, u_ior, roughness, u_specular_workflow, kd, f0, f90, alpha);
+}
 
 vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo)
 {
-    vec3 c = verify_diffuse_color();
-    return usdbrdf_preview_brdf(wi, wo, u_diffuse + u_diffuse_slope * c, u_f0 + u_f0_slope * c,
-                                u_f90 + u_f90_slope * c, u_alpha);
+    vec3 kd, f0, f90;
+    float alpha;
+    verify_preview(kd, f0, f90, alpha);
+    return usdbrdf_preview_brdf(wi, wo, kd, f0, f90, alpha);
 }
 
 // Storm's UsdPreviewSurface under a dome (usdShaders previewSurface.glslfx, evaluateIndirectLighting): the
@@ -193,15 +206,16 @@ vec3 verify_brdf(vec3 view, vec3 wi, vec3 wo)
 // + Pref(R, lod = roughness x levels) (F0 A + B), (A, B) = the split-sum table at (n.e, roughness).
 vec3 verify_dome(vec3 n, vec3 e)
 {
-    float roughness = sqrt(u_alpha);
+    vec3 kd, f0, f90;
+    float alpha;
+    verify_preview(kd, f0, f90, alpha);
+    float roughness = sqrt(alpha);
     float ne = max(0.0, dot(n, e));
     vec3 r = reflect(-e, n);
     vec3 irradiance = textureLod(u_dome_irradiance, usdbrdf_latlong(normalize(u_to_dome * n)), 0.0).rgb;
     vec3 prefiltered = textureLod(u_dome_prefilter, usdbrdf_latlong(normalize(u_to_dome * r)),
                                   roughness * u_dome_levels).rgb;
     vec2 ab = textureLod(u_dome_brdf, vec2(ne, roughness), 0.0).rg;
-    vec3 c = verify_diffuse_color();
-    vec3 kd = u_diffuse + u_diffuse_slope * c, f0 = u_f0 + u_f0_slope * c;
     return (kd * (1.0 - f0) * irradiance + prefiltered * (f0 * ab.x + ab.y)) * u_dome_radiance;
 }
 """
@@ -364,8 +378,8 @@ def upload_uv_texture(ctx, texture):
     return tex
 
 
-#: Texture unit of a plain material's diffuseColor texture in the preview program.
-UV_TEXTURE_UNIT = 9
+#: Texture units of a plain material's textures in the preview program (``u_uv_tex0`` … ``u_uv_tex3``).
+UV_TEXTURE_UNITS = (9, 10, 11, 12)
 
 
 def upload_dome_table(ctx, table: np.ndarray):

@@ -31,6 +31,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
+
 from . import gl as _gl
 
 __all__ = ["RenderPass", "PASSES", "register_pass", "unregister_pass", "get_pass", "bind_factored", "image_passes"]
@@ -107,25 +109,40 @@ def get_pass(name: str) -> RenderPass:
 
 
 def _bind_preview(prog, mat) -> None:
+    """The UsdPreviewSurface's values and textures (:class:`usdbrdf.verify.reference.PreviewGgx`), in the
+    preview program's texture order (:data:`usdbrdf.verify.reference.TEXTURED_INPUTS`)."""
+    from .reference import TEXTURED_INPUTS
     from .uv_texture import WRAP_MODES
 
     p = mat.preview
-    prog["u_diffuse"].value = tuple(float(x) for x in p.diffuse)
-    prog["u_f0"].value = tuple(float(x) for x in p.f0)
-    prog["u_f90"].value = tuple(float(x) for x in p.f90)
-    prog["u_alpha"].value = float(p.alpha)
-    for name, slope in zip(("u_diffuse_slope", "u_f0_slope", "u_f90_slope"), p.slopes):
+    v = p.values
+    rgb = lambda x: tuple(float(c) for c in np.resize(np.asarray(x, dtype=np.float64).reshape(-1), 3))  # noqa: E731
+    uniforms = {"u_diffuse_color": rgb(v["diffuseColor"]), "u_specular_color": rgb(v["specularColor"]),
+                "u_roughness": float(v["roughness"]), "u_metallic": float(v["metallic"]), "u_ior": float(v["ior"]),
+                "u_specular_workflow": int(v["useSpecularWorkflow"])}
+    on, pick, wrap, scale, bias = [], [], [], [], []
+    for k, (name, _) in enumerate(TEXTURED_INPUTS):
+        texture, output = p.textures.get(name, (None, None))
+        uploaded = mat._uv_textures.get(name)
+        unit = _gl.UV_TEXTURE_UNITS[k]
+        if texture is not None and uploaded is not None:
+            uploaded.use(unit)
+            on.append(1)
+            wrap.append(tuple(WRAP_MODES.index(m) for m in texture.wrap))
+            scale.append(texture.scale)
+            bias.append(texture.bias)
+        else:
+            on.append(0)
+            wrap.append((1, 1))
+            scale.append((1.0,) * 4)
+            bias.append((0.0,) * 4)
+        pick.append(tuple(float(c == output) for c in "rgba"))
+        if f"u_uv_tex{k}" in prog:
+            prog[f"u_uv_tex{k}"].value = unit
+    uniforms.update(u_uv_on=on, u_uv_pick=pick, u_uv_wrap=wrap, u_uv_scale=scale, u_uv_bias=bias)
+    for name, value in uniforms.items():
         if name in prog:
-            prog[name].value = tuple(float(x) for x in slope)
-    texture, uploaded = p.texture, mat._uv_tex
-    if "u_uv_on" in prog:
-        prog["u_uv_on"].value = int(texture is not None and uploaded is not None)
-    if texture is not None and uploaded is not None:
-        uploaded.use(_gl.UV_TEXTURE_UNIT)
-        prog["u_uv_tex"].value = _gl.UV_TEXTURE_UNIT
-        prog["u_uv_wrap"].value = tuple(WRAP_MODES.index(m) for m in texture.wrap)
-        prog["u_uv_scale"].value = texture.scale
-        prog["u_uv_bias"].value = texture.bias
+            prog[name].value = value
 
 
 def bind_factored(prog, factorization, textures, dome_table=None) -> None:

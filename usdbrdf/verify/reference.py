@@ -17,7 +17,7 @@ evaluated with its format's own evaluator (scattered data without one:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -30,7 +30,8 @@ __all__ = [
     "PreviewGgx",
     "PixelBrdf",
     "brdf_values",
-    "diffuse_texture_of",
+    "texture_of",
+    "TEXTURED_INPUTS",
     "resolve_source",
     "load_measurement",
     "shade",
@@ -79,32 +80,40 @@ def _token(shader, name: str, default: str) -> str:
     return str(value) if value else default
 
 
-def diffuse_texture_of(shader) -> tuple:
-    """(UsdUVTexture shader, None) where ``diffuseColor`` of a UsdPreviewSurface is a texture the verifier draws
-    (:mod:`usdbrdf.verify.uv_texture`: a UsdUVTexture's ``rgb`` read at ``primvars:st`` through a
-    UsdPrimvarReader_float2), (None, why not) where it is connected otherwise, (None, None) where it is a value."""
-    from pxr import UsdShade
+#: The UsdPreviewSurface inputs the verifier draws from a texture, in the preview program's texture order, and
+#: whether each is a colour (read from a UsdUVTexture's ``rgb``) or a scalar (``r``, ``g``, ``b`` or ``a``).
+TEXTURED_INPUTS = (("diffuseColor", True), ("specularColor", True), ("roughness", False), ("metallic", False))
 
-    inp = shader.GetInput("diffuseColor")
+
+def texture_of(shader, name: str) -> tuple:
+    """(UsdUVTexture shader, its output, None) where input ``name`` of a UsdPreviewSurface is a texture the
+    verifier draws (:mod:`usdbrdf.verify.uv_texture`: a UsdUVTexture read at ``primvars:st`` through a
+    UsdPrimvarReader_float2, its ``rgb`` for a colour input, one channel for a scalar one), (None, None, why not)
+    where it is connected otherwise, (None, None, None) where it is a value."""
+    inp = shader.GetInput(name)
     src = _input_source(inp) if inp else None
     if src is None:
-        return None, None
+        return None, None, None
     tex, output = src
-    if tex.GetShaderId() != "UsdUVTexture" or output != "rgb":
-        return None, f"{tex.GetShaderId() or 'a shader'} output {output}"
+    colour = dict(TEXTURED_INPUTS).get(name)
+    if colour is None:
+        return None, None, "the verifier reads no texture there"
+    wanted = ("rgb",) if colour else ("r", "g", "b", "a")
+    if tex.GetShaderId() != "UsdUVTexture" or output not in wanted:
+        return None, None, f"{tex.GetShaderId() or 'a shader'} output {output}"
     file_input = tex.GetInput("file")
     value = file_input.Get() if file_input else None
     if not value or not getattr(value, "resolvedPath", ""):
-        return None, f"{tex.GetPath()}: inputs:file does not resolve"
+        return None, None, f"{tex.GetPath()}: inputs:file does not resolve"
     if "<UDIM>" in str(value.path):
-        return None, f"{tex.GetPath()}: a UDIM texture"
+        return None, None, f"{tex.GetPath()}: a UDIM texture"
     st = tex.GetInput("st")
     reader = _input_source(st) if st else None
     if reader is None or reader[0].GetShaderId() != "UsdPrimvarReader_float2":
-        return None, f"{tex.GetPath()}: inputs:st is not read by a UsdPrimvarReader_float2"
+        return None, None, f"{tex.GetPath()}: inputs:st is not read by a UsdPrimvarReader_float2"
     if _token(reader[0], "varname", "") != "st":
-        return None, f"{tex.GetPath()}: texture coordinates from a primvar other than st"
-    return tex, None
+        return None, None, f"{tex.GetPath()}: texture coordinates from a primvar other than st"
+    return tex, output, None
 
 
 def _uv_texture(tex):
@@ -127,25 +136,25 @@ class PreviewGgx:
     """The UsdPreviewSurface fallback as Hydra Storm shades it (:mod:`usdbrdf.preview_surface`): diffuse k_d,
     F0 and F90 (RGB) and α = roughness², from either workflow; unset inputs take the schema's defaults.
 
-    With ``texture`` (a :class:`usdbrdf.verify.uv_texture.UvTexture` on ``diffuseColor``) the three colours
-    vary over the surface: each is affine in diffuseColor (:func:`usdbrdf.preview_surface.workflow_colors`),
-    ``diffuse`` / ``f0`` / ``f90`` their values at diffuseColor 0 and ``slopes`` (3 × RGB) what one unit of
-    diffuseColor adds; :meth:`at` gives them at texture coordinates."""
+    ``values`` are the workflow's inputs (defaults filled in); ``textures`` maps an input of
+    :data:`TEXTURED_INPUTS` to its (:class:`usdbrdf.verify.uv_texture.UvTexture`, output): the colours and α
+    then vary over the surface, :meth:`at` gives them at texture coordinates. ``diffuse``, ``f0``, ``f90``,
+    ``alpha`` are those of the constant values (what the dome reference's GGX sampling strategy uses)."""
 
     diffuse: tuple
     f0: tuple
     f90: tuple
     alpha: float
     inputs: dict
-    texture: Any = None
-    slopes: tuple = ((0.0,) * 3,) * 3
+    values: dict = field(default_factory=dict)
+    textures: dict = field(default_factory=dict)
 
     @classmethod
     def from_material(cls, material) -> "PreviewGgx":
         """From the UsdPreviewSurface connected to a UsdShade.Material's universal ``outputs:surface``."""
         values = {}
         shader = _surface_shader(material)
-        texture = None
+        textures = {}
         if shader is not None:
             for name in _PREVIEW_INPUTS:
                 inp = shader.GetInput(name)
@@ -154,69 +163,86 @@ class PreviewGgx:
                     value = attrs[0].Get() if attrs else inp.Get()
                     if value is not None and not hasattr(value, "resolvedPath"):
                         values[name] = value
-            tex, _ = diffuse_texture_of(shader)
-            texture = _uv_texture(tex) if tex is not None else None
-        if texture is None:
-            return cls.from_inputs(values)
-        base = cls.from_inputs({**values, "diffuseColor": (0.0, 0.0, 0.0)})
-        unit = cls.from_inputs({**values, "diffuseColor": (1.0, 1.0, 1.0)})
-        slopes = tuple(tuple(u - b for u, b in zip(getattr(unit, k), getattr(base, k))) for k in ("diffuse", "f0", "f90"))
-        inputs = {**base.inputs, "diffuseColor": f"texture {Path(texture.file).name}"}
-        return cls(base.diffuse, base.f0, base.f90, base.alpha, inputs, texture, slopes)
+            for name, _ in TEXTURED_INPUTS:
+                tex, output, _why = texture_of(shader, name)
+                if tex is not None:
+                    textures[name] = (_uv_texture(tex), output)
+        base = cls.from_inputs(values)
+        if not textures:
+            return base
+        inputs = {**base.inputs, **{k: f"texture {Path(t.file).name} ({out})" for k, (t, out) in textures.items()}}
+        return cls(base.diffuse, base.f0, base.f90, base.alpha, inputs, base.values, textures)
+
+    @property
+    def texture(self):
+        """The first texture this material reads (None: it reads none)."""
+        return next(iter(self.textures.values()))[0] if self.textures else None
 
     @staticmethod
     def unread_inputs(material) -> list[str]:
         """The inputs of a Material's UsdPreviewSurface that :meth:`from_material` does not read — those whose value
-        comes from another shader (a UsdUVTexture, a primvar reader) other than a ``diffuseColor`` texture
-        (:func:`diffuse_texture_of`) — as ``name <- source prim``; the verifier draws them at the schema's
-        default and names them in its notes."""
+        comes from another shader other than a texture it draws (:func:`texture_of`) — as
+        ``name <- source prim (why)``; the verifier draws them at the schema's default and names them in its notes."""
         shader = _surface_shader(material)
         if shader is None:
             return []
         out = []
         for inp in shader.GetInputs():
             name = inp.GetBaseName()
-            if name not in _PREVIEW_INPUTS:
-                continue
             src = _input_source(inp)
-            if src is None:
+            if src is None or name not in _PREVIEW_INPUTS + ("normal", "opacity", "emissiveColor", "occlusion",
+                                                           "clearcoat", "clearcoatRoughness", "displacement"):
                 continue
-            if name == "diffuseColor":
-                tex, why = diffuse_texture_of(shader)
-                if tex is not None:
-                    continue
+            tex, _, why = texture_of(shader, name)
+            if tex is None:
                 out.append(f"{name} <- {src[0].GetPath()} ({why})")
-            else:
-                out.append(f"{name} <- {src[0].GetPath()}")
         return out
 
     @classmethod
     def from_inputs(cls, values: dict) -> "PreviewGgx":
-        from ..preview_surface import workflow_colors
+        from ..preview_surface import PREVIEW_DEFAULTS, workflow_colors
 
         kd, f0, f90, alpha = workflow_colors(values)
         clean = {k: (list(v) if hasattr(v, "__len__") else v) for k, v in values.items()}
         as_tuple = lambda v: tuple(float(x) for x in v)  # noqa: E731
-        return cls(as_tuple(kd), as_tuple(f0), as_tuple(f90), float(alpha), clean)
+        full = {**PREVIEW_DEFAULTS, **values}
+        return cls(as_tuple(kd), as_tuple(f0), as_tuple(f90), float(alpha), clean, full)
 
-    def at(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(k_d, F0, F90), each (M, 3), at texture coordinates ``st`` (M, 2)."""
+    def input_arrays(self, st) -> dict:
+        """Each workflow input at texture coordinates ``st`` (M, 2): colours (M, 3), scalars (M,)."""
         st = np.asarray(st, dtype=np.float64).reshape(-1, 2)
-        colour = self.texture.sample(st)[:, :3] if self.texture is not None else np.zeros((len(st), 3))
-        return tuple(np.asarray(c)[None, :] + colour * np.asarray(s)[None, :]  # type: ignore[return-value]
-                     for c, s in zip((self.diffuse, self.f0, self.f90), self.slopes))
+        m = len(st)
+        out = {}
+        for name in ("diffuseColor", "specularColor", "roughness", "metallic", "ior"):
+            colour = name.endswith("Color")
+            if name in self.textures:
+                tex, output = self.textures[name]
+                rgba = tex.sample(st)
+                out[name] = rgba[:, :3] if colour else rgba[:, "rgba".index(output)]
+            else:
+                v = np.asarray(self.values.get(name), dtype=np.float64).reshape(-1)
+                out[name] = np.tile(np.resize(v, 3), (m, 1)) if colour else np.full(m, float(v[0]))
+        return out
+
+    def at(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(k_d, F0, F90) (M, 3) and α (M,) at texture coordinates ``st`` (M, 2)."""
+        from ..preview_surface import workflow_arrays
+
+        v = self.input_arrays(st)
+        return workflow_arrays(v["diffuseColor"], v["specularColor"], v["metallic"], v["ior"], v["roughness"],
+                               bool(int(self.values.get("useSpecularWorkflow", 0))))
 
     def on_pixels(self, st):
         """What :func:`shade` evaluates for this material at pixels with texture coordinates ``st`` (M, 2):
         :meth:`evaluate` itself without a texture, else a :class:`PixelBrdf` of the colours there."""
-        if self.texture is None:
+        if not self.textures:
             return self.evaluate
         from ..preview_surface import preview_brdf
 
-        kd, f0, f90 = self.at(st)
+        kd, f0, f90, alpha = self.at(st)
         return PixelBrdf(lambda wi, wo, rows: preview_brdf(np.asarray(wi, dtype=np.float64),
                                                            np.asarray(wo, dtype=np.float64),
-                                                           kd[rows], f0[rows], f90[rows], self.alpha))
+                                                           kd[rows], f0[rows], f90[rows], alpha[rows][:, None]))
 
     def evaluate(self, wi, wo) -> np.ndarray:
         """f (N, 3) through :func:`usdbrdf.preview_surface.preview_brdf`; 0 below the horizon."""

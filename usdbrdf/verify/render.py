@@ -42,7 +42,8 @@ class MaterialGpu:
     _textures: list = field(default_factory=list)
     _table_tex: object = None
     _dome_tex: object = None
-    _uv_tex: object = None  # the preview's diffuseColor texture (usdbrdf.verify.uv_texture), if it has one
+    #: The preview's textures on the GPU (usdbrdf.verify.uv_texture), by input name.
+    _uv_textures: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -105,9 +106,8 @@ class Renderer:
                 mat._dome_tex = _gl.upload_dome_table(ctx, table)
             if mat.table is not None:
                 mat._table_tex = _gl.upload_table(ctx, mat.table)
-            texture = getattr(mat.preview, "texture", None)
-            if texture is not None:
-                mat._uv_tex = _gl.upload_uv_texture(ctx, texture)
+            for name, (texture, _) in getattr(mat.preview, "textures", {}).items():
+                mat._uv_textures[name] = _gl.upload_uv_texture(ctx, texture)
         # (pass name, material path or None) -> (program, [vertex array per mesh])
         self.programs: dict[tuple[str, str | None], tuple[moderngl.Program, list]] = {
             ("gbuffer", None): self._program(_gl.program(ctx, "gbuffer"))
@@ -231,8 +231,8 @@ class Renderer:
                 mat._table_tex.release()
             if mat._dome_tex is not None:
                 mat._dome_tex.release()
-            if mat._uv_tex is not None:
-                mat._uv_tex.release()
+            for tex in mat._uv_textures.values():
+                tex.release()
         if self.dome_maps is not None:
             self.dome_maps.release()
         for prog, vaos in self.programs.values():

@@ -376,17 +376,29 @@ class Reference:
     dome_stderr: np.ndarray | None = None
 
 
-def _note_minified(notes: list, mat: LoadedMaterial, gbuf: GBuffer, mask: np.ndarray) -> None:
-    """Note a textured plain material drawn smaller than its texels (more than one texel a pixel at a tenth of
-    its pixels or more): Storm filters it through a mip chain there, the verifier through the top level."""
-    if gbuf.st is None or mask.sum() < 4:
-        return
-    w, h = mat.preview.texture.size
-    inner = mask & np.roll(mask, 1, 0) & np.roll(mask, 1, 1)
-    texels = np.stack([np.abs(np.diff(gbuf.st, axis=a, prepend=0.0)) * (w, h) for a in (0, 1)]).max(axis=(0, 3))
-    if inner.any() and float(np.mean(texels[inner] > 1.0)) >= 0.1:
-        notes.append(f"{mat.path}: its diffuseColor texture is drawn smaller than its texels; Storm filters it "
-                     "through a mip chain, the verifier through its top level (the same on average, not in detail)")
+def _note_textures(notes: list, mat: LoadedMaterial, gbuf: GBuffer, mask: np.ndarray) -> None:
+    """Note what a textured plain material's image leaves to chance: a texture drawn smaller than its texels (more
+    than one texel a pixel at a tenth of its pixels or more: Storm filters a mip chain there, the verifier the
+    top level) and a ``mirror`` wrap (drawn by OpenGL's rule, which Storm's differs from beyond [0, 1])."""
+    seen = set()
+    for name, (texture, _) in mat.preview.textures.items():
+        if texture.file in seen:
+            continue
+        seen.add(texture.file)
+        what = f"{mat.path}: its texture {Path(texture.file).name}"
+        if "mirror" in texture.wrap:
+            notes.append(f"{what} wraps by mirror, drawn by OpenGL's rule; Storm's mirror differs beyond st in "
+                         "[0, 1] (usdbrdf.verify.uv_texture)")
+        if gbuf.st is None or mask.sum() < 4:
+            continue
+        w, h = texture.size
+        inner = mask & np.roll(mask, 1, 0) & np.roll(mask, 1, 1)
+        step = np.stack([np.abs(np.diff(gbuf.st, axis=a, prepend=0.0)) for a in (0, 1)]).max(axis=3)  # (2, H, W)
+        smooth = inner & (step.max(axis=0) < 0.25)  # a seam (st jumping between faces) is no footprint
+        texels = (step * (max(w, h))).max(axis=0)
+        if smooth.any() and float(np.mean(texels[smooth] > 1.0)) >= 0.1:
+            notes.append(f"{what} is drawn smaller than its texels; Storm filters it through a mip chain, the "
+                         "verifier through its top level (the same on average, not in detail)")
 
 
 def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, progress=_no_progress) -> Reference:
@@ -408,11 +420,7 @@ def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, 
         progress(stage_name, 0.0)
         st = gbuf.st[mask] if gbuf.st is not None else np.zeros((int(mask.sum()), 2))
         truth, plain = mat.truth(st), mat.preview.on_pixels(st)
-        if mat.preview.texture is not None:
-            _note_minified(scene.notes, mat, gbuf, mask)
-            if "mirror" in mat.preview.texture.wrap:
-                scene.notes.append(f"{mat.path}: its diffuseColor texture wraps by mirror, drawn by OpenGL's rule; "
-                                   "Storm's mirror differs beyond st in [0, 1] (usdbrdf.verify.uv_texture)")
+        _note_textures(scene.notes, mat, gbuf, mask)
         reference[mask] = shade(truth, gbuf, mask, scene.lights, eye)
         if dome is not None and halves is not None and stderr is not None:
             variance = np.zeros((int(mask.sum()), 3))

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["UvTexture", "read_uv_texture", "WRAP_MODES", "UV_TEXTURE_GLSL", "MAX_UV_TEXTURE_SIDE",
+__all__ = ["UvTexture", "read_uv_texture", "WRAP_MODES", "UV_TEXTURE_GLSL", "UV_TEXTURES", "MAX_UV_TEXTURE_SIDE",
            "MAX_UV_TEXTURE_BYTES"]
 
 #: Wrap modes in the order the GLSL numbers them.
@@ -87,13 +87,17 @@ def _wrap(i: np.ndarray, size: int, mode: str) -> tuple[np.ndarray, np.ndarray]:
     return np.clip(i, 0, size - 1), (inside if mode == "black" else np.ones(i.shape, dtype=bool))
 
 
-#: ``vec4 verify_uv_texture(vec2 st)``: the module's rule on ``u_uv_tex`` (its texels as :class:`UvTexture`
-#: holds them), ``u_uv_wrap`` (indices into :data:`WRAP_MODES`), ``u_uv_scale``, ``u_uv_bias``.
+#: Textures one material's preview program reads at most (one per input of
+#: :data:`usdbrdf.verify.reference.TEXTURED_INPUTS`).
+UV_TEXTURES = 4
+
+#: ``vec4 verify_uv_texture(sampler2D tex, int k, vec2 st)``: the module's rule on ``tex`` (its texels as
+#: :class:`UvTexture` holds them) with texture ``k``'s ``u_uv_wrap[k]`` (indices into :data:`WRAP_MODES`),
+#: ``u_uv_scale[k]``, ``u_uv_bias[k]``.
 UV_TEXTURE_GLSL = """
-uniform sampler2D u_uv_tex;
-uniform ivec2 u_uv_wrap;   // per axis: 0 black, 1 clamp, 2 repeat, 3 mirror (usdbrdf.verify.uv_texture.WRAP_MODES)
-uniform vec4 u_uv_scale;
-uniform vec4 u_uv_bias;
+uniform ivec2 u_uv_wrap[UV_TEXTURES];   // per axis: 0 black, 1 clamp, 2 repeat, 3 mirror (usdbrdf.verify.uv_texture.WRAP_MODES)
+uniform vec4 u_uv_scale[UV_TEXTURES];
+uniform vec4 u_uv_bias[UV_TEXTURES];
 
 int verify_wrap(int i, int size, int mode, inout float inside)
 {
@@ -106,26 +110,27 @@ int verify_wrap(int i, int size, int mode, inout float inside)
     return clamp(i, 0, size - 1);
 }
 
-vec4 verify_texel(int i, int j, ivec2 size)
+vec4 verify_texel(sampler2D tex, ivec2 wrap, int i, int j, ivec2 size)
 {
     float inside = 1.0;
-    int ii = verify_wrap(i, size.x, u_uv_wrap.x, inside);
-    int jj = verify_wrap(j, size.y, u_uv_wrap.y, inside);
-    return texelFetch(u_uv_tex, ivec2(ii, jj), 0) * inside;
+    int ii = verify_wrap(i, size.x, wrap.x, inside);
+    int jj = verify_wrap(j, size.y, wrap.y, inside);
+    return texelFetch(tex, ivec2(ii, jj), 0) * inside;
 }
 
-vec4 verify_uv_texture(vec2 st)
+vec4 verify_uv_texture(sampler2D tex, int k, vec2 st)
 {
-    ivec2 size = textureSize(u_uv_tex, 0);
+    ivec2 size = textureSize(tex, 0);
+    ivec2 wrap = u_uv_wrap[k];
     vec2 x = st * vec2(size) - 0.5;
     vec2 x0 = floor(x);
     vec2 f = x - x0;
     int i = int(x0.x), j = int(x0.y);
-    vec4 bottom = mix(verify_texel(i, j, size), verify_texel(i + 1, j, size), f.x);
-    vec4 top = mix(verify_texel(i, j + 1, size), verify_texel(i + 1, j + 1, size), f.x);
-    return mix(bottom, top, f.y) * u_uv_scale + u_uv_bias;
+    vec4 bottom = mix(verify_texel(tex, wrap, i, j, size), verify_texel(tex, wrap, i + 1, j, size), f.x);
+    vec4 top = mix(verify_texel(tex, wrap, i, j + 1, size), verify_texel(tex, wrap, i + 1, j + 1, size), f.x);
+    return mix(bottom, top, f.y) * u_uv_scale[k] + u_uv_bias[k];
 }
-"""
+""".replace("UV_TEXTURES", str(UV_TEXTURES))
 
 
 def _srgb_to_linear(v: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ Catmull–Clark mesh without normals), ``double_sided.usda`` (an open surface se
 ``double_sided_back.usda`` / ``single_sided_back.usda`` (seen from behind: shaded with the normal turned, or
 unlit, as Storm draws them), ``textured.usda`` and ``textured_srgb.usda`` (a UsdPreviewSurface whose
 diffuseColor is a UsdUVTexture read at ``primvars:st``: a linear EXR with repeat / useMetadata (Storm: clamp)
-wrap, scale and bias on a cube; an 8-bit sRGB PNG with clamp / black wrap on a quad; both written here, 16 × 16 texels, into ``textures/``).
+wrap, scale and bias on a cube, its green and blue the roughness and metallic; an 8-bit sRGB PNG with clamp / black wrap on a quad; both written here, 16 × 16 texels, into ``textures/``).
 Every scene binds the factored material of ``lambert/`` (a Lambertian written by usdbrdf; its measurement is
 ``lambert.npz``) beside plain UsdPreviewSurface materials of distinct colours, so a wrong binding shows.
 Written by the usdbrdf authors for these tests; no third-party data.
@@ -112,13 +112,16 @@ TEXTURED = (("Tiles", "textures/tiles.exr", "repeat", "useMetadata", (0.9, 0.9, 
 def _textured_looks(which: str) -> str:
     out = ""
     for name, file, wrap_s, wrap_t, scale, bias in (t for t in TEXTURED if t[0] == which):
+        # the tiles' roughness and metallic come from the same texture's green and blue: the workflow per pixel
+        scalars = (f"            float inputs:roughness.connect = </World/TexLooks/{name}/Tex.outputs:g>\n"
+                   f"            float inputs:metallic.connect = </World/TexLooks/{name}/Tex.outputs:b>\n"
+                   if name == "Tiles" else "            float inputs:roughness = 0.6\n")
         out += f'''    def Material "{name}" {{
         token outputs:surface.connect = </World/TexLooks/{name}/S.outputs:surface>
         def Shader "S" {{
             uniform token info:id = "UsdPreviewSurface"
             color3f inputs:diffuseColor.connect = </World/TexLooks/{name}/Tex.outputs:rgb>
-            float inputs:roughness = 0.6
-            token outputs:surface
+{scalars}            token outputs:surface
         }}
         def Shader "Tex" {{
             uniform token info:id = "UsdUVTexture"
@@ -129,6 +132,8 @@ def _textured_looks(which: str) -> str:
             float4 inputs:scale = {scale}
             float4 inputs:bias = {bias}
             float3 outputs:rgb
+            float outputs:g
+            float outputs:b
         }}
         def Shader "Uv" {{
             uniform token info:id = "UsdPrimvarReader_float2"
