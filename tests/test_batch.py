@@ -62,7 +62,7 @@ def test_a_corrupt_input_is_reported_and_the_others_finish(tmp_path, inputs, run
     rows = {Path(r["input"]).name: r for r in report["results"]}
     assert (report["converted"], report["failed"]) == (2, 2)
     assert set(report) == {"output_dir", "cache_dir", "executor", "inputs", "converted", "reused", "failed",
-                           "results", "seconds"}  # the keys the README documents
+                           "fallback", "results", "seconds"}  # the keys the README documents
     assert rows["paper.bsdf"]["status"] == rows["felt.bsdf"]["status"] == "converted"
     assert "broken.bsdf" in rows["broken.bsdf"]["error"]
     assert "no such file" in rows["missing.bsdf"]["error"]

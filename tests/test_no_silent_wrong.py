@@ -469,3 +469,39 @@ def test_validate_with_a_baseline_shows_only_what_the_output_added(tmp_path, run
     assert all("missing_a" not in i["message"] for i in added["issues"])
     assert any("missing_b" in i["message"] for i in added["issues"])
     assert added["errors"] < every["errors"]
+
+
+def test_keep_fallback_is_a_checked_setting_everywhere(tmp_path):
+    """--keep-fallback is one more setting: a boolean in ConvertSettings (its flag named when it is not), a
+    manifest key batch reads as refine is read, and part of what identifies a cached conversion."""
+    from usdbrdf.pipeline.batch import parse_setting
+    from usdbrdf.pipeline.cache import cache_key
+    from usdbrdf.settings import ConvertSettings
+
+    assert ConvertSettings().keep_fallback is False
+    with pytest.raises(InputError, match=r"^--keep-fallback: expected true or false, got 'yes'"):
+        ConvertSettings(keep_fallback="yes")  # type: ignore[arg-type]
+    assert parse_setting("keep_fallback", "yes", "m.txt:1") is True
+    assert parse_setting("keep_fallback", "0", "m.txt:1") is False
+    with pytest.raises(InputError, match=r"^m.txt:1: keep_fallback must be true or false, got 'maybe'"):
+        parse_setting("keep_fallback", "maybe", "m.txt:1")
+    sha = "0" * 64
+    assert cache_key(sha, ConvertSettings(keep_fallback=True)) != cache_key(sha, ConvertSettings())
+
+
+def test_a_fallback_only_asset_is_said_so_when_verified(tmp_path):
+    """An asset written with its fallbacks only (no factored node) validates, and verify says why there is nothing
+    factored to check, naming the material and the refusal."""
+    import usdbrdf.usd as uu
+    from usdbrdf.verify import verify
+
+    written = uu.write_fallback_asset(tmp_path / "kept", "kept", "the factorization was refused: a test",
+                                      preview={"diffuseColor": (0.5, 0.4, 0.3), "roughness": 0.4})
+    assert written["fallback_only"] == "the factorization was refused: a test" and written["textures"] == []
+    assert not uu.validate_asset(tmp_path / "kept" / "kept.usda").errors
+    with pytest.raises(InputError, match=r"/kept/Looks/kept keeps its fallbacks only \(the factorization was "
+                                         r"refused: a test\)"):
+        verify(tmp_path / "kept", tmp_path / "v", size=32, frames=0)
+    with pytest.raises(InputError, match="needs a UsdPreviewSurface or an OpenPBR network"):
+        uu.write_fallback_asset(tmp_path / "none", "none", "why")
+    assert not (tmp_path / "none").exists()

@@ -208,7 +208,7 @@ def test_asset_paths_resolve_against_their_layer_and_nothing_is_written_outside_
     assert code == 0, stderr
     report = json.loads(stdout)
     assert set(report) == {"usdbrdf", "scene", "output_dir", "layer", "cache_dir", "settings", "converted", "reused",
-                           "skipped", "failed", "texture_bytes", "materials", "removed_material_folders",
+                           "skipped", "failed", "fallback", "texture_bytes", "materials", "removed_material_folders",
                            "layer_sha256", "seconds"}  # the keys the README documents (no verify without --verify)
     row = report["materials"][0]
     assert row["status"] == "converted" and row["resolution"] == 8  # pinned by the material
@@ -361,3 +361,62 @@ def test_a_material_without_a_resolution_gets_what_convert_gives_its_file(tmp_pa
     report = sc.convert_scene(tmp_path / "s.usda", tmp_path / "out", refine=False)
     (row,) = report.materials
     assert row["status"] == "converted" and row["layout"] == "pgp" and row["resolution"] == 32
+
+
+@pytest.mark.slow
+def test_keep_fallback_overrides_a_refused_material_with_its_fallbacks_only(tmp_path, shared_data, run_cli):
+    """The ALTA tape at 16² without refinement: its factorization diverges where the data is silent, so convert
+    refuses it (exit 2, nothing written); with --keep-fallback convert writes an asset with the fitted
+    UsdPreviewSurface and OpenPBR only, saying why, and a scene overrides that material with it (status
+    ``fallback``), its measured sibling converted as usual."""
+    tape = shared_data / "alta" / "retro-gray-tape.dat"
+    args = ("--resolution", "16", "--no-refine", "--budget", "4992", "--json")
+    code, _, stderr = run_cli("convert", tape, "-o", tmp_path / "refused", *args)
+    assert code == 2 and "diverged where the data is silent" in stderr and not (tmp_path / "refused").exists()
+    code, stdout, _ = run_cli("convert", tape, "-o", tmp_path / "kept", *args, "--keep-fallback")
+    assert code == 0
+    report = json.loads(stdout)
+    assert report["fallback_only"].startswith("the factorization was refused: the fit diverged")
+    assert report["asset"]["textures"] == [] and report["asset"]["texture_bytes"] == 0
+    assert not (tmp_path / "kept" / "textures").exists()
+    stage = Usd.Stage.Open(str(tmp_path / "kept" / "retro_gray_tape.usda"))
+    mat = UsdShade.Material(stage.GetPrimAtPath(report["asset"]["material"]))
+    assert not mat.GetPrim().HasAPI(uu.SCHEMA_NAME)
+    assert mat.GetPrim().GetAttribute("usdbrdf:fallbackOnly").Get() is True
+    surface = mat.ComputeSurfaceSource()[0]
+    assert UsdShade.Shader(surface.GetPrim()).GetShaderId() == "UsdPreviewSurface"
+    roughness = UsdShade.Shader(surface.GetPrim()).GetInput("roughness").Get()
+    assert roughness == pytest.approx(report["preview"]["inputs"]["roughness"], rel=1e-6)
+    assert mat.ComputeSurfaceSource("mtlx")[0].GetPrim().GetName() == "OpenPBRSurface"
+    recorded = mat.GetPrim().GetAttribute("usdbrdf:source:path").Get()
+    assert (tmp_path / "kept" / recorded).resolve() == tape.resolve()
+    code, _, _ = run_cli("validate", tmp_path / "kept")
+    assert code == 0
+
+    # the scene: the tape and the bundled paper, both measured
+    shutil.copy(tape, tmp_path / "tape.dat")
+    shutil.copy(PAPER, tmp_path / "paper.bsdf")
+    scene = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))
+    _sphere(scene, "/W/A", _material(scene, "/W/Looks/Tape", "./tape.dat"))
+    _sphere(scene, "/W/B", _material(scene, "/W/Looks/Paper", "./paper.bsdf"))
+    scene.GetRootLayer().Save()
+    code, stdout, _ = run_cli("scene", tmp_path / "s.usda", "-o", tmp_path / "out", "--resolution", "16",
+                              "--no-refine", "--json")
+    assert code == 1 and {m["path"]: m["status"] for m in json.loads(stdout)["materials"]}["/W/Looks/Tape"] == "failed"
+    code, stdout, _ = run_cli("scene", tmp_path / "s.usda", "-o", tmp_path / "out2", "--resolution", "16",
+                              "--no-refine", "--keep-fallback", "--json")
+    assert code == 0
+    report = json.loads(stdout)
+    rows = {m["path"]: m for m in report["materials"]}
+    assert rows["/W/Looks/Tape"]["status"] == "fallback" and "diverged" in rows["/W/Looks/Tape"]["reason"]
+    assert rows["/W/Looks/Paper"]["status"] == "converted"
+    assert report["fallback"] == 1 and report["failed"] == 0 and report["settings"]["keep_fallback"] is True
+    out = Usd.Stage.Open(str(tmp_path / "out2" / "s.usda"))
+    tape_mat = UsdShade.Material(out.GetPrimAtPath("/W/Looks/Tape"))
+    assert not tape_mat.GetPrim().HasAPI(uu.SCHEMA_NAME)
+    assert tape_mat.GetPrim().GetAttribute("usdbrdf:fallbackOnly").Get() is True
+    # what Storm binds: the fitted UsdPreviewSurface, not the scene's placeholder (metallic 1)
+    shader = UsdShade.Shader(tape_mat.ComputeSurfaceSource()[0].GetPrim())
+    assert shader.GetInput("metallic").Get() == pytest.approx(0.0)
+    assert not tape_mat.GetSurfaceOutput("mdl").HasConnectedSource()  # the placeholder's mdl surface is blocked
+    assert out.GetPrimAtPath("/W/Looks/Paper").HasAPI(uu.SCHEMA_NAME)

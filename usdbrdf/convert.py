@@ -211,6 +211,7 @@ def convert_measurement(
     format: str | None = None,
     judge: str | None = None,
     fallbacks: tuple[str, ...] | None = None,
+    keep_fallback: bool | None = None,
     progress=None,
 ) -> ConvertReport:
     """Convert one measurement file into a material asset folder; returns its report (``to_dict()``: the JSON).
@@ -223,18 +224,20 @@ def convert_measurement(
     (:func:`check_fit_range`) or that the judge scores worse than its own fallback
     (:func:`check_not_worse_than_fallback`). ``fallbacks`` (default both) names the fitted fallbacks the asset
     carries: ``preview`` (UsdPreviewSurface) and ``openpbr`` (OpenPBR Surface on ``outputs:mtlx:surface``); the
-    UsdPreviewSurface is fitted either way, as the floor the factored fit must beat.
+    UsdPreviewSurface is fitted either way, as the floor the factored fit must beat. ``keep_fallback``: where the
+    factorization is refused, write an asset that keeps the fallbacks only
+    (:func:`usdbrdf.usd.write_fallback_asset`) and report why (``fallback_only``) instead of refusing.
     """
     from . import read
     from .factor import FitPlan
     from .ggx_fit import fit_ggx
     from .openpbr_fit import fit_openpbr
-    from .usd import write_material_asset, write_usdz
+    from .usd import write_fallback_asset, write_material_asset, write_usdz
     from .usd.material import check_identifier
 
     plan = FitPlan.of(name=name, layout=layout, resolution=resolution, refine=refine, smoothness=smoothness,
                       loss=loss, color_space=color_space, file_format=file_format, format=format, budget=budget,
-                      judge=judge, fallbacks=fallbacks, backend=backend)
+                      judge=judge, fallbacks=fallbacks, keep_fallback=keep_fallback, backend=backend)
     color_space, file_format = plan.settings.color_space, plan.settings.file_format
     progress = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
@@ -260,22 +263,41 @@ def convert_measurement(
                       if with_openpbr else None)
     preview_pool.shutdown(wait=False)
     fac, scorer = fit_judged(plan, brdf, progress=fit_progress)
-    check_fit_range(fac, brdf, source)
+    refused = None  # why the factorization is not written (with keep_fallback: the fallbacks are)
+    try:
+        check_fit_range(fac, brdf, source)
+    except InputError as exc:
+        if not plan.settings.keep_fallback:
+            raise
+        refused = str(exc)
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()
     progress("preview surface fit", 1.0)
-    check_not_worse_than_fallback(fac, ggx, scorer, source, brdf)
+    if refused is None:
+        try:
+            check_not_worse_than_fallback(fac, ggx, scorer, source, brdf)
+        except InputError as exc:
+            if not plan.settings.keep_fallback:
+                raise
+            refused = str(exc)
     openpbr = None
     if openpbr_future is not None:
         progress("OpenPBR fit", 0.0)
         openpbr = openpbr_future.result()
         progress("OpenPBR fit", 1.0)
     progress("write asset", 0.0)
-    written = write_material_asset(
-        fac, out_dir, name, preview=ggx.asset_preview() if "preview" in plan.settings.fallbacks else None,
-        openpbr=openpbr.asset_openpbr() if openpbr is not None else None, source_path=source, lods=lods,
-        color_space=color_space, file_format=file_format, with_preview="preview" in plan.settings.fallbacks,
-    )
+    preview_inputs = ggx.asset_preview() if "preview" in plan.settings.fallbacks else None
+    openpbr_inputs = openpbr.asset_openpbr() if openpbr is not None else None
+    if refused is not None:
+        reason = refused.split(": ", 1)[-1].split("; not written")[0]
+        written = write_fallback_asset(out_dir, name, f"the factorization was refused: {reason}",
+                                       preview=preview_inputs, openpbr=openpbr_inputs, source_path=source,
+                                       color_space=color_space, file_format=file_format)
+    else:
+        written = write_material_asset(
+            fac, out_dir, name, preview=preview_inputs, openpbr=openpbr_inputs, source_path=source, lods=lods,
+            color_space=color_space, file_format=file_format, with_preview="preview" in plan.settings.fallbacks,
+        )
     progress("write asset", 1.0)
     report = ConvertReport(
         asset=written,
@@ -284,6 +306,7 @@ def convert_measurement(
         color_space=color_space,
         openpbr=OpenPbrReport.of(openpbr) if openpbr is not None else None,
         fallbacks=list(plan.settings.fallbacks),
+        fallback_only=written.get("fallback_only"),
     )
     if usdz:
         layer = out_dir / written["layer"]

@@ -131,23 +131,11 @@ class Environment:
         :data:`MAX_ENVIRONMENT_SIDE`, fewer than 1 channel, non-finite or negative texels.
         Grey images are repeated to RGB; channels past the third (alpha) are ignored.
         """
-        from .textures import open_image
+        from .textures import read_image
 
         path = Path(path)
-        inp = open_image(path, MAX_ENVIRONMENT_BYTES, "environment", "a dome environment is a lat-long image file")
-        try:
-            spec = inp.spec()
-            if not (1 <= spec.width <= MAX_ENVIRONMENT_SIDE and 1 <= spec.height <= MAX_ENVIRONMENT_SIDE):
-                raise InputError(f"{path}: {spec.width}×{spec.height} texels; an environment has sides in "
-                                 f"[1, {MAX_ENVIRONMENT_SIDE}]")
-            if spec.nchannels < 1:
-                raise InputError(f"{path}: no channels")
-            pixels = inp.read_image(0, 0, 0, min(spec.nchannels, 3), "float")
-            if pixels is None:
-                raise InputError(f"{path}: cannot read pixels: {' '.join(inp.geterror().split())}")
-        finally:
-            inp.close()
-        px = np.asarray(pixels, dtype=np.float64).reshape(spec.height, spec.width, -1)
+        px, _ = read_image(path, MAX_ENVIRONMENT_BYTES, MAX_ENVIRONMENT_SIDE, "environment",
+                           "a dome environment is a lat-long image file", max_channels=3)
         if px.shape[2] < 3:
             px = np.repeat(px[..., :1], 3, axis=2)
         bad = ~np.isfinite(px) | (px < 0)

@@ -167,6 +167,8 @@ class ConvertReport(Report):
     #: The OpenPBR fallback (None when ``--fallbacks`` leaves it out) and the fallbacks written.
     openpbr: OpenPbrReport | None = optional()
     fallbacks: list | None = optional()
+    #: With ``--keep-fallback``, where the factorization was refused: why; the asset then keeps its fallbacks only.
+    fallback_only: str | None = optional()
     usdz: str | None = optional()
     seconds: float | None = None
 
@@ -312,6 +314,8 @@ class BatchReport(Report):
     failed: int
     results: list[dict]  # keys by status: README, `usdbrdf batch`
     seconds: float
+    #: Inputs written with their fallbacks only (``--keep-fallback``; status ``fallback``).
+    fallback: int = 0
 
 
 @dataclass
@@ -334,3 +338,5 @@ class SceneReport(Report):
     layer_sha256: str
     verify: dict | None = optional()  # with --verify: where verify's report is, passed, per-material FLIP
     seconds: float | None = None
+    #: Materials overridden with their fallbacks only (``--keep-fallback``; status ``fallback``).
+    fallback: int = 0

@@ -36,7 +36,7 @@ FALLBACKS = ("preview", "openpbr")
 SETTING_FLAGS = {"name": "--name", "layout": "--layout", "resolution": "--resolution", "refine": "--refine",
                  "smoothness": "--smoothness", "loss": "--loss", "color_space": "--color-space",
                  "file_format": "--usd-format", "format": "--format", "budget": "--budget", "judge": "--judge",
-                 "fallbacks": "--fallbacks"}
+                 "fallbacks": "--fallbacks", "keep_fallback": "--keep-fallback"}
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,9 @@ class ConvertSettings:
     judge: str = "probe"
     #: Which of :data:`FALLBACKS` the asset carries (one or both; kept in that order).
     fallbacks: tuple[str, ...] = FALLBACKS
+    #: Where the factorization is refused (it diverges, or renders worse than its own fallback), write an asset
+    #: that keeps the fitted fallbacks only (:func:`usdbrdf.usd.write_fallback_asset`) instead of refusing it.
+    keep_fallback: bool = False
 
     def __post_init__(self):
         """Every setting checked once, here, for every command that takes it: InputError naming its flag."""
@@ -109,6 +112,8 @@ class ConvertSettings:
                 and len(set(self.fallbacks)) == len(self.fallbacks)):
             bad("fallbacks", f"one or both of {', '.join(FALLBACKS)}, each once")
         object.__setattr__(self, "fallbacks", tuple(f for f in FALLBACKS if f in self.fallbacks))  # one order
+        if not isinstance(self.keep_fallback, bool):
+            bad("keep_fallback", "true or false")
 
     def to_dict(self) -> dict:
         """Plain dict (JSON-serialisable, stable key order)."""

@@ -191,6 +191,30 @@ def open_image(path: Path, max_bytes: int, what: str, expected: str, error: type
     return inp
 
 
+def read_image(path: Path, max_bytes: int, max_side: int, what: str, expected: str,
+               max_channels: int = 4) -> tuple[np.ndarray, bool]:
+    """The pixels of an image file any reader of this package takes (an environment, a UsdUVTexture), bounded
+    before they are read: (H, W, C) float64, row 0 the image's top, at most ``max_channels`` channels, and
+    whether the file stores 8 bits a channel. Refused with one :class:`InputError` naming the file: what
+    :func:`open_image` refuses, a side outside [1, ``max_side``], no channels, pixels that do not read."""
+    inp = open_image(path, max_bytes, what, expected)
+    try:
+        spec = inp.spec()
+        if not (1 <= spec.width <= max_side and 1 <= spec.height <= max_side):
+            raise InputError(f"{path}: {spec.width}×{spec.height} texels; the {what}'s sides must be in "
+                             f"[1, {max_side}]")
+        if spec.nchannels < 1:
+            raise InputError(f"{path}: no channels")
+        channels = min(spec.nchannels, max_channels)
+        pixels = inp.read_image(0, 0, 0, channels, "float")
+        if pixels is None:
+            raise InputError(f"{path}: cannot read pixels: {' '.join(inp.geterror().split())}")
+        eight_bit = spec.format.size() == 1
+    finally:
+        inp.close()
+    return np.asarray(pixels, dtype=np.float64).reshape(spec.height, spec.width, channels), eight_bit
+
+
 #: Largest factor texture file read (bytes): a 1024² RGBA float map with its MIP chain is about 22 MB.
 MAX_TEXTURE_BYTES = 256 << 20
 

@@ -31,7 +31,8 @@ def print_summary(report: BatchReport) -> None:
     console.print(table)
     console.print(
         f"{report.inputs} inputs: {report.converted} converted, {report.reused} reused, "
-        f"{report.failed} failed ({report.executor}, {report.seconds:.1f} s)",
+        + (f"{report.fallback} with their fallbacks only, " if report.fallback else "")
+        + f"{report.failed} failed ({report.executor}, {report.seconds:.1f} s)",
         highlight=False,
     )
 
@@ -49,6 +50,7 @@ def batch(
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Conversion cache (default DIR/.cache)."),
     fallbacks: str = typer.Option(None, "--fallbacks", help="Fitted fallbacks as in convert: preview, openpbr, "
                                                              "comma-separated (default both)."),
+    keep_fallback: bool = typer.Option(None, "--keep-fallback", help="Where the factorization is refused (it diverges, or renders worse than its own fallback), write an asset with the fitted fallbacks only and say so in the report, instead of refusing it. (manifest entries may override)"),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
 ) -> None:
     """Convert every input; a failed input is reported and the rest go on (exit 1 if any failed)."""
@@ -59,7 +61,7 @@ def batch(
         report = run_batch(
             inputs, output, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
             defaults={"resolution": resolution, "layout": layout, "refine": refine, "budget": budget,
-                      "fallbacks": parse_fallbacks(fallbacks)},
+                      "fallbacks": parse_fallbacks(fallbacks), "keep_fallback": keep_fallback},
             progress=progress,
         )
     finish_run(report, as_json, print_summary)

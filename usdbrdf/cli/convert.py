@@ -53,6 +53,7 @@ def convert(
                                   help="Fitted fallbacks the asset carries: preview (UsdPreviewSurface, every "
                                        "renderer), openpbr (OpenPBR Surface for MaterialX renderers); comma-separated "
                                        "(default: preview,openpbr)."),
+    keep_fallback: bool = typer.Option(False, "--keep-fallback", help="Where the factorization is refused (it diverges, or renders worse than its own fallback), write an asset with the fitted fallbacks only and say so in the report, instead of refusing it."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
     """Factorize FILE and write DIR/NAME.usda with DIR/textures/ (and optionally DIR.usdz).
@@ -67,12 +68,16 @@ def convert(
             file, output, name=name, layout=layout, resolution=resolution, smoothness=smoothness,
             refine=refine, loss=loss, lods=parse_lods(lods), color_space=color_space, file_format=usd_format,
             usdz=usdz, budget=budget, format=format, judge=judge, fallbacks=chosen, progress=progress,
+            keep_fallback=keep_fallback or None,
         )
     if as_json:
         emit_json(report.to_dict())
         return
     fit = report.fit
     layer = Path(output) / report.asset["layer"]
+    if report.fallback_only is not None:
+        console.print(f"wrote {layer} with its fallbacks only: {report.fallback_only}", highlight=False)
+        return
     console.print(
         f"wrote {layer} ({report.asset['texture_bytes']} texture bytes); "
         f"factored {fit.layout} {fit.resolution}² render_rmse {fit.render_rmse:.4g} "

@@ -37,7 +37,7 @@ def print_summary(report: SceneReport) -> None:
         table.add_column(col, overflow="fold")
     for m in report.materials:
         detail = m.get("reason") or m.get("asset") or ""
-        if m["status"] in ("converted", "reused") and m.get("reason"):
+        if m["status"] in ("converted", "reused", "fallback") and m.get("reason"):
             detail = f"{m['asset']} ({m['reason']})"
         table.add_row(m["path"], m["status"], str(m.get("resolution", "")), str(m.get("texture_bytes", "")), detail)
     console.print(table)
@@ -45,7 +45,8 @@ def print_summary(report: SceneReport) -> None:
     extra = f"; budget {alloc['budget']} B → resolution {alloc['resolution']} ({alloc['texel_bytes']} texel bytes)" if alloc["mode"] == "budget" else ""
     console.print(
         f"{report.converted} converted, {report.reused} reused, {report.skipped} skipped, "
-        f"{report.failed} failed{extra}; wrote {report.layer} in {report.seconds or 0.0:.1f} s",
+        + (f"{report.fallback} with their fallbacks only, " if report.fallback else "")
+        + f"{report.failed} failed{extra}; wrote {report.layer} in {report.seconds or 0.0:.1f} s",
         highlight=False, soft_wrap=True,
     )
     if report.verify is not None:
@@ -66,6 +67,7 @@ def scene(
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Conversion cache (default DIR/.cache)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Conversion processes (1: in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address for the conversions."),
+    keep_fallback: bool = typer.Option(False, "--keep-fallback", help="Where the factorization is refused (it diverges, or renders worse than its own fallback), write an asset with the fitted fallbacks only and say so in the report, instead of refusing it."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
     """Convert only the measured materials that SCENE renders; write DIR/<scene>.usda overriding them."""
@@ -75,5 +77,6 @@ def scene(
         report = convert_scene(
             scene_file, output, budget=parse_bytes(budget), resolution=resolution, refine=refine, verify=verify,
             cache_dir=cache_dir, workers=workers, scheduler=scheduler, progress=progress,
+            keep_fallback=keep_fallback,
         )
     finish_run(report, as_json, print_summary)

@@ -90,11 +90,11 @@ def parse_setting(key: str, value, where: str):
             raise InputError(f"{where}: {key} must be an integer, got {value!r}") from None
         if not low <= value <= high:
             raise InputError(f"{where}: {key} must be in [{low}, {high}], got {value}")
-    elif key == "refine":
+    elif key in ("refine", "keep_fallback"):
         if isinstance(value, str):
             low = value.strip().lower()
             if low not in ("true", "false", "1", "0", "yes", "no"):
-                raise InputError(f"{where}: refine must be true or false, got {value!r}")
+                raise InputError(f"{where}: {key} must be true or false, got {value!r}")
             value = low in ("true", "1", "yes")
         value = bool(value)
     elif key == "smoothness":
@@ -397,7 +397,7 @@ def run_batch(
             row.update(status="failed", error=_error_text(exc))
             continue
         row.update(
-            status="reused" if result["cached"] else "converted",
+            status="fallback" if entry.get("fallback_only") else "reused" if result["cached"] else "converted",
             asset=str(Path(asset["layer_path"]).relative_to(out_dir)),
             texture_bytes=asset["texture_bytes"],
             key=entry["key"],
@@ -405,6 +405,8 @@ def run_batch(
             fitted_layout=entry["fit"].get("layout"),
             resolution=entry["asset"].get("resolution", row.get("resolution")),
         )
+        if entry.get("fallback_only"):
+            row.update(reason=entry["fallback_only"], cached=bool(result["cached"]))
         if entry.get("repaired"):
             row["note"] = entry["repaired"]
     def count(status: str) -> int:
@@ -415,7 +417,7 @@ def run_batch(
         cache_dir=str(cache),
         executor=f"dask {scheduler}" if scheduler else (f"processes x{workers}" if workers > 1 and len(tasks) > 1 else "in-process"),
         inputs=len(rows),
-        converted=count("converted"), reused=count("reused"), failed=count("failed"),
+        converted=count("converted"), reused=count("reused"), failed=count("failed"), fallback=count("fallback"),
         results=rows,
         seconds=time.perf_counter() - t0,
     )

@@ -137,7 +137,7 @@ class Cache:
                 resolution=settings.resolution, smoothness=settings.smoothness, refine=settings.refine,
                 loss=settings.loss, color_space=settings.color_space, file_format=settings.file_format,
                 format=settings.format, budget=settings.budget, judge=settings.judge,
-                fallbacks=settings.fallbacks, progress=progress,
+                fallbacks=settings.fallbacks, keep_fallback=settings.keep_fallback, progress=progress,
             )
             asset, fit = report.asset, report.fit.to_dict()
             entry = {
@@ -152,6 +152,8 @@ class Cache:
                 "preview": {k: v for k, v in report.preview.to_dict().items() if k != "inputs"},
                 "seconds": time.perf_counter() - t0,
             }
+            if report.fallback_only is not None:
+                entry["fallback_only"] = report.fallback_only
             asset_root = tmp / "asset"
             entry["files"] = {p.relative_to(asset_root).as_posix(): file_sha256(p)
                               for p in sorted(asset_root.rglob("*")) if p.is_file()}

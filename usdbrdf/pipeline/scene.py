@@ -599,7 +599,8 @@ def _write_root_layer(out_layer_path: Path, stage, out_dir: Path, scene: Path, c
     return text
 
 
-def _conversion_tasks(jobs: list[_Job], refine: bool | None, cache_root: Path) -> tuple[list[dict], list[list[_Job]]]:
+def _conversion_tasks(jobs: list[_Job], refine: bool | None, cache_root: Path,
+                      keep_fallback: bool = False) -> tuple[list[dict], list[list[_Job]]]:
     """One conversion task (:func:`usdbrdf.pipeline.batch.execute`) per distinct (measurement content, settings),
     and the jobs each serves; names each job's asset and cache key."""
     from ..convert import asset_name_for
@@ -616,7 +617,8 @@ def _conversion_tasks(jobs: list[_Job], refine: bool | None, cache_root: Path) -
         # at a resolution the scene chose, the conversion may take what its largest candidate needs there (and
         # no more: a residual table beside it would break the scene's budget)
         share = texture_bytes_for(layout, res) if res is not None else None
-        settings = convert_settings(name=name, layout=layout, resolution=res, refine=refine, budget=share)
+        settings = convert_settings(name=name, layout=layout, resolution=res, refine=refine, budget=share,
+                                    keep_fallback=keep_fallback or None)
         key = cache_key(sha, settings)
         for j in members:
             j.name, j.key = name, key
@@ -637,6 +639,7 @@ def convert_scene(
     scheduler: str | None = None,
     progress: Callable[[str, float], None] | None = None,
     verify_options: dict | None = None,
+    keep_fallback: bool = False,
 ) -> SceneReport:
     """Convert the measured materials that ``scene`` renders and write the overriding root layer into ``out_dir``.
 
@@ -654,6 +657,8 @@ def convert_scene(
         workers, scheduler: how conversions run (:func:`usdbrdf.pipeline.batch.execute`).
         progress: ``progress(stage, fraction)`` callback.
         verify_options: extra keyword arguments of :func:`usdbrdf.verify.verify`.
+        keep_fallback: where a material's factorization is refused, override it with an asset that keeps the
+            fitted fallbacks only (status ``fallback``, with the reason) instead of reporting it failed.
 
     Returns:
         The report (``to_dict()`` is ``out_dir/report.json``); ``failed`` > 0
@@ -698,7 +703,7 @@ def convert_scene(
 
     allocation = _allocate_resolutions(jobs, resolution, budget)
 
-    tasks, task_groups = _conversion_tasks(jobs, refine, cache_root)
+    tasks, task_groups = _conversion_tasks(jobs, refine, cache_root, keep_fallback)
     finished = 0
 
     def on_done(i, result):
@@ -744,6 +749,9 @@ def convert_scene(
                              texture_bytes=asset["texture_bytes"], fit=_summary_of(entry))
                 if n == 0 and entry.get("repaired"):
                     reason = entry["repaired"]
+                if entry.get("fallback_only"):
+                    status, reason = "fallback", entry["fallback_only"]
+                    j.row["status"] = status
                 if reason:
                     j.row["reason"] = reason
                 if n == 0 and not result["cached"]:
@@ -783,8 +791,9 @@ def convert_scene(
         layer=str(out_layer_path),
         cache_dir=str(cache_root),
         settings={"refine": convert_settings(refine=refine).refine, "resolution": resolution, "budget": budget,
-                  "allocation": allocation},
+                  "allocation": allocation, "keep_fallback": bool(keep_fallback)},
         converted=count("converted"), reused=count("reused"), skipped=count("skipped"), failed=count("failed"),
+        fallback=count("fallback"),
         texture_bytes=sum({a["dir"]: a["texture_bytes"] for _, _, a in converted}.values()),
         materials=ordered,
         removed_material_folders=removed,

@@ -27,6 +27,7 @@ from .material import (  # noqa: E402  (after registration, by design)
     read_dome_table,
     read_material_asset,
     texture_file_name,
+    write_fallback_asset,
     write_material_asset,
     write_usdz,
 )
@@ -60,6 +61,7 @@ __all__ = [
     "texture_slots",
     "VARIANT_SET",
     "write_material_asset",
+    "write_fallback_asset",
     "read_material_asset",
     "read_dome_table",
     "write_usdz",

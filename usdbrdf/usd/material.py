@@ -498,6 +498,79 @@ def write_material_asset(
     }
 
 
+def write_fallback_asset(
+    out_dir: str | Path,
+    name: str,
+    reason: str,
+    preview: Mapping | None = None,
+    openpbr: Mapping | None = None,
+    source_path: str | Path | None = None,
+    color_space: str = "lin_rec709",
+    file_format: str = "usda",
+    up_axis: str = "Y",
+) -> dict:
+    """Write a material asset folder ``out_dir`` that keeps the fitted fallbacks only, no factored node (replaced
+    whole, atomically): what ``--keep-fallback`` writes where the factorization was refused.
+
+    The layout is :func:`write_material_asset`'s (root ``/name``, Material ``/name/Looks/name``), so a scene
+    overrides it alike: ``outputs:surface`` → the UsdPreviewSurface ``preview`` (when given),
+    ``outputs:mtlx:surface`` → the OpenPBR network ``openpbr`` (when given; at least one of them). The Material
+    records its measurement (``usdbrdf:source:path``, ``usdbrdf:source:sha256``, as custom attributes: it is
+    no factored material) and why it keeps its fallback only (``usdbrdf:fallbackOnly``,
+    ``usdbrdf:fallbackReason``). Returns :func:`write_material_asset`'s summary keys (no textures, no
+    resolution) and ``fallback_only``: the reason.
+    """
+    from pxr import Kind, Sdf, Usd, UsdGeom, UsdShade
+
+    if file_format not in _FILE_FORMATS:
+        raise InputError(f"file_format must be one of {sorted(_FILE_FORMATS)}, got {file_format!r}")
+    check_identifier("asset name", name)
+    if preview is None and openpbr is None:
+        raise InputError(f"{name}: a fallback-only asset needs a UsdPreviewSurface or an OpenPBR network")
+    out_dir = Path(out_dir)
+    layer_name = f"{name}{_FILE_FORMATS[file_format]}"
+    source = ("", "")
+    if source_path is not None:
+        from ..samples import file_sha256
+
+        path = Path(source_path)
+        try:
+            recorded = Path(os.path.relpath(path.absolute(), out_dir.absolute())).as_posix()
+        except ValueError:
+            recorded = path.name
+        source = (recorded, file_sha256(path))
+    mat_path = f"/{name}/Looks/{name}"
+    with atomic_dir(out_dir) as tmp:
+        stage = Usd.Stage.CreateNew(str(tmp / layer_name))
+        stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, f"/{name}").GetPrim())
+        UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.LinearUnits.meters)
+        UsdGeom.SetStageUpAxis(stage, up_axis)
+        Usd.ModelAPI(stage.GetDefaultPrim()).SetKind(Kind.Tokens.component)
+        UsdGeom.Scope.Define(stage, f"/{name}/Looks")
+        material = UsdShade.Material.Define(stage, mat_path)
+        prim = material.GetPrim()
+        for attr, type_name, value in (("usdbrdf:source:path", Sdf.ValueTypeNames.String, source[0]),
+                                       ("usdbrdf:source:sha256", Sdf.ValueTypeNames.String, source[1]),
+                                       ("usdbrdf:fallbackOnly", Sdf.ValueTypeNames.Bool, True),
+                                       ("usdbrdf:fallbackReason", Sdf.ValueTypeNames.String, reason),
+                                       ("usdbrdf:scaleColorSpace", Sdf.ValueTypeNames.Token, color_space)):
+            prim.CreateAttribute(attr, type_name, custom=True, variability=Sdf.VariabilityUniform).Set(value)
+        if preview is not None:
+            shader = UsdShade.Shader.Define(stage, f"{mat_path}/PreviewSurface")
+            shader.SetShaderId("UsdPreviewSurface")
+            _author_preview(shader, preview)
+            material.CreateSurfaceOutput().ConnectToSource(shader.CreateOutput("surface", Sdf.ValueTypeNames.Token))
+        if openpbr is not None:
+            author_openpbr(stage, material, mat_path, openpbr)
+        save_layer(stage.GetRootLayer())
+        del stage
+        _refuse_invalid(tmp / layer_name, name)
+    _forget_layers(out_dir / layer_name)
+    return {"dir": str(out_dir), "layer": layer_name, "asset": str(out_dir / layer_name), "material": mat_path,
+            "textures": [], "texture_bytes": 0, "lods": [], "resolution": None,
+            "source": {"path": source[0], "sha256": source[1]}, "color_space": color_space, "fallback_only": reason}
+
+
 def save_layer(layer) -> None:
     """``layer.Save()``, or one :class:`InputError` naming the file and USD's reason (a full disk, a folder gone)
     instead of USD's diagnostics and a ``pxr.Tf.ErrorException``."""

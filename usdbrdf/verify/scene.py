@@ -976,6 +976,11 @@ def load_scene(path: str | Path, lights=None, time=None, segments: int = 96, rin
     if not meshes:
         factored = find_factored_materials(stage)
         if not factored:
+            kept = [p for p in stage.Traverse() if p.GetAttribute("usdbrdf:fallbackOnly").Get()]
+            if kept:
+                reason = kept[0].GetAttribute("usdbrdf:fallbackReason").Get() or "its factorization was refused"
+                raise InputError(f"{layer}: {kept[0].GetPath()} keeps its fallbacks only ({reason}); there is no "
+                                 "factored material to verify")
             raise InputError(f"{layer}: no geometry and no factored material to verify")
         if len(factored) > 1:
             notes.append(f"no geometry: the default sphere shows {factored[0].GetPath()} only")

@@ -145,7 +145,7 @@ def read_uv_texture(path: Path, wrap: tuple[str, str], scale, bias, color_space:
     :data:`MAX_UV_TEXTURE_BYTES`, unreadable, a side over :data:`MAX_UV_TEXTURE_SIDE`, non-finite texels, an
     unknown wrap mode or colour space. Grey is repeated to RGB; a missing alpha is 1.
     """
-    from ..textures import open_image
+    from ..textures import read_image
 
     for mode in wrap:
         if mode not in WRAP_MODES + ("useMetadata",):
@@ -153,23 +153,12 @@ def read_uv_texture(path: Path, wrap: tuple[str, str], scale, bias, color_space:
     if color_space not in ("auto", "raw", "sRGB"):
         raise InputError(f"{path}: sourceColorSpace {color_space!r}; UsdUVTexture's are auto, raw, sRGB")
     path = Path(path)
-    inp = open_image(path, MAX_UV_TEXTURE_BYTES, "texture", "a UsdUVTexture file is an image")
-    try:
-        spec = inp.spec()
-        if not (1 <= spec.width <= MAX_UV_TEXTURE_SIDE and 1 <= spec.height <= MAX_UV_TEXTURE_SIDE):
-            raise InputError(f"{path}: {spec.width}×{spec.height} texels; the verifier reads textures with sides in "
-                             f"[1, {MAX_UV_TEXTURE_SIDE}]")
-        eight_bit = spec.format.size() == 1
-        channels = min(spec.nchannels, 4)
-        pixels = inp.read_image(0, 0, 0, channels, "float")
-        if pixels is None:
-            raise InputError(f"{path}: cannot read pixels: {' '.join(inp.geterror().split())}")
-    finally:
-        inp.close()
-    px = np.asarray(pixels, dtype=np.float64).reshape(spec.height, spec.width, channels)
+    px, eight_bit = read_image(path, MAX_UV_TEXTURE_BYTES, MAX_UV_TEXTURE_SIDE, "texture",
+                               "a UsdUVTexture file is an image")
+    channels = px.shape[2]
     if not np.isfinite(px).all():
         raise InputError(f"{path}: non-finite texels")
-    rgba = np.ones((spec.height, spec.width, 4))
+    rgba = np.ones(px.shape[:2] + (4,))
     if channels < 3:
         rgba[..., :3] = px[..., :1]
         if channels == 2:
