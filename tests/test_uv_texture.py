@@ -102,3 +102,20 @@ def test_textured_materials_draw_on_the_gpu_as_the_cpu_evaluates_them(scene):
     chroma = ref.radiance[mask] / np.maximum(ref.radiance[mask].sum(axis=1, keepdims=True), 1e-9)
     assert float(chroma.std(axis=0).max()) > 0.05
     assert not any("drawn at their defaults" in n for n in loaded.scene.notes)
+
+
+def test_a_texture_that_does_not_read_is_a_note_not_the_end_of_the_check(tmp_path):
+    """A studio scene whose plain material names a broken texture file still verifies: the input is drawn at its
+    value or default, and the notes name the input, the node and why."""
+    import shutil
+
+    from usdbrdf.verify.run import VerifyOptions, load
+
+    shutil.copytree(SCENES, tmp_path / "scenes")
+    (tmp_path / "scenes" / "textures" / "tiles.exr").write_bytes(b"not an image at all")
+    opts = VerifyOptions.checked(None, size=64, frames=0, table_shape=None)
+    loaded = load(tmp_path / "scenes" / "textured.usda", opts)
+    tiles = next(m for m in loaded.materials if m.path == "/World/TexLooks/Tiles")
+    assert tiles.preview.textures == {} and len(tiles.preview.unreadable) == 3
+    note = next(n for n in loaded.scene.notes if n.startswith("/World/TexLooks/Tiles"))
+    assert "diffuseColor <- /World/TexLooks/Tiles/Tex" in note and "tiles.exr" in note and "cannot open" in note

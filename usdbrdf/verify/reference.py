@@ -148,13 +148,15 @@ class PreviewGgx:
     inputs: dict
     values: dict = field(default_factory=dict)
     textures: dict = field(default_factory=dict)
+    #: Textures that could not be read (``input: why``): drawn at the input's value or default, and noted.
+    unreadable: tuple = ()
 
     @classmethod
     def from_material(cls, material) -> "PreviewGgx":
         """From the UsdPreviewSurface connected to a UsdShade.Material's universal ``outputs:surface``."""
         values = {}
         shader = _surface_shader(material)
-        textures = {}
+        textures, unreadable, read = {}, [], {}
         if shader is not None:
             for name in _PREVIEW_INPUTS:
                 inp = shader.GetInput(name)
@@ -165,13 +167,23 @@ class PreviewGgx:
                         values[name] = value
             for name, _ in TEXTURED_INPUTS:
                 tex, output, _why = texture_of(shader, name)
-                if tex is not None:
-                    textures[name] = (_uv_texture(tex), output)
+                if tex is None:
+                    continue
+                key = str(tex.GetPath())  # one node feeding several inputs is read once
+                if key not in read:
+                    try:
+                        read[key] = _uv_texture(tex)
+                    except InputError as exc:  # one broken texture is a note, not the end of the check
+                        read[key] = exc
+                if isinstance(read[key], InputError):
+                    unreadable.append(f"{name} <- {key} ({read[key]})")
+                else:
+                    textures[name] = (read[key], output)
         base = cls.from_inputs(values)
-        if not textures:
+        if not textures and not unreadable:
             return base
         inputs = {**base.inputs, **{k: f"texture {Path(t.file).name} ({out})" for k, (t, out) in textures.items()}}
-        return cls(base.diffuse, base.f0, base.f90, base.alpha, inputs, base.values, textures)
+        return cls(base.diffuse, base.f0, base.f90, base.alpha, inputs, base.values, textures, tuple(unreadable))
 
     @property
     def texture(self):

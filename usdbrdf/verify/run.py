@@ -234,7 +234,7 @@ def load(path, opts: VerifyOptions, progress=_no_progress) -> Loaded:
     for mpath in paths:
         prim = stage.GetPrimAtPath(mpath) if mpath is not None else None
         preview = PreviewGgx.from_material(UsdShade.Material(prim)) if prim else PreviewGgx.from_inputs({})
-        unread = PreviewGgx.unread_inputs(UsdShade.Material(prim)) if prim else []
+        unread = (PreviewGgx.unread_inputs(UsdShade.Material(prim)) if prim else []) + list(preview.unreadable)
         if unread:
             scene.notes.append(f"{mpath}: UsdPreviewSurface inputs connected to other shaders are drawn at their "
                                f"defaults, not as Storm shades them ({'; '.join(unread)})")
