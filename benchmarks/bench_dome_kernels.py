@@ -7,10 +7,13 @@ truth is the BRDF slice f cos θ_i integrated against the sky; the table's image
 and the K prefilter lobes, each exactly, without mips) against the same sky, weighted as the table weighs them.
 A third image puts a weight on every lobe of a 19 × 5 grid of (r, β), fitted per bin as the table is (its
 residual floor, its constrained solve with the lobes' ridge and sharp lobes' sign): the bound of expanding the slice on prefiltered
-lobes at all. HDR-FLIP of each against the truth. The gap between these
-and ``usdbrdf verify --dome`` is what Storm's prefiltered chain (its mips, their resolution) costs.
+lobes at all (``--betas`` widens the centres; ``--sides`` adds lobes drawn as two lookups either side of the
+plane of incidence, at c ± γ s, s = n × R). HDR-FLIP of each against the truth. The truth is the
+factorization's own slices, not the measurement: set these beside the "real-time vs factorization" column of
+``bench_dome_decompose.py``, not beside ``usdbrdf verify --dome``.
 
-    .venv/bin/python benchmarks/bench_dome_kernels.py ASSET ... [--size 48] [--sky ENV.exr]
+    .venv/bin/python benchmarks/bench_dome_kernels.py ASSET ... [--size 48] [--sky ENV.exr] [--betas 0,0.25,...]
+        [--sides 0.1,0.2]
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ def _integrate(env, slices, nearest, frames, kernels_of_bin) -> np.ndarray:
     return out
 
 
-def measure(asset: Path, sky: Path, size: int) -> dict:
+def measure(asset: Path, sky: Path, size: int, betas=(0.0, 0.25, 0.5, 0.75, 1.0), sides=()) -> dict:
     import usdbrdf.usd as uu
     from usdbrdf import dome as D
     from usdbrdf.verify import compare
@@ -99,10 +102,15 @@ def measure(asset: Path, sky: Path, size: int) -> dict:
 
     n_axis = np.array([0.0, 0.0, 1.0])
 
-    def lobe(k, r, beta):
+    def lobe(k, r, beta, gamma=0.0):
         mirror = slices[k][4]
         c = (1.0 - beta) * n_axis + beta * mirror
-        return D.prefilter_kernel(c / np.linalg.norm(c), slices[k][0], [r], slices[k][1])[0]
+        if gamma == 0.0:
+            return D.prefilter_kernel(c / np.linalg.norm(c), slices[k][0], [r], slices[k][1])[0]
+        side = np.cross(n_axis, mirror)
+        side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-9 else np.array([0.0, 1.0, 0.0])
+        pair = [c + sign * gamma * side for sign in (1.0, -1.0)]
+        return sum(0.5 * D.prefilter_kernel(q / np.linalg.norm(q), slices[k][0], [r], slices[k][1])[0] for q in pair)
 
     lobes = D.dome_table_lobes(table.shape[0])
     params = [(float(table[2 + 2 * j, 0, 0]), float(table[2 + 2 * j, 0, 1])) for j in range(lobes)]
@@ -114,12 +122,12 @@ def measure(asset: Path, sky: Path, size: int) -> dict:
     weights = np.stack([table[0]] + [table[1 + 2 * j] for j in range(lobes)], axis=1)  # (bins, 1+K, 3)
     table_flip = flip(per_channel(_integrate(env, slices, nearest, frames, table_kernels), weights[nearest]))
 
-    grid = [(r, beta) for beta in (0.0, 0.25, 0.5, 0.75, 1.0) for r in np.linspace(0.04, 0.75, 19)]
+    grid = [(r, beta, gamma) for gamma in (0.0,) + tuple(sides) for beta in betas for r in np.linspace(0.04, 0.75, 19)]
     lum = np.array([0.2126, 0.7152, 0.0722]) if channels == 3 else np.ones(1)
 
     def grid_kernels(k):
         kd = np.maximum(slices[k][0][:, 2], 0.0) / math.pi
-        return np.stack([kd] + [lobe(k, r, beta) for r, beta in grid], axis=1)
+        return np.stack([kd] + [lobe(k, r, beta, gamma) for r, beta, gamma in grid], axis=1)
 
     # the grid's weights fitted as fit_dome_table fits the table's: its floor, its constrained solve
     floor = D.relative_floor(slices, lum)
@@ -134,7 +142,7 @@ def measure(asset: Path, sky: Path, size: int) -> dict:
         a = grid_kernels(k)
         gram[k], rhs[k] = (a * w_fit[:, None]).T @ a, (a * w_fit[:, None]).T @ g
         gg[k], albedos[k] = (g * g * w_fit[:, None]).sum(axis=0), albedo
-    sharp = [False] + [r < D.SHARP_ROUGHNESS for r, _ in grid]
+    sharp = [False] + [r < D.SHARP_ROUGHNESS for r, _, _ in grid]
     full, _ = D.constrained_solve(gram, rhs, gg, albedos, list(range(p)), lum, sharp)
     grid_flip = flip(per_channel(_integrate(env, slices, nearest, frames, grid_kernels), full[nearest]))
     return {"asset": asset.name, "lobes": lobes, "table": table_flip, "grid": grid_flip}
@@ -145,12 +153,18 @@ def main(argv=None) -> int:
     parser.add_argument("assets", nargs="+", type=Path)
     parser.add_argument("--size", type=int, default=48)
     parser.add_argument("--sky", type=Path, default=REPO / "examples" / "data" / "sky_sun.exr")
+    parser.add_argument("--betas", default="0,0.25,0.5,0.75,1",
+                        help="the grid's lobe centres β (c = mix(n, mirror, β); below 0 towards the viewer, above 1 "
+                             "past the mirror direction)")
+    parser.add_argument("--sides", default="", help="side offsets γ of paired lobes added to the grid")
     args = parser.parse_args(argv)
-    print(f"| asset | table lobes | FLIP, the table's kernels exactly | FLIP, every lobe of a 19 × 5 grid |  ({args.size}², "
+    betas = tuple(float(b) for b in args.betas.split(","))
+    sides = tuple(float(g) for g in args.sides.split(",") if g)
+    print(f"| asset | table lobes | FLIP, the table's kernels exactly | FLIP, every lobe of a 19 × {len(betas)} × {1 + len(sides)} grid |  ({args.size}², "
           f"{args.sky.name})")
     print("|---|---|---|---|")
     for asset in args.assets:
-        row = measure(asset, args.sky, args.size)
+        row = measure(asset, args.sky, args.size, betas, sides)
         print(f"| {row['asset']} | {row['lobes']} | {row['table']:.3f} | {row['grid']:.3f} |", flush=True)
     return 0
 
