@@ -101,7 +101,8 @@ def test_cli_convert_json_report_and_bad_input(tmp_path, run_cli, shared_data):
     assert report["fallbacks"] == ["preview", "openpbr"] and report["openpbr"]["render_rmse"] > 0
     assert {"source", "layout", "resolution", "samples", "valid_samples", "log_rmse", "cos_nrmse", "rel_rmse",
             "render_rmse", "fit_seconds", "wall_seconds", "iterations", "converged", "texture_bytes",
-            "holdout_errors", "fit_samples", "judge", "selected_by", "candidates"} == set(report["fit"])
+            "holdout_errors", "fit_samples", "judge", "selected_by", "candidates", "smoothness"} == set(report["fit"])
+    assert report["fit"]["smoothness"] == pytest.approx(1e-8)  # dense data (an evaluator of its own): the default
     assert {"model", "inputs", "alpha", "log_rmse", "cos_nrmse", "rel_rmse"} <= set(report["preview"])
     assert "output" not in report["fit"]  # `usdbrdf fit` only
     bad = tmp_path / "bad.bsdf"

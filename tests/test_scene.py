@@ -365,12 +365,19 @@ def test_a_material_without_a_resolution_gets_what_convert_gives_its_file(tmp_pa
 
 @pytest.mark.slow
 def test_keep_fallback_overrides_a_refused_material_with_its_fallbacks_only(tmp_path, shared_data, run_cli):
-    """The ALTA tape at 16² without refinement: its factorization diverges where the data is silent, so convert
-    refuses it (exit 2, nothing written); with --keep-fallback convert writes an asset with the fitted
-    UsdPreviewSurface and OpenPBR only, saying why, and a scene overrides that material with it (status
-    ``fallback``), its measured sibling converted as usual."""
+    """The ALTA tape at 16² without refinement, at the dense data's λ (1e-8): its factorization diverges where the
+    data is silent, so convert refuses it (exit 2, nothing written); with --keep-fallback convert writes an asset
+    with the fitted UsdPreviewSurface and OpenPBR only, saying why, and a scene overrides that material with it
+    (status ``fallback``), its measured sibling converted as usual. With the defaults (the sparse λ tried too)
+    the same tape converts, its factored held-out error below the fallback's."""
     tape = shared_data / "alta" / "retro-gray-tape.dat"
-    args = ("--resolution", "16", "--no-refine", "--budget", "4992", "--json")
+    code, stdout, _ = run_cli("convert", tape, "-o", tmp_path / "default", "--resolution", "16", "--no-refine",
+                              "--budget", "4992", "--json")
+    assert code == 0
+    fit = json.loads(stdout)["fit"]
+    assert fit["smoothness"] == pytest.approx(1e-3)
+    assert fit["held_out"]["factored"]["render_rmse"] < fit["held_out"]["fallback"]["render_rmse"]
+    args = ("--resolution", "16", "--no-refine", "--budget", "4992", "--smoothness", "1e-8", "--json")
     code, _, stderr = run_cli("convert", tape, "-o", tmp_path / "refused", *args)
     assert code == 2 and "diverged where the data is silent" in stderr and not (tmp_path / "refused").exists()
     code, stdout, _ = run_cli("convert", tape, "-o", tmp_path / "kept", *args, "--keep-fallback")
@@ -401,10 +408,10 @@ def test_keep_fallback_overrides_a_refused_material_with_its_fallbacks_only(tmp_
     _sphere(scene, "/W/B", _material(scene, "/W/Looks/Paper", "./paper.bsdf"))
     scene.GetRootLayer().Save()
     code, stdout, _ = run_cli("scene", tmp_path / "s.usda", "-o", tmp_path / "out", "--resolution", "16",
-                              "--no-refine", "--json")
+                              "--no-refine", "--smoothness", "1e-8", "--json")
     assert code == 1 and {m["path"]: m["status"] for m in json.loads(stdout)["materials"]}["/W/Looks/Tape"] == "failed"
     code, stdout, _ = run_cli("scene", tmp_path / "s.usda", "-o", tmp_path / "out2", "--resolution", "16",
-                              "--no-refine", "--keep-fallback", "--json")
+                              "--no-refine", "--keep-fallback", "--smoothness", "1e-8", "--json")
     assert code == 0
     report = json.loads(stdout)
     rows = {m["path"]: m for m in report["materials"]}

@@ -93,6 +93,8 @@ class FitReport(Report):
     judge: float | None = optional()
     candidates: list | None = optional()
     selected_by: str | None = optional()
+    #: λ of the kept fit's log solve (``auto`` on sparse scattered data also tries SPARSE_SMOOTHNESS).
+    smoothness: float | None = optional()
     #: Without a probe judge (``convert``): factored and fallback render_rmse on the same held-out samples, pooled
     #: and per channel, and how those samples were made (split and seed).
     held_out: dict | None = optional()
@@ -116,6 +118,7 @@ class FitReport(Report):
             judge=diag.get("judge"), held_out=diag.get("held_out"),
             candidates=(auto.get("candidates", auto) if isinstance(auto, dict) else auto),
             selected_by=auto.get("error") if isinstance(auto, dict) else None,
+            smoothness=diag.get("smoothness", (fac.settings or {}).get("smoothness")),
         )
 
 

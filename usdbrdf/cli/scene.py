@@ -68,6 +68,7 @@ def scene(
     workers: int = typer.Option(1, "--workers", min=1, help="Conversion processes (1: in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address for the conversions."),
     keep_fallback: bool = typer.Option(False, "--keep-fallback", help="Where the factorization is refused (it diverges, or renders worse than its own fallback), write an asset with the fitted fallbacks only and say so in the report, instead of refusing it."),
+    smoothness: float = typer.Option(None, "--smoothness", help="Laplacian smoothness strength λ of every conversion (default: the fit's own, and on sparse scattered data the lower held-out error of it and 1e-3)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
 ) -> None:
     """Convert only the measured materials that SCENE renders; write DIR/<scene>.usda overriding them."""
@@ -77,6 +78,6 @@ def scene(
         report = convert_scene(
             scene_file, output, budget=parse_bytes(budget), resolution=resolution, refine=refine, verify=verify,
             cache_dir=cache_dir, workers=workers, scheduler=scheduler, progress=progress,
-            keep_fallback=keep_fallback,
+            keep_fallback=keep_fallback, smoothness=smoothness,
         )
     finish_run(report, as_json, print_summary)

@@ -45,7 +45,7 @@ from .projections import get_projection
 from .solve import DEFAULT_MAXITER, DEFAULT_RTOL, solve
 from .system import DEFAULT_FLOOR, DEFAULT_RIDGE, build_system
 
-__all__ = ["factorize", "rotate_pairs", "DEFAULT_SMOOTHNESS"]
+__all__ = ["factorize", "rotate_pairs", "DEFAULT_SMOOTHNESS", "SPARSE_SMOOTHNESS"]
 
 #: Default λ (see :mod:`usdbrdf.factor.system` for its scaling). Chosen on
 #: GGX fits (α 0.1 and 0.3, 32² and 64², dense data) and on a 20 % held-out
@@ -55,6 +55,12 @@ __all__ = ["factorize", "rotate_pairs", "DEFAULT_SMOOTHNESS"]
 #: lobes (cos_nrmse 0.12 → 0.29); 1e-9 and below fit noise on the sparse
 #: measurements and need 2–4× more CG iterations.
 DEFAULT_SMOOTHNESS = 1e-8
+#: λ that ``auto`` also tries on scattered data without a dense evaluator (a goniometer run), keeping it where
+#: the held-out error falls (:func:`usdbrdf.factor.lobes.auto_material`): with about 1,500 samples the default
+#: leaves texel-sized blotches between them. On the sparse cases of ``usdbrdf.bench.sparse`` (λ from 1e-8 to
+#: 1e-2, FLIP against the dense truth, docs/tuning.md) 1e-3 gave the lowest held-out render error on the glossy
+#: and colour-shifting paints and rendered 5-10 % closer; on paper and felt the default stays.
+SPARSE_SMOOTHNESS = 1e-3
 #: Largest λ taken: 1e14 × the default already leaves the data term nothing to say (a constant fit); at 1e308
 #: the normal equations are singular in float64.
 MAX_SMOOTHNESS = 1e6

@@ -732,6 +732,7 @@ def auto_material(
     progress: Progress | None = None,
     table: bool = True,
     flat_table: bool = True,
+    also_smoothness: tuple[float, ...] = (),
 ) -> Factorization:
     """Fit every candidate within ``budget_bytes`` on one shared draw; keep the lowest error.
 
@@ -743,7 +744,9 @@ def auto_material(
     (``convert`` passes the FLIP of a probe render,
     :class:`usdbrdf.verify.probe.Probe`), else by ``render_rmse`` of its
     stored textures on the held-out samples, which no candidate saw; ties
-    go to fewer texture bytes. Then, with ``table`` and a ``judge`` on isotropic
+    go to fewer texture bytes. The kept candidate is fitted again (refined where it was) at each λ of
+    ``also_smoothness`` and the lowest score kept (``diagnostics["smoothness"]`` says which λ). Then, with
+    ``table`` and a ``judge`` on isotropic
     data, the kept fit plus each residual table lobe (:func:`with_residual_table`,
     layouts ``…+t`` and ``…+tw``) is scored too, where it fits the budget and the kept score is
     above :data:`TABLE_ABOVE` (the table is for what a render shows), and kept if it lowers the score by
@@ -810,6 +813,24 @@ def auto_material(
         smallest = min(r["texture_bytes"] for r in rows)
         raise InputError(f"no candidate layout fits the texture budget of {budget} bytes (the smallest needs "
                          f"{smallest})")
+    best_row["smoothness"] = float(smoothness)
+    chosen_smoothness = float(smoothness)
+    # 2b. the kept candidate at other smoothness strengths (sparse data: see SPARSE_SMOOTHNESS)
+    for lam in also_smoothness:
+        if float(lam) == float(smoothness):
+            continue
+        report(f"{best_row['layout']} {best_row['resolution']}² at λ {lam:g}", 0.9)
+        t = time.perf_counter()
+        again = fit_material(brdf, best_row["layout"], best_row["resolution"], float(lam), bool(best_row["refined"]),
+                             samples=samples, refine_samples=AUTO_REFINE_SAMPLES, refine_maxiter=AUTO_REFINE_MAXITER,
+                             seed=seed, backend=backend, data=data, judge=judge, solve_cache=solve_cache,
+                             measure_fit=False, loss=loss)
+        row = {key: best_row[key] for key in ("layout", "resolution", "texture_bytes", "within_budget", "refined")}
+        row.update({"fitted": True, "selected": False, "smoothness": float(lam), "seconds": time.perf_counter() - t,
+                    "holdout_errors": again.diagnostics["holdout_errors"], "error": score(again)})
+        rows.append(row)
+        if score(again) < score(best):
+            best, best_row, chosen_smoothness = again, row, float(lam)
     # 3. the residual table lobe beside the kept factors, where the budget and the data allow it and the
     #    factors leave something to see (see TABLE_ABOVE)
     if table and brdf.isotropic and not best.layout.table_textures:
@@ -853,6 +874,7 @@ def auto_material(
     criterion = getattr(judge, "name", "judge") if judge is not None else "render_rmse (held out)"
     best.diagnostics["auto"] = {"budget_bytes": int(budget), "error": criterion,
                                 "samples": data[2], "candidates": rows, "seconds": time.perf_counter() - t0}
+    best.diagnostics["smoothness"] = chosen_smoothness
     best.diagnostics["fit_seconds"] = time.perf_counter() - t0
     best.settings["auto"] = {"budget_bytes": int(budget), "error": criterion}
     report("done", 1.0)

@@ -131,15 +131,18 @@ class FitPlan:
         else the resolved layout through :func:`~usdbrdf.factor.lobes.fit_material` (refused when an explicit
         budget is smaller than its textures). ``judge``: a score of a factorization, lower is better (None: the
         held-out render error)."""
-        from .fit import DEFAULT_SMOOTHNESS
+        from .fit import DEFAULT_SMOOTHNESS, SPARSE_SMOOTHNESS
         from .lobes import auto_material, fit_material
+        from .sampling import has_dense_evaluator
 
         s = self.settings
         smoothness = DEFAULT_SMOOTHNESS if s.smoothness is None else s.smoothness
         if s.layout == AUTO:
+            # scattered data without a dense evaluator also tries the sparse λ, unless the user set one
+            also = (SPARSE_SMOOTHNESS,) if s.smoothness is None and not has_dense_evaluator(brdf) else ()
             return auto_material(brdf, self.budget, self.candidates(brdf), refine=s.refine, smoothness=smoothness,
                                  backend=self.backend, judge=judge, loss=s.loss, progress=progress,
-                                 flat_table=s.resolution is None)
+                                 flat_table=s.resolution is None, also_smoothness=also)
         ((layout, resolution),) = self.candidates(brdf)
         if s.budget is not None:
             nbytes = candidate_texture_bytes(layout, resolution, brdf.num_channels)

@@ -600,7 +600,7 @@ def _write_root_layer(out_layer_path: Path, stage, out_dir: Path, scene: Path, c
 
 
 def _conversion_tasks(jobs: list[_Job], refine: bool | None, cache_root: Path,
-                      keep_fallback: bool = False) -> tuple[list[dict], list[list[_Job]]]:
+                      keep_fallback: bool = False, smoothness: float | None = None) -> tuple[list[dict], list[list[_Job]]]:
     """One conversion task (:func:`usdbrdf.pipeline.batch.execute`) per distinct (measurement content, settings),
     and the jobs each serves; names each job's asset and cache key."""
     from ..convert import asset_name_for
@@ -618,7 +618,7 @@ def _conversion_tasks(jobs: list[_Job], refine: bool | None, cache_root: Path,
         # no more: a residual table beside it would break the scene's budget)
         share = texture_bytes_for(layout, res) if res is not None else None
         settings = convert_settings(name=name, layout=layout, resolution=res, refine=refine, budget=share,
-                                    keep_fallback=keep_fallback or None)
+                                    keep_fallback=keep_fallback or None, smoothness=smoothness)
         key = cache_key(sha, settings)
         for j in members:
             j.name, j.key = name, key
@@ -640,6 +640,7 @@ def convert_scene(
     progress: Callable[[str, float], None] | None = None,
     verify_options: dict | None = None,
     keep_fallback: bool = False,
+    smoothness: float | None = None,
 ) -> SceneReport:
     """Convert the measured materials that ``scene`` renders and write the overriding root layer into ``out_dir``.
 
@@ -659,6 +660,8 @@ def convert_scene(
         verify_options: extra keyword arguments of :func:`usdbrdf.verify.verify`.
         keep_fallback: where a material's factorization is refused, override it with an asset that keeps the
             fitted fallbacks only (status ``fallback``, with the reason) instead of reporting it failed.
+        smoothness: λ of every conversion's log solve (None: the fit's default, see
+            :data:`usdbrdf.factor.fit.SPARSE_SMOOTHNESS`).
 
     Returns:
         The report (``to_dict()`` is ``out_dir/report.json``); ``failed`` > 0
@@ -677,7 +680,7 @@ def convert_scene(
     progress = progress or (lambda stage, fraction: None)
     if budget is not None and resolution is not None:
         raise InputError("give --resolution or --budget, not both")
-    convert_settings(budget=budget, resolution=resolution, refine=refine)  # checked as convert checks them
+    convert_settings(budget=budget, resolution=resolution, refine=refine, smoothness=smoothness)  # checked as convert checks them
     check_scheduler(scheduler)
     if verify:
         try:
@@ -703,7 +706,7 @@ def convert_scene(
 
     allocation = _allocate_resolutions(jobs, resolution, budget)
 
-    tasks, task_groups = _conversion_tasks(jobs, refine, cache_root, keep_fallback)
+    tasks, task_groups = _conversion_tasks(jobs, refine, cache_root, keep_fallback, smoothness)
     finished = 0
 
     def on_done(i, result):
@@ -791,7 +794,7 @@ def convert_scene(
         layer=str(out_layer_path),
         cache_dir=str(cache_root),
         settings={"refine": convert_settings(refine=refine).refine, "resolution": resolution, "budget": budget,
-                  "allocation": allocation, "keep_fallback": bool(keep_fallback)},
+                  "allocation": allocation, "keep_fallback": bool(keep_fallback), "smoothness": smoothness},
         converted=count("converted"), reused=count("reused"), skipped=count("skipped"), failed=count("failed"),
         fallback=count("fallback"),
         texture_bytes=sum({a["dir"]: a["texture_bytes"] for _, _, a in converted}.values()),
