@@ -90,3 +90,26 @@ def test_default_candidates_follow_the_data(glossy):
     names = {n for n, _ in default_candidates(glossy)}
     assert names == {"pq", "pqp", "pgp"}
     assert "pqp+s" in {n for n, _ in default_candidates(glossy, refine=True)}
+
+
+def test_sparse_scattered_data_keeps_the_smoothness_that_predicts_held_out_samples_better():
+    """An in-plane goniometer run of a glossy GGX (1,440 samples, no evaluator): ``auto`` fits its kept candidate
+    at the sparse λ too and keeps the lower held-out render error; the plan offers that λ only where the data
+    has no dense evaluator and the user set none."""
+    from usdbrdf.bench.sparse import gonio_pairs
+    from usdbrdf.factor.fit import DEFAULT_SMOOTHNESS, SPARSE_SMOOTHNESS
+    from usdbrdf.factor.lobes import auto_material
+
+    wi, wo = gonio_pairs((10, 20, 30, 40, 50, 60, 70, 80), 180, seed=0)
+    sparse = replace(as_measurement(Microfacet(alpha_x=0.2, f0=(0.8, 0.6, 0.4), kd=(0.1, 0.1, 0.2)), wi, wo),
+                     evaluator=None)
+    fac = auto_material(sparse, 10**6, [("pgp", 8), ("d+pgp", 8)], refine=False,
+                        also_smoothness=(SPARSE_SMOOTHNESS,))
+    rows = fac.diagnostics["auto"]["candidates"]
+    tried = {r["smoothness"]: r for r in rows if "smoothness" in r}
+    assert set(tried) == {DEFAULT_SMOOTHNESS, SPARSE_SMOOTHNESS}
+    assert tried[DEFAULT_SMOOTHNESS]["layout"] == tried[SPARSE_SMOOTHNESS]["layout"]  # the same candidate again
+    kept = min(tried.values(), key=lambda r: r["error"])
+    assert kept["selected"] and fac.diagnostics["smoothness"] == kept["smoothness"]
+    assert fac.settings["smoothness"] == kept["smoothness"]  # the kept fit is the one solved at that λ
+    assert fac.diagnostics["holdout_errors"]["render_rmse"] == pytest.approx(kept["error"])
