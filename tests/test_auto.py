@@ -110,6 +110,8 @@ def test_sparse_scattered_data_keeps_the_smoothness_that_predicts_held_out_sampl
     assert set(tried) == {DEFAULT_SMOOTHNESS, SPARSE_SMOOTHNESS}
     assert tried[DEFAULT_SMOOTHNESS]["layout"] == tried[SPARSE_SMOOTHNESS]["layout"]  # the same candidate again
     kept = min(tried.values(), key=lambda r: r["error"])
-    assert kept["selected"] and fac.diagnostics["smoothness"] == kept["smoothness"]
+    from usdbrdf.reports import FitReport
+
+    assert kept["selected"] and FitReport.of(sparse, fac, 0.0).smoothness == kept["smoothness"]
     assert fac.settings["smoothness"] == kept["smoothness"]  # the kept fit is the one solved at that λ
     assert fac.diagnostics["holdout_errors"]["render_rmse"] == pytest.approx(kept["error"])

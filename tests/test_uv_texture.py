@@ -93,7 +93,7 @@ def test_textured_materials_draw_on_the_gpu_as_the_cpu_evaluates_them(scene):
     loaded = load(SCENES / f"{scene}.usda", opts)
     rendered = render_passes(loaded, opts)
     ref = evaluate_reference(loaded, rendered, opts)
-    textured = [k for k, m in enumerate(loaded.materials) if m.preview.texture is not None]
+    textured = [k for k, m in enumerate(loaded.materials) if m.preview.textures]
     assert len(textured) == 1 and loaded.materials[textured[0]].entry.preview["diffuseColor"].startswith("texture")
     mask = rendered.gbuf.material == textured[0]
     assert mask.sum() > 500

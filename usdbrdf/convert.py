@@ -263,23 +263,22 @@ def convert_measurement(
                       if with_openpbr else None)
     preview_pool.shutdown(wait=False)
     fac, scorer = fit_judged(plan, brdf, progress=fit_progress)
-    refused = None  # why the factorization is not written (with keep_fallback: the fallbacks are)
-    try:
-        check_fit_range(fac, brdf, source)
-    except InputError as exc:
-        if not plan.settings.keep_fallback:
-            raise
-        refused = str(exc)
+    def refusal(check, *args) -> str | None:
+        """None where ``check`` passes; with keep_fallback, why it refuses (else its InputError propagates)."""
+        try:
+            check(*args)
+        except InputError as exc:
+            if not plan.settings.keep_fallback:
+                raise
+            return str(exc)
+        return None
+
+    refused = refusal(check_fit_range, fac, brdf, source)  # why the factorization is not written
     progress("preview surface fit", 0.0)
     ggx = preview_future.result()
     progress("preview surface fit", 1.0)
     if refused is None:
-        try:
-            check_not_worse_than_fallback(fac, ggx, scorer, source, brdf)
-        except InputError as exc:
-            if not plan.settings.keep_fallback:
-                raise
-            refused = str(exc)
+        refused = refusal(check_not_worse_than_fallback, fac, ggx, scorer, source, brdf)
     openpbr = None
     if openpbr_future is not None:
         progress("OpenPBR fit", 0.0)

@@ -118,7 +118,7 @@ class FitReport(Report):
             judge=diag.get("judge"), held_out=diag.get("held_out"),
             candidates=(auto.get("candidates", auto) if isinstance(auto, dict) else auto),
             selected_by=auto.get("error") if isinstance(auto, dict) else None,
-            smoothness=diag.get("smoothness", (fac.settings or {}).get("smoothness")),
+            smoothness=(fac.settings or {}).get("smoothness"),
         )
 
 

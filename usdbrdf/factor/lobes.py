@@ -745,7 +745,7 @@ def auto_material(
     :class:`usdbrdf.verify.probe.Probe`), else by ``render_rmse`` of its
     stored textures on the held-out samples, which no candidate saw; ties
     go to fewer texture bytes. The kept candidate is fitted again (refined where it was) at each λ of
-    ``also_smoothness`` and the lowest score kept (``diagnostics["smoothness"]`` says which λ). Then, with
+    ``also_smoothness`` and the lowest score kept (its ``settings["smoothness"]`` says which λ). Then, with
     ``table`` and a ``judge`` on isotropic
     data, the kept fit plus each residual table lobe (:func:`with_residual_table`,
     layouts ``…+t`` and ``…+tw``) is scored too, where it fits the budget and the kept score is
@@ -814,7 +814,6 @@ def auto_material(
         raise InputError(f"no candidate layout fits the texture budget of {budget} bytes (the smallest needs "
                          f"{smallest})")
     best_row["smoothness"] = float(smoothness)
-    chosen_smoothness = float(smoothness)
     # 2b. the kept candidate at other smoothness strengths (sparse data: see SPARSE_SMOOTHNESS)
     for lam in also_smoothness:
         if float(lam) == float(smoothness):
@@ -830,7 +829,7 @@ def auto_material(
                     "holdout_errors": again.diagnostics["holdout_errors"], "error": score(again)})
         rows.append(row)
         if score(again) < score(best):
-            best, best_row, chosen_smoothness = again, row, float(lam)
+            best, best_row = again, row
     # 3. the residual table lobe beside the kept factors, where the budget and the data allow it and the
     #    factors leave something to see (see TABLE_ABOVE)
     if table and brdf.isotropic and not best.layout.table_textures:
@@ -874,7 +873,6 @@ def auto_material(
     criterion = getattr(judge, "name", "judge") if judge is not None else "render_rmse (held out)"
     best.diagnostics["auto"] = {"budget_bytes": int(budget), "error": criterion,
                                 "samples": data[2], "candidates": rows, "seconds": time.perf_counter() - t0}
-    best.diagnostics["smoothness"] = chosen_smoothness
     best.diagnostics["fit_seconds"] = time.perf_counter() - t0
     best.settings["auto"] = {"budget_bytes": int(budget), "error": criterion}
     report("done", 1.0)

@@ -663,7 +663,9 @@ def find_factored_materials(stage) -> list:
     return [p for p in stage.Traverse() if p.IsA(UsdShade.Material) and p.HasAPI(_plugin.SCHEMA_NAME)]
 
 
-def _input_value(shader, name):
+def input_value(shader, name):
+    """The value of a UsdShade.Shader's input ``name`` through its connections (None: unset, absent, or an
+    output's, which holds no value)."""
     inp = shader.GetInput(name)
     if not inp:
         return None
@@ -731,22 +733,22 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
     def terms(prefix, count):
         out = []
         for k in range(count):
-            slot = _input_value(node, f"{prefix}{k}Texture")
-            code = _input_value(node, f"{prefix}{k}Projection")
+            slot = input_value(node, f"{prefix}{k}Texture")
+            code = input_value(node, f"{prefix}{k}Projection")
             if slot is None or not 0 <= slot < len(names) or code not in codes:
                 raise InputError(f"{path}: {node.GetPath()}: bad {prefix}{k} texture/projection ({slot}, {code})")
             out.append(Term(names[slot], codes[code]))
         return tuple(out)
 
-    product = terms("term", int(_input_value(node, "termCount") or 0))
-    additive = terms("add", int(_input_value(node, "addCount") or 0))
+    product = terms("term", int(input_value(node, "termCount") or 0))
+    additive = terms("add", int(input_value(node, "addCount") or 0))
     textures, channel_names = {}, None
     for slot, tex in enumerate(names):
         inp = node.GetInput(f"tex{slot}")
         sources = inp.GetConnectedSources()[0] if inp else []
         if not sources:
             raise InputError(f"{path}: {node.GetPath()}: tex{slot} is not connected")
-        asset = _input_value(UsdShade.Shader(sources[0].source.GetPrim()), "file")
+        asset = input_value(UsdShade.Shader(sources[0].source.GetPrim()), "file")
         if asset is None or not asset.resolvedPath:
             raise InputError(f"{path}: texture of {tex!r} ({asset.path if asset else None}) does not resolve")
         texels, meta = _read_texture(asset.resolvedPath)
@@ -754,7 +756,7 @@ def read_material_asset(path: str | Path, material: str | None = None, lod: str 
         channel_names = channel_names or meta.get("channels")
     additive_scale = {}
     for a, term in enumerate(additive):
-        add_scale = np.asarray(_input_value(node, f"add{a}Scale"), dtype=np.float64).reshape(-1)[:channels]
+        add_scale = np.asarray(input_value(node, f"add{a}Scale"), dtype=np.float64).reshape(-1)[:channels]
         if problem := scale_problem(add_scale):
             raise InputError(f"{path}: {node.GetPath()}: inputs:add{a}Scale {problem}")
         additive_scale.setdefault(term.texture, add_scale)
@@ -812,7 +814,7 @@ def read_dome_table(path: str | Path, material: str | None = None) -> np.ndarray
     sources = inp.GetConnectedSources()[0] if inp else []
     if not sources:
         return None
-    asset = _input_value(UsdShade.Shader(sources[0].source.GetPrim()), "file")
+    asset = input_value(UsdShade.Shader(sources[0].source.GetPrim()), "file")
     if asset is None or not asset.resolvedPath:
         raise InputError(f"{path}: the dome table ({asset.path if asset else None}) does not resolve")
     texels, _ = _read_texture(asset.resolvedPath, square=False)

@@ -74,9 +74,9 @@ def _input_source(inp):
 
 
 def _token(shader, name: str, default: str) -> str:
-    inp = shader.GetInput(name)
-    attrs = inp.GetValueProducingAttributes() if inp else []
-    value = attrs[0].Get() if attrs else None
+    from ..usd.material import input_value
+
+    value = input_value(shader, name)
     return str(value) if value else default
 
 
@@ -117,12 +117,11 @@ def texture_of(shader, name: str) -> tuple:
 
 
 def _uv_texture(tex):
+    from ..usd.material import input_value
     from .uv_texture import read_uv_texture
 
     def value4(name, default):
-        inp = tex.GetInput(name)
-        attrs = inp.GetValueProducingAttributes() if inp else []
-        v = attrs[0].Get() if attrs else None
+        v = input_value(tex, name)
         return tuple(float(x) for x in v) if v is not None else default
 
     return read_uv_texture(Path(tex.GetInput("file").Get().resolvedPath),
@@ -154,17 +153,16 @@ class PreviewGgx:
     @classmethod
     def from_material(cls, material) -> "PreviewGgx":
         """From the UsdPreviewSurface connected to a UsdShade.Material's universal ``outputs:surface``."""
+        from ..usd.material import input_value
+
         values = {}
         shader = _surface_shader(material)
         textures, unreadable, read = {}, [], {}
         if shader is not None:
             for name in _PREVIEW_INPUTS:
-                inp = shader.GetInput(name)
-                if inp:
-                    attrs = inp.GetValueProducingAttributes()
-                    value = attrs[0].Get() if attrs else inp.Get()
-                    if value is not None and not hasattr(value, "resolvedPath"):
-                        values[name] = value
+                value = input_value(shader, name)
+                if value is not None and not hasattr(value, "resolvedPath"):
+                    values[name] = value
             for name, _ in TEXTURED_INPUTS:
                 tex, output, _why = texture_of(shader, name)
                 if tex is None:
@@ -184,11 +182,6 @@ class PreviewGgx:
             return base
         inputs = {**base.inputs, **{k: f"texture {Path(t.file).name} ({out})" for k, (t, out) in textures.items()}}
         return cls(base.diffuse, base.f0, base.f90, base.alpha, inputs, base.values, textures, tuple(unreadable))
-
-    @property
-    def texture(self):
-        """The first texture this material reads (None: it reads none)."""
-        return next(iter(self.textures.values()))[0] if self.textures else None
 
     @staticmethod
     def unread_inputs(material) -> list[str]:

@@ -188,10 +188,10 @@ class LoadedMaterial:
     factorization: Any = None
     measurement: Any = None
 
-    def truth(self, st):
-        """What the reference evaluates at pixels with texture coordinates ``st`` (M, 2): the measurement, or for
-        a plain material its preview there (:meth:`PreviewGgx.on_pixels`)."""
-        return self.measurement.evaluate if self.factorization is not None else self.preview.on_pixels(st)
+    def truth(self, preview):
+        """What the reference evaluates: the measurement, or for a plain material ``preview``, its preview at the
+        pixels drawn (:meth:`PreviewGgx.on_pixels`)."""
+        return self.measurement.evaluate if self.factorization is not None else preview
 
 
 @dataclass
@@ -419,7 +419,8 @@ def evaluate_reference(loaded: Loaded, rendered: Rendered, opts: VerifyOptions, 
         stage_name = f"reference {_material_name(mat.path)}"
         progress(stage_name, 0.0)
         st = gbuf.st[mask] if gbuf.st is not None else np.zeros((int(mask.sum()), 2))
-        truth, plain = mat.truth(st), mat.preview.on_pixels(st)
+        plain = mat.preview.on_pixels(st)
+        truth = mat.truth(plain)
         _note_textures(scene.notes, mat, gbuf, mask)
         reference[mask] = shade(truth, gbuf, mask, scene.lights, eye)
         if dome is not None and halves is not None and stderr is not None:

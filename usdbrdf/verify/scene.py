@@ -552,17 +552,16 @@ def _mesh_triangles(prim, time):
     tv = _primvar(prim, "tangents")
     if tv is not None:
         tangents = _per_corner(*tv, counts, indices, "primvars:tangents", prim)[corners][..., :3]
-    else:
-        if st is not None and st[0].ndim == 2 and st[0].shape[1] >= 2:
-            values, idx, interp = st
-            if idx is not None:
-                values = values[idx]
-            if interp in ("vertex", "varying"):
-                tan = _tangents_from_uv(points, values[:, :2], tris_p, tris_p)
-                tangents = tan[tris_p]
-            elif interp == "faceVarying":
-                tan = _tangents_from_uv(points, values[:, :2], tris_p, corners)
-                tangents = tan[corners]
+    elif uv is not None and st is not None:  # st read, and of two or more components
+        values, idx, interp = st
+        if idx is not None:
+            values = values[idx]
+        if interp in ("vertex", "varying"):
+            tan = _tangents_from_uv(points, values[:, :2], tris_p, tris_p)
+            tangents = tan[tris_p]
+        elif interp == "faceVarying":
+            tan = _tangents_from_uv(points, values[:, :2], tris_p, corners)
+            tangents = tan[corners]
     tangents = np.zeros_like(normals) if tangents is None else tangents.reshape(-1, 3)
     return points[tris_p].reshape(-1, 3), normals, tangents, np.asarray(faces, dtype=np.int64), uv
 
