@@ -115,3 +115,40 @@ def test_sparse_scattered_data_keeps_the_smoothness_that_predicts_held_out_sampl
     assert kept["selected"] and FitReport.of(sparse, fac, 0.0).smoothness == kept["smoothness"]
     assert fac.settings["smoothness"] == kept["smoothness"]  # the kept fit is the one solved at that λ
     assert fac.diagnostics["holdout_errors"]["render_rmse"] == pytest.approx(kept["error"])
+
+
+def test_a_sparse_fit_chosen_on_held_out_samples_is_refitted_on_all_of_them():
+    """Raw samples: the choice among candidates needs samples no candidate saw, and the asset's fit then uses
+    them too. The refit sees every sample and keeps the choice's layout, λ and held-out errors (the honest
+    estimate); it predicts the held-out samples better than the choice, which never saw them, and is closer to
+    the analytic truth at render-distributed pairs that neither saw. Dense data is returned as it is."""
+    from usdbrdf.bench.sparse import PLANE8, gonio_pairs
+    from usdbrdf.factor.lobes import as_stored, auto_material, refit_on_all_samples
+    from usdbrdf.factor.sampling import render_pairs
+    from usdbrdf.metrics import render_rmse, render_weights
+    from usdbrdf.samples import holdout_split
+
+    model = Microfacet(alpha_x=0.2, f0=(0.8, 0.6, 0.4), kd=(0.1, 0.1, 0.2))
+    wi, wo = gonio_pairs(PLANE8, 180, seed=0)
+    sparse = replace(as_measurement(model, wi, wo), evaluator=None)
+    choice = auto_material(sparse, 10**6, [("d+pgp", 8)], refine=False)
+    refit = refit_on_all_samples(sparse, choice)
+    info = refit.diagnostics["refit"]
+    assert info["kept"] and info["samples"] == sparse.valid_count == len(wi)
+    assert refit.layout.name == choice.layout.name == "d+pgp"
+    assert refit.settings["smoothness"] == choice.settings["smoothness"]
+    assert refit.diagnostics["holdout_errors"] == choice.diagnostics["holdout_errors"]
+
+    def error(fac, w_i, w_o, f, measure):
+        return render_rmse(as_stored(fac).evaluate(w_i, w_o), f, w_i, render_weights(w_i, w_o, measure))
+
+    held = sparse.subset(holdout_split(sparse, 0.2, 0)[1])
+    on_held = [error(f, held.wi, held.wo, held.values, held.weights) for f in (choice, refit)]
+    assert on_held[1] < on_held[0]
+    assert info["choice_held_out_render_rmse"] == pytest.approx(on_held[0], rel=1e-6)
+    pi, po, measure = render_pairs(4000, 11, 0.5)
+    truth = as_measurement(model, pi, po).values
+    fresh = [error(f, pi, po, truth, measure) for f in (choice, refit)]
+    assert fresh[1] < fresh[0]
+    dense = as_measurement(model, *sample_pairs(2000, seed=3))
+    assert refit_on_all_samples(dense, choice) is choice

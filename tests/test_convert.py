@@ -139,3 +139,30 @@ def test_acescg_working_space_is_authored(tmp_path, shared_data):
     stage = Usd.Stage.Open(str(tmp_path / "aces" / rep.asset["layer"]))
     mat = stage.GetPrimAtPath(rep.asset["material"])
     assert mat.GetAttribute("usdbrdf:scaleColorSpace").Get() == "acescg"
+
+
+@pytest.mark.slow
+def test_a_goniometer_csv_is_chosen_on_held_out_samples_and_written_from_all_of_them(tmp_path, run_cli):
+    """Scattered data: the report's held-out errors are the choice's (fitted on 80 %, which never saw the
+    other 20 %), the asset's fit is the same settings fitted on every row of the file (``fit.refit``), and that
+    refit predicts the held-out rows, which it saw, at least as well."""
+    from dataclasses import replace
+
+    from usdbrdf.analytic import Microfacet, as_measurement
+    from usdbrdf.bench.sparse import PLANE8, gonio_pairs
+    from usdbrdf.formats import write_measurement
+
+    wi, wo = gonio_pairs(PLANE8, 180, seed=0)
+    sparse = replace(as_measurement(Microfacet(alpha_x=0.25, f0=(0.7, 0.5, 0.3), kd=(0.1, 0.1, 0.15)), wi, wo),
+                     evaluator=None)
+    csv = write_measurement(sparse, tmp_path / "gonio.csv")
+    code, out, err = run_cli("convert", csv, "-o", tmp_path / "g", "--resolution", "8", "--no-refine", "--json")
+    assert code == 0, err
+    fit = json.loads(out)["fit"]
+    refit = fit["refit"]
+    assert set(refit) == {"samples", "kept", "held_out", "choice_held_out_render_rmse",
+                          "refit_render_rmse_on_those_samples"}
+    assert refit["kept"] and refit["samples"] == len(wi) and f"all {len(wi)}" in fit["fit_samples"]
+    assert fit["held_out"]["factored"]["render_rmse"] == pytest.approx(refit["choice_held_out_render_rmse"])
+    assert fit["held_out"]["factored"]["samples"] == round(0.2 * len(wi)) and "seed 0" in refit["held_out"]
+    assert refit["refit_render_rmse_on_those_samples"] <= refit["choice_held_out_render_rmse"]

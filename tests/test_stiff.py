@@ -125,10 +125,10 @@ def test_quantize_8bit_levels():
 
 #: case → largest allowed factored FLIP against the dense truth (verify --truth, 128², the default scene).
 #: 0.10 where the method reaches it; above, the measured value with a margin (benchmarks/bench_sparse.py prints
-#: the table: a glossy paint and a colour-shifting lacquer from 1,440 in-plane samples render at 0.17 and 0.36,
+#: the table: a glossy paint and a colour-shifting lacquer from 1,440 in-plane samples render at 0.15 and 0.31,
 #: closer to their truth than any interpolant of the same samples, and one incidence cannot show the others).
-SPARSE_FLIP_BOUNDS = {"paper_plane8": 0.10, "felt_plane8": 0.10, "vch_plane8": 0.22, "cc_plane8": 0.45,
-                      "vch_plane8_noise": 0.27, "paper_plane8_noise": 0.10, "ggx_range": 0.10, "felt_single": 0.29,
+SPARSE_FLIP_BOUNDS = {"paper_plane8": 0.10, "felt_plane8": 0.10, "vch_plane8": 0.18, "cc_plane8": 0.36,
+                      "vch_plane8_noise": 0.21, "paper_plane8_noise": 0.10, "ggx_range": 0.10, "felt_single": 0.27,
                       "paper_grazing": 0.10}
 
 

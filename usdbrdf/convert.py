@@ -104,7 +104,12 @@ def check_not_worse_than_fallback(fac, preview, judge, source, brdf: MeasuredBrd
         from .metrics import held_out_render_errors
 
         held, method = held_out_part(brdf)
-        errors = held_out_render_errors({"factored": as_stored(fac).evaluate, "fallback": preview.evaluate}, held)
+        refit = fac.diagnostics.get("refit") or {}
+        if refit.get("kept"):  # the asset holds a refit that saw these samples: the choice's fit never did
+            errors = {"factored": refit["choice_held_out"],
+                      **held_out_render_errors({"fallback": preview.evaluate}, held)}
+        else:
+            errors = held_out_render_errors({"factored": as_stored(fac).evaluate, "fallback": preview.evaluate}, held)
         factored, fallback = errors["factored"], errors["fallback"]
         fac.diagnostics["held_out"] = {**errors, "samples": method}
         f, g = factored["render_rmse"], fallback["render_rmse"]
@@ -146,13 +151,15 @@ def fit_judged(plan, brdf: MeasuredBrdf, progress=None):
     :func:`usdbrdf.interpolate.choose_interpolant` — predicts those samples better than that fit does is it
     fitted again with the probe against the interpolant (``probe``, the default judge): a sparse run's
     interpolant is a guess between the samples, and a probe would rank fits by how they copy the guess.
-    ``diagnostics["judge_choice"]`` records both held-out errors and the decision."""
+    ``diagnostics["judge_choice"]`` records both held-out errors and the decision. A fit of scattered data
+    chosen on held-out samples is then fitted again on all of them (:func:`_refit`; ``diagnostics["refit"]``)."""
     from .factor.sampling import has_dense_evaluator
 
     name = plan.settings.judge
     if has_dense_evaluator(brdf) or name != "probe":
         judge = judge_for(name, brdf)
-        return plan.fit(brdf, judge=judge, progress=progress), judge
+        fac = plan.fit(brdf, judge=judge, progress=progress)
+        return (fac if judge is not None else _refit(plan, brdf, fac)), judge
     from .interpolate import with_interpolator
     from .verify.probe import probe_judge
 
@@ -171,7 +178,15 @@ def fit_judged(plan, brdf: MeasuredBrdf, progress=None):
         return fac, judge
     fac.diagnostics["judge_choice"] = {**decision, "judge": "held-out samples (the fit predicts them better than "
                                                             "the interpolant)"}
-    return fac, None
+    return _refit(plan, brdf, fac), None
+
+
+def _refit(plan, brdf: MeasuredBrdf, fac):
+    """The fit an asset of raw samples holds: the choice refitted on all of them
+    (:func:`usdbrdf.factor.lobes.refit_on_all_samples`; dense data is returned as it is)."""
+    from .factor.lobes import refit_on_all_samples
+
+    return refit_on_all_samples(brdf, fac, backend=plan.backend, loss=plan.settings.loss)
 
 
 def _check_outputs(source: Path, out_dir: Path, usdz: bool) -> None:

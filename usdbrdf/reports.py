@@ -98,6 +98,10 @@ class FitReport(Report):
     #: Without a probe judge (``convert``): factored and fallback render_rmse on the same held-out samples, pooled
     #: and per channel, and how those samples were made (split and seed).
     held_out: dict | None = optional()
+    #: Scattered data chosen on held-out samples: the kept settings fitted again on all samples (the fit the
+    #: asset holds; :func:`usdbrdf.factor.lobes.refit_on_all_samples`): ``samples``, ``kept``, the choice's
+    #: held-out render_rmse (which ``holdout_errors`` and ``held_out`` report) and the refit's on those samples.
+    refit: dict | None = optional()
     output: str | None = optional()  # the .npz written (``usdbrdf fit`` only)
 
     @classmethod
@@ -119,6 +123,7 @@ class FitReport(Report):
             candidates=(auto.get("candidates", auto) if isinstance(auto, dict) else auto),
             selected_by=auto.get("error") if isinstance(auto, dict) else None,
             smoothness=(fac.settings or {}).get("smoothness"),
+            refit=({k: v for k, v in diag["refit"].items() if k != "choice_held_out"} if diag.get("refit") else None),
         )
 
 

@@ -89,6 +89,7 @@ __all__ = [
     "REFINE_MAXITER",
     "HELD_OUT_SAMPLES",
     "auto_material",
+    "refit_on_all_samples",
     "DEFAULT_BUDGET",
 ]
 
@@ -877,3 +878,55 @@ def auto_material(
     best.settings["auto"] = {"budget_bytes": int(budget), "error": criterion}
     report("done", 1.0)
     return best
+
+
+def refit_on_all_samples(brdf: MeasuredBrdf, fact: Factorization, *, backend: str = "auto",
+                         loss: str = "render") -> Factorization:
+    """``fact`` (a fit of raw samples, chosen on its held-out 20 %) fitted again with the same layout,
+    resolution, λ and refinement on every sample, held-out ones included: the fit an asset holds.
+
+    The choice among candidates needs samples that no candidate saw (:func:`held_out_samples`); once it is
+    made they are measurements like the others, and on a sparse goniometer run the 20 % is a fifth of what
+    the instrument measured (on the in-plane cases of ``usdbrdf.bench.sparse``, d+pgep at the kept
+    resolution and λ 1e-3 fitted on 99 % rather than 80 % rendered FLIP 0.141 against 0.152 (vch) and 0.294
+    against 0.302 (cc) against the dense truth; docs/tuning.md). ``holdout_errors`` stay the choice's — the
+    honest estimate, which the quality floor of ``convert`` reads too; ``diagnostics["refit"]`` records the
+    sample count, the choice's held-out ``render_rmse`` and the refit's on the same samples (which it saw). The
+    refit is kept only where that error is at most the choice's (a fit that does worse on samples it was given
+    than one that never saw them went wrong); else ``fact`` is returned with ``refit.kept`` False. Data with a
+    dense evaluator, fits that hold a residual table or flat factors (built from the interpolant, not from
+    the split) are returned as they are."""
+    from .sampling import has_dense_evaluator
+
+    if has_dense_evaluator(brdf) or fact.layout.table_textures or fact.settings.get("method") != "lobes":
+        return fact
+    from ..metrics import held_out_render_errors
+
+    seed = int(fact.settings.get("seed", 0))
+    keep = brdf.valid & (brdf.weights > 0)
+    everything, prior = with_prior(brdf.subset(keep), seed)
+    held, held_method = held_out_part(brdf, seed)
+    refined = bool((fact.diagnostics.get("refine") or {}).get("accepted"))
+    auto = "auto" in fact.diagnostics
+    method = f"raw samples (all {int(keep.sum())}, after the choice on 80 %){prior}"
+    again = fit_material(brdf, fact.layout.name, int(fact.layout.resolution), float(fact.settings["smoothness"]),
+                         refined, refine_samples=AUTO_REFINE_SAMPLES if auto else REFINE_SAMPLES,
+                         refine_maxiter=AUTO_REFINE_MAXITER if auto else REFINE_MAXITER, seed=seed, backend=backend,
+                         data=(everything, held, method), loss=loss)
+    errors = held_out_render_errors({"choice": as_stored(fact).evaluate, "refit": as_stored(again).evaluate}, held)
+    before, after = errors["choice"]["render_rmse"], errors["refit"]["render_rmse"]
+    kept = bool(math.isfinite(after) and after <= before)
+    info = {"samples": int(keep.sum()), "kept": kept, "held_out": held_method,
+            "choice_held_out_render_rmse": before, "refit_render_rmse_on_those_samples": after,
+            "choice_held_out": errors["choice"]}
+    if not kept:
+        fact.diagnostics["refit"] = info
+        return fact
+    again.diagnostics = {**fact.diagnostics, "errors": again.diagnostics.get("errors"),
+                         "refine": again.diagnostics.get("refine"), "samples_method": method,
+                         "samples_used": again.diagnostics.get("samples_used"), "refit": info,
+                         "fit_seconds": float(fact.diagnostics.get("fit_seconds") or 0.0)
+                         + float(again.diagnostics.get("fit_seconds") or 0.0)}
+    again.settings = {**fact.settings, **{k: v for k, v in again.settings.items() if k != "samples"},
+                      "samples": method}
+    return again
