@@ -13,6 +13,7 @@ passes against the measurement's reference.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -55,12 +56,58 @@ def decompose(asset: Path, sky: Path, size: int, rounds: int) -> dict:
 
     ref, ref2, fac_mc = mc(brdf.evaluate, 1), mc(brdf.evaluate, 2), mc(fac.evaluate, 3)
     exposure = exposure_for(ref, mask)
+    exact = np.zeros(factored.shape)
+    exact[mask] = table_exact(uu.read_dome_table(scene.layer), gbuf, mask, dome, scene.camera.eye)
 
     def flip(a, b):
         return float(compare.flip(a, b, mask, "HDR", exposure)[1])
 
     return {"noise": flip(ref, ref2), "fit": flip(ref, fac_mc), "shading": flip(fac_mc, factored),
+            "exact": flip(fac_mc, exact), "maps": flip(exact, factored),
             "factored": flip(ref, factored), "fallback": flip(ref, fallback)}
+
+
+def table_exact(table, gbuf, mask, dome, eye) -> np.ndarray:
+    """(P, 3): each pixel of ``mask`` shaded as the dome table says — T_d(θ_o) times the cosine lobe and
+    Σ_k T_k(θ_o) times prefilter lobe k, read between bins as the shader reads them — but with every kernel
+    integrated exactly against the dome (quadrature on the table's sphere grid about the pixel's mirror
+    direction, the environment's texels as constant patches, as the Monte Carlo reference reads them): lobe
+    k as the fit takes it, the blend of the two prefiltered mips a lookup at r_k reads
+    (:func:`usdbrdf.dome.storm_prefilter_kernel`, this environment's chain), each integrated exactly rather
+    than read from Storm's maps."""
+    from usdbrdf import dome as D
+    from usdbrdf.geometry import normalize
+    from usdbrdf.verify.dome_gl import prefilter_levels
+
+    p = gbuf.position[mask]
+    n = normalize(gbuf.normal[mask])
+    v = normalize(np.asarray(eye, dtype=np.float64) - p)
+    cos_o = np.clip((n * v).sum(axis=1), 0.0, 1.0)
+    x = v - cos_o[:, None] * n
+    side = np.cross(n, [0.0, 1.0, 0.0])
+    x = np.where(np.linalg.norm(x, axis=1, keepdims=True) > 1e-6, x, side)
+    x = normalize(x)
+    y = np.cross(n, x)
+    t_d, t_k, rough, beta = D.dome_table_shade(table, cos_o)
+    to_dome = np.asarray(dome.to_dome, dtype=np.float64)
+    scale = np.asarray(dome.radiance, dtype=np.float64)
+    out = np.zeros((len(p), 3))
+    up = np.array([0.0, 0.0, 1.0])
+    height, width = dome.environment.shape
+    levels = prefilter_levels(width, height)
+    for i in range(len(p)):
+        so = math.sqrt(max(0.0, 1.0 - cos_o[i] ** 2))
+        mirror = np.array([-so, 0.0, cos_o[i]])
+        dirs, w = D._sphere_grid(mirror)
+        world = dirs[:, :1] * x[i] + dirs[:, 1:2] * y[i] + dirs[:, 2:3] * n[i]
+        radiance = dome.environment.texel_radiance(world @ to_dome.T) * scale  # (M, 3)
+        value = t_d[i] * ((w * np.maximum(dirs[:, 2], 0.0) / math.pi) @ radiance)
+        for k in range(t_k.shape[0]):
+            c = (1.0 - beta[k, i]) * up + beta[k, i] * mirror
+            kernel = D.storm_prefilter_kernel(c / np.linalg.norm(c), dirs, [rough[k, i]], w, levels)[0]
+            value = value + t_k[k, i] * ((w * kernel) @ radiance)
+        out[i] = np.maximum(value, 0.0)
+    return out
 
 
 def main(argv=None) -> int:
@@ -71,12 +118,12 @@ def main(argv=None) -> int:
     parser.add_argument("--sky", type=Path, default=REPO / "examples" / "data" / "sky_sun.exr")
     args = parser.parse_args(argv)
     print("| asset | reference noise | factorization vs measurement (MC) | real-time vs factorization (MC) | "
-          "factored | fallback |")
-    print("|---|---|---|---|---|---|")
+          "table with exact kernels vs factorization (MC) | real-time vs table with exact kernels | factored | fallback |")
+    print("|---|---|---|---|---|---|---|---|")
     for asset in args.assets:
         r = decompose(asset, args.sky, args.size, args.rounds)
-        print(f"| {asset.name} | {r['noise']:.4f} | {r['fit']:.4f} | {r['shading']:.4f} | {r['factored']:.4f} | "
-              f"{r['fallback']:.4f} |", flush=True)
+        print(f"| {asset.name} | {r['noise']:.4f} | {r['fit']:.4f} | {r['shading']:.4f} | {r['exact']:.4f} | "
+              f"{r['maps']:.4f} | {r['factored']:.4f} | {r['fallback']:.4f} |", flush=True)
     return 0
 
 
