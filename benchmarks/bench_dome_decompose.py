@@ -83,11 +83,7 @@ def table_exact(table, gbuf, mask, dome, eye) -> np.ndarray:
     n = normalize(gbuf.normal[mask])
     v = normalize(np.asarray(eye, dtype=np.float64) - p)
     cos_o = np.clip((n * v).sum(axis=1), 0.0, 1.0)
-    x = v - cos_o[:, None] * n
-    side = np.cross(n, [0.0, 1.0, 0.0])
-    x = np.where(np.linalg.norm(x, axis=1, keepdims=True) > 1e-6, x, side)
-    x = normalize(x)
-    y = np.cross(n, x)
+    x, y = D.slice_frame(n, v)
     t_d, t_k, rough, beta = D.dome_table_shade(table, cos_o)
     to_dome = np.asarray(dome.to_dome, dtype=np.float64)
     scale = np.asarray(dome.radiance, dtype=np.float64)

@@ -29,18 +29,16 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _sphere(size: int):
+    from usdbrdf import dome as D
+
     xs = (np.arange(size) + 0.5) / size * 2.0 - 1.0
     x, y = np.meshgrid(xs, -xs)
     mask = x * x + y * y < 0.98
     n = np.stack([x[mask], y[mask], np.sqrt(np.maximum(0.0, 1.0 - x[mask] ** 2 - y[mask] ** 2))], axis=1)
     e = np.array([0.0, 0.0, 1.0])
     cos_o = n @ e
-    t = e[None] - cos_o[:, None] * n  # the tangent towards the viewer: the slice's +x
-    norm = np.linalg.norm(t, axis=1, keepdims=True)
-    side = np.cross(n, [0.0, 1.0, 0.0])
-    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-12)
-    t = np.where(norm > 1e-6, t / np.maximum(norm, 1e-12), side)
-    return mask, n, t, np.cross(n, t), cos_o
+    t, b = D.slice_frame(n, np.broadcast_to(e, n.shape))
+    return mask, n, t, b, cos_o
 
 
 def _integrate(env, slices, nearest, frames, kernels_of_bin) -> np.ndarray:

@@ -497,6 +497,19 @@ def _slice(evaluate, channels: int, theta_o: float, azimuths: int):
     return dirs, w, albedo, g, mirror
 
 
+def slice_frame(n, v) -> tuple[np.ndarray, np.ndarray]:
+    """The world directions (P, 3) of the slice's local +x and +y (:func:`_slice`) at unit normals ``n`` (P, 3) seen
+    from unit directions ``v`` (P, 3, towards the viewer): +x the tangent towards the viewer, so that w_o =
+    (sin θ_o, 0, cos θ_o) (at normal incidence the tangent n × +Y), +y = n × x."""
+    n = np.asarray(n, dtype=np.float64)
+    t = np.asarray(v, dtype=np.float64) - (n * v).sum(axis=1, keepdims=True) * n
+    norm = np.linalg.norm(t, axis=1, keepdims=True)
+    side = np.cross(n, [0.0, 1.0, 0.0])
+    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-12)
+    x = np.where(norm > 1e-6, t / np.maximum(norm, 1e-12), side)
+    return x, np.cross(n, x)
+
+
 def dome_table_shade(table, cos_o) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(T_d (..., 3), T (K, ..., 3), r (K, ...), β (K, ...)) at cos θ_o (...,) as the shader reads a table of K
     lobes: linear between bin centres, clamped."""
