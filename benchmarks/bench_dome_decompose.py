@@ -5,9 +5,15 @@ bundled ``examples/data/sky_sun.exr``) on the verifier's default sphere: two ind
 references of the measurement (their FLIP: the noise), the same Monte Carlo of the *factorization* (its
 FLIP against the measurement's: what the fit loses under the dome), the real-time factored pass against the
 factorization's Monte Carlo (what the dome table and Storm's maps lose), and the factored and fallback
-passes against the measurement's reference.
+passes against the measurement's reference. For scale, the fallback's real-time pass against the same Monte
+Carlo of the fallback's own BRDF (:meth:`usdbrdf.verify.reference.PreviewGgx.evaluate`): what Storm's split sum
+on its own maps loses for a material Storm itself defines. ``--fallback-table`` prints a second table: a dome
+table fitted to the fallback's own GGX (:func:`usdbrdf.dome.fit_dome_table` on
+:meth:`~usdbrdf.verify.reference.PreviewGgx.evaluate`) and drawn by the factored pass, against that BRDF's Monte
+Carlo, in real time and with exact kernels — the table's method on a BRDF Storm's maps are built for.
 
     .venv/bin/python benchmarks/bench_dome_decompose.py ASSET ... [--size 128] [--rounds 64] [--sky ENV.exr]
+        [--fallback-table]
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ def decompose(asset: Path, sky: Path, size: int, rounds: int) -> dict:
         return img
 
     ref, ref2, fac_mc = mc(brdf.evaluate, 1), mc(brdf.evaluate, 2), mc(fac.evaluate, 3)
+    preview_mc = mc(preview.evaluate, 4)
     exposure = exposure_for(ref, mask)
     exact = np.zeros(factored.shape)
     exact[mask] = table_exact(uu.read_dome_table(scene.layer), gbuf, mask, dome, scene.camera.eye)
@@ -64,7 +71,49 @@ def decompose(asset: Path, sky: Path, size: int, rounds: int) -> dict:
 
     return {"noise": flip(ref, ref2), "fit": flip(ref, fac_mc), "shading": flip(fac_mc, factored),
             "exact": flip(fac_mc, exact), "maps": flip(exact, factored),
-            "factored": flip(ref, factored), "fallback": flip(ref, fallback)}
+            "factored": flip(ref, factored), "fallback": flip(ref, fallback),
+            "fallback_self": flip(preview_mc, fallback)}
+
+
+def fallback_table(asset: Path, sky: Path, size: int, rounds: int) -> dict:
+    """The dome table fitted to ``asset``'s fallback GGX, drawn in real time (the factored pass, whose dome shading
+    reads only the table) and with exact kernels, each against the Monte Carlo of that GGX; and Storm's split
+    sum (the fallback pass) against the same."""
+    from pxr import UsdShade
+
+    import usdbrdf.usd as uu
+    from usdbrdf.dome import fit_dome_table
+    from usdbrdf.verify import compare
+    from usdbrdf.verify.dome_reference import shade_dome
+    from usdbrdf.verify.reference import PreviewGgx
+    from usdbrdf.verify.render import MaterialGpu, Renderer
+    from usdbrdf.verify.report import exposure_for
+    from usdbrdf.verify.scene import dome_from_file, load_scene
+
+    dome = dome_from_file(sky)
+    scene = load_scene(asset, dome=dome)
+    path = scene.materials[0]
+    preview = PreviewGgx.from_material(UsdShade.Material(scene.stage.GetPrimAtPath(path)))
+    table = fit_dome_table(preview.evaluate, 3)
+    renderer = Renderer(scene, {path: MaterialGpu(uu.read_material_asset(scene.layer), preview, None, table)}, size)
+    try:
+        gbuf = renderer.gbuffer()
+        realtime, split_sum = renderer.render("factored"), renderer.render("preview")
+    finally:
+        renderer.release()
+        renderer.ctx.release()
+    mask = gbuf.covered
+    truth = np.zeros(realtime.shape)
+    truth[mask] = shade_dome(preview.evaluate, gbuf, mask, dome, scene.camera.eye, preview.alpha, rounds, 4).radiance
+    exact = np.zeros(realtime.shape)
+    exact[mask] = table_exact(table, gbuf, mask, dome, scene.camera.eye)
+    exposure = exposure_for(truth, mask)
+
+    def flip(a, b):
+        return float(compare.flip(a, b, mask, "HDR", exposure)[1])
+
+    return {"alpha": preview.alpha, "realtime": flip(truth, realtime), "exact": flip(truth, exact),
+            "maps": flip(exact, realtime), "split_sum": flip(truth, split_sum)}
 
 
 def table_exact(table, gbuf, mask, dome, eye) -> np.ndarray:
@@ -112,14 +161,26 @@ def main(argv=None) -> int:
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--rounds", type=int, default=64)
     parser.add_argument("--sky", type=Path, default=REPO / "examples" / "data" / "sky_sun.exr")
+    parser.add_argument("--fallback-table", action="store_true",
+                        help="also the table's method on each asset's fallback GGX (a second table)")
     args = parser.parse_args(argv)
     print("| asset | reference noise | factorization vs measurement (MC) | real-time vs factorization (MC) | "
-          "table with exact kernels vs factorization (MC) | real-time vs table with exact kernels | factored | fallback |")
-    print("|---|---|---|---|---|---|---|---|")
+          "table with exact kernels vs factorization (MC) | real-time vs table with exact kernels | factored | fallback | "
+          "fallback real-time vs its own BRDF (MC) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for asset in args.assets:
         r = decompose(asset, args.sky, args.size, args.rounds)
         print(f"| {asset.name} | {r['noise']:.4f} | {r['fit']:.4f} | {r['shading']:.4f} | {r['exact']:.4f} | "
-              f"{r['maps']:.4f} | {r['factored']:.4f} | {r['fallback']:.4f} |", flush=True)
+              f"{r['maps']:.4f} | {r['factored']:.4f} | {r['fallback']:.4f} | {r['fallback_self']:.4f} |", flush=True)
+    if args.fallback_table:
+        print()
+        print("| asset | fallback α | its table, real-time vs its MC | its table, exact kernels vs its MC | "
+              "real-time vs exact kernels | Storm's split sum vs its MC |")
+        print("|---|---|---|---|---|---|")
+        for asset in args.assets:
+            r = fallback_table(asset, args.sky, args.size, args.rounds)
+            print(f"| {asset.name} | {r['alpha']:.3f} | {r['realtime']:.4f} | {r['exact']:.4f} | {r['maps']:.4f} | "
+                  f"{r['split_sum']:.4f} |", flush=True)
     return 0
 
 
