@@ -28,47 +28,73 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 
-def decompose(asset: Path, sky: Path, size: int, rounds: int) -> dict:
+def _render(asset: Path, sky: Path, size: int, fallback_table: bool = False) -> dict:
+    """``asset`` on the verifier's sphere lit only by ``sky``: its scene, dome, factorization, fallback, the dome
+    table drawn (the asset's, or with ``fallback_table`` one fitted to the fallback's GGX), the G-buffer and the
+    real-time factored and fallback images."""
     from pxr import UsdShade
 
     import usdbrdf.usd as uu
-    from usdbrdf.verify import compare
-    from usdbrdf.verify.dome_reference import shade_dome
-    from usdbrdf.verify.reference import PreviewGgx, load_measurement, resolve_source
+    from usdbrdf.dome import fit_dome_table
+    from usdbrdf.verify.reference import PreviewGgx
     from usdbrdf.verify.render import MaterialGpu, Renderer
-    from usdbrdf.verify.report import exposure_for
     from usdbrdf.verify.scene import dome_from_file, load_scene
 
     dome = dome_from_file(sky)
     scene = load_scene(asset, dome=dome)
     path = scene.materials[0]
-    prim = scene.stage.GetPrimAtPath(path)
     fac = uu.read_material_asset(scene.layer)
-    preview = PreviewGgx.from_material(UsdShade.Material(prim))
-    brdf = load_measurement(resolve_source(prim)[0], fac.color_space)
-    renderer = Renderer(scene, {path: MaterialGpu(fac, preview, None, uu.read_dome_table(scene.layer))}, size)
+    preview = PreviewGgx.from_material(UsdShade.Material(scene.stage.GetPrimAtPath(path)))
+    table = fit_dome_table(preview.evaluate, 3) if fallback_table else uu.read_dome_table(scene.layer)
+    renderer = Renderer(scene, {path: MaterialGpu(fac, preview, None, table)}, size)
     try:
         gbuf = renderer.gbuffer()
         factored, fallback = renderer.render("factored"), renderer.render("preview")
     finally:
         renderer.release()
         renderer.ctx.release()
-    mask = gbuf.covered
+    return {"scene": scene, "dome": dome, "fac": fac, "preview": preview, "table": table, "gbuf": gbuf,
+            "factored": factored, "fallback": fallback}
 
-    def mc(evaluate, seed):
-        img = np.zeros(factored.shape)
-        img[mask] = shade_dome(evaluate, gbuf, mask, dome, scene.camera.eye, preview.alpha, rounds, seed).radiance
-        return img
 
-    ref, ref2, fac_mc = mc(brdf.evaluate, 1), mc(brdf.evaluate, 2), mc(fac.evaluate, 3)
-    preview_mc = mc(preview.evaluate, 4)
-    exposure = exposure_for(ref, mask)
-    exact = np.zeros(factored.shape)
-    exact[mask] = table_exact(uu.read_dome_table(scene.layer), gbuf, mask, dome, scene.camera.eye)
+def _monte_carlo(r: dict, evaluate, rounds: int, seed: int) -> np.ndarray:
+    """The dome reference of ``evaluate`` (:func:`usdbrdf.verify.dome_reference.shade_dome`) on ``r``'s pixels."""
+    from usdbrdf.verify.dome_reference import shade_dome
 
-    def flip(a, b):
-        return float(compare.flip(a, b, mask, "HDR", exposure)[1])
+    mask = r["gbuf"].covered
+    img = np.zeros(r["factored"].shape)
+    img[mask] = shade_dome(evaluate, r["gbuf"], mask, r["dome"], r["scene"].camera.eye, r["preview"].alpha, rounds,
+                           seed).radiance
+    return img
 
+
+def _table_exact(r: dict) -> np.ndarray:
+    """:func:`table_exact` of ``r``'s table on its pixels, as an image."""
+    mask = r["gbuf"].covered
+    img = np.zeros(r["factored"].shape)
+    img[mask] = table_exact(r["table"], r["gbuf"], mask, r["dome"], r["scene"].camera.eye)
+    return img
+
+
+def _flip(r: dict, exposure: float):
+    """HDR-FLIP on ``r``'s object pixels at ``exposure``."""
+    from usdbrdf.verify import compare
+
+    return lambda a, b: float(compare.flip(a, b, r["gbuf"].covered, "HDR", exposure)[1])
+
+
+def decompose(asset: Path, sky: Path, size: int, rounds: int) -> dict:
+    from usdbrdf.verify.reference import load_measurement, resolve_source
+    from usdbrdf.verify.report import exposure_for
+
+    r = _render(asset, sky, size)
+    prim = r["scene"].stage.GetPrimAtPath(r["scene"].materials[0])
+    brdf = load_measurement(resolve_source(prim)[0], r["fac"].color_space)
+    ref, ref2 = _monte_carlo(r, brdf.evaluate, rounds, 1), _monte_carlo(r, brdf.evaluate, rounds, 2)
+    fac_mc, preview_mc = _monte_carlo(r, r["fac"].evaluate, rounds, 3), _monte_carlo(r, r["preview"].evaluate, rounds, 4)
+    exact = _table_exact(r)
+    flip = _flip(r, exposure_for(ref, r["gbuf"].covered))
+    factored, fallback = r["factored"], r["fallback"]
     return {"noise": flip(ref, ref2), "fit": flip(ref, fac_mc), "shading": flip(fac_mc, factored),
             "exact": flip(fac_mc, exact), "maps": flip(exact, factored),
             "factored": flip(ref, factored), "fallback": flip(ref, fallback),
@@ -79,41 +105,14 @@ def fallback_table(asset: Path, sky: Path, size: int, rounds: int) -> dict:
     """The dome table fitted to ``asset``'s fallback GGX, drawn in real time (the factored pass, whose dome shading
     reads only the table) and with exact kernels, each against the Monte Carlo of that GGX; and Storm's split
     sum (the fallback pass) against the same."""
-    from pxr import UsdShade
-
-    import usdbrdf.usd as uu
-    from usdbrdf.dome import fit_dome_table
-    from usdbrdf.verify import compare
-    from usdbrdf.verify.dome_reference import shade_dome
-    from usdbrdf.verify.reference import PreviewGgx
-    from usdbrdf.verify.render import MaterialGpu, Renderer
     from usdbrdf.verify.report import exposure_for
-    from usdbrdf.verify.scene import dome_from_file, load_scene
 
-    dome = dome_from_file(sky)
-    scene = load_scene(asset, dome=dome)
-    path = scene.materials[0]
-    preview = PreviewGgx.from_material(UsdShade.Material(scene.stage.GetPrimAtPath(path)))
-    table = fit_dome_table(preview.evaluate, 3)
-    renderer = Renderer(scene, {path: MaterialGpu(uu.read_material_asset(scene.layer), preview, None, table)}, size)
-    try:
-        gbuf = renderer.gbuffer()
-        realtime, split_sum = renderer.render("factored"), renderer.render("preview")
-    finally:
-        renderer.release()
-        renderer.ctx.release()
-    mask = gbuf.covered
-    truth = np.zeros(realtime.shape)
-    truth[mask] = shade_dome(preview.evaluate, gbuf, mask, dome, scene.camera.eye, preview.alpha, rounds, 4).radiance
-    exact = np.zeros(realtime.shape)
-    exact[mask] = table_exact(table, gbuf, mask, dome, scene.camera.eye)
-    exposure = exposure_for(truth, mask)
-
-    def flip(a, b):
-        return float(compare.flip(a, b, mask, "HDR", exposure)[1])
-
-    return {"alpha": preview.alpha, "realtime": flip(truth, realtime), "exact": flip(truth, exact),
-            "maps": flip(exact, realtime), "split_sum": flip(truth, split_sum)}
+    r = _render(asset, sky, size, fallback_table=True)
+    truth = _monte_carlo(r, r["preview"].evaluate, rounds, 4)
+    exact = _table_exact(r)
+    flip = _flip(r, exposure_for(truth, r["gbuf"].covered))
+    return {"alpha": r["preview"].alpha, "realtime": flip(truth, r["factored"]), "exact": flip(truth, exact),
+            "maps": flip(exact, r["factored"]), "split_sum": flip(truth, r["fallback"])}
 
 
 def table_exact(table, gbuf, mask, dome, eye) -> np.ndarray:
@@ -164,23 +163,23 @@ def main(argv=None) -> int:
     parser.add_argument("--fallback-table", action="store_true",
                         help="also the table's method on each asset's fallback GGX (a second table)")
     args = parser.parse_args(argv)
-    print("| asset | reference noise | factorization vs measurement (MC) | real-time vs factorization (MC) | "
-          "table with exact kernels vs factorization (MC) | real-time vs table with exact kernels | factored | fallback | "
-          "fallback real-time vs its own BRDF (MC) |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for asset in args.assets:
-        r = decompose(asset, args.sky, args.size, args.rounds)
-        print(f"| {asset.name} | {r['noise']:.4f} | {r['fit']:.4f} | {r['shading']:.4f} | {r['exact']:.4f} | "
-              f"{r['maps']:.4f} | {r['factored']:.4f} | {r['fallback']:.4f} | {r['fallback_self']:.4f} |", flush=True)
+    tables = [(decompose, ["reference noise", "factorization vs measurement (MC)", "real-time vs factorization (MC)",
+                           "table with exact kernels vs factorization (MC)", "real-time vs table with exact kernels",
+                           "factored", "fallback", "fallback real-time vs its own BRDF (MC)"],
+               ["noise", "fit", "shading", "exact", "maps", "factored", "fallback", "fallback_self"])]
     if args.fallback_table:
-        print()
-        print("| asset | fallback α | its table, real-time vs its MC | its table, exact kernels vs its MC | "
-              "real-time vs exact kernels | Storm's split sum vs its MC |")
-        print("|---|---|---|---|---|---|")
+        tables.append((fallback_table, ["fallback α", "its table, real-time vs its MC",
+                                        "its table, exact kernels vs its MC", "real-time vs exact kernels",
+                                        "Storm's split sum vs its MC"],
+                       ["alpha", "realtime", "exact", "maps", "split_sum"]))
+    for i, (measure, heads, keys) in enumerate(tables):
+        if i:
+            print()
+        print("| asset | " + " | ".join(heads) + " |")
+        print("|---" * (len(heads) + 1) + "|")
         for asset in args.assets:
-            r = fallback_table(asset, args.sky, args.size, args.rounds)
-            print(f"| {asset.name} | {r['alpha']:.3f} | {r['realtime']:.4f} | {r['exact']:.4f} | {r['maps']:.4f} | "
-                  f"{r['split_sum']:.4f} |", flush=True)
+            r = measure(asset, args.sky, args.size, args.rounds)
+            print(f"| {asset.name} | " + " | ".join(f"{r[k]:.4f}" for k in keys) + " |", flush=True)
     return 0
 
 
