@@ -103,7 +103,8 @@ def check_not_worse_than_fallback(fac, preview, judge, source, brdf: MeasuredBrd
         from .factor.lobes import as_stored, held_out_part
         from .metrics import held_out_render_errors
 
-        held, method = held_out_part(brdf)
+        # the fit's own split (its seed): the one a refit's record of the choice was measured on
+        held, method = held_out_part(brdf, int((fac.settings or {}).get("seed", 0)))
         refit = fac.diagnostics.get("refit") or {}
         if refit.get("kept"):  # the asset holds a refit that saw these samples: the choice's fit never did
             errors = {"factored": refit["choice_held_out"],
