@@ -104,7 +104,7 @@ def test_sparse_scattered_data_keeps_the_smoothness_that_predicts_held_out_sampl
     sparse = replace(as_measurement(Microfacet(alpha_x=0.2, f0=(0.8, 0.6, 0.4), kd=(0.1, 0.1, 0.2)), wi, wo),
                      evaluator=None)
     fac = auto_material(sparse, 10**6, [("pgp", 8), ("d+pgp", 8)], refine=False,
-                        also_smoothness=(SPARSE_SMOOTHNESS,))
+                        also_smoothness=(SPARSE_SMOOTHNESS,), table=False)
     rows = fac.diagnostics["auto"]["candidates"]
     tried = {r["smoothness"]: r for r in rows if "smoothness" in r}
     assert set(tried) == {DEFAULT_SMOOTHNESS, SPARSE_SMOOTHNESS}
@@ -131,7 +131,7 @@ def test_a_sparse_fit_chosen_on_held_out_samples_is_refitted_on_all_of_them():
     model = Microfacet(alpha_x=0.2, f0=(0.8, 0.6, 0.4), kd=(0.1, 0.1, 0.2))
     wi, wo = gonio_pairs(PLANE8, 180, seed=0)
     sparse = replace(as_measurement(model, wi, wo), evaluator=None)
-    choice = auto_material(sparse, 10**6, [("d+pgp", 8)], refine=False)
+    choice = auto_material(sparse, 10**6, [("d+pgp", 8)], refine=False, table=False)
     refit = refit_on_all_samples(sparse, choice)
     info = refit.diagnostics["refit"]
     assert info["kept"] and info["samples"] == sparse.valid_count == len(wi)
@@ -152,3 +152,33 @@ def test_a_sparse_fit_chosen_on_held_out_samples_is_refitted_on_all_of_them():
     assert fresh[1] < fresh[0]
     dense = as_measurement(model, *sample_pairs(2000, seed=3))
     assert refit_on_all_samples(dense, choice) is choice
+
+
+def test_a_sparse_run_keeps_a_fitted_residual_table_that_renders_closer_to_the_dense_truth(shared_data):
+    """A colour-shifting lacquer sampled as an in-plane goniometer does (cc_ibiza_sunset, 1,436 samples, no
+    evaluator): the product cannot hold its look, ``auto`` keeps the factors plus a residual table fitted to the
+    samples, and that asset, refitted on every sample, is closer than the factors alone to the dense RGL file at
+    render-distributed pairs off the instrument's plane (which no fit saw)."""
+    from usdbrdf.bench.sparse import build_sparse, sparse_case
+    from usdbrdf.factor.lobes import as_stored, auto_material, refit_on_all_samples
+    from usdbrdf.factor.sampling import render_pairs
+    from usdbrdf.metrics import render_rmse, render_weights
+
+    sparse, truth = build_sparse(sparse_case("cc_plane8"), shared_data)
+    assert truth is not None and sparse.evaluator is None
+    fac = auto_material(sparse, 10**6, [("d+pgep", 8)], refine=False, flat_table=False)
+    assert fac.layout.name.startswith("d+pgep+t") and fac.diagnostics["table"]["fitted"]
+    refit = refit_on_all_samples(sparse, fac)
+    assert refit.diagnostics["refit"]["kept"] and refit.layout.name == fac.layout.name
+    rows = fac.diagnostics["auto"]["candidates"]
+    base = next(r for r in rows if r["layout"] == "d+pgep" and r["selected"] is False and "holdout_errors" in r)
+    factors_alone = auto_material(sparse, 10**6, [("d+pgep", 8)], refine=False, table=False)
+    assert fac.diagnostics["holdout_errors"]["render_rmse"] < 0.9 * base["error"]
+    pi, po, measure = render_pairs(6000, 11, 0.5)
+    dense = np.asarray(truth.evaluate(pi, po)).reshape(len(pi), -1)
+    weights = render_weights(pi, po, measure)
+
+    def error(f):
+        return render_rmse(as_stored(f).evaluate(pi, po), dense, pi, weights)
+
+    assert error(refit) < 0.9 * error(refit_on_all_samples(sparse, factors_alone))

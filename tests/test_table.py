@@ -11,7 +11,7 @@ from usdbrdf import geometry as g
 from usdbrdf.factor import Factorization, get_layout
 from usdbrdf.factor.sampling import render_pairs
 from usdbrdf.factor.table import (TABLE_COLUMNS, TABLE_OFFSET, TABLE_RESOLUTION, TABLE_SHAPE, cell_directions,
-                                  cell_means, ratio_table, table_coordinates, table_lookup)
+                                  cell_means, fitted_ratio_table, ratio_table, table_coordinates, table_lookup)
 
 NU, NV, NW = TABLE_SHAPE
 
@@ -78,6 +78,54 @@ def test_ratio_of_the_model_to_itself_is_one_and_reproduces_the_reference_at_the
     assert eps.shape == (3,) and np.all(eps == eps[0])
     assert eps[0] == pytest.approx(TABLE_OFFSET * np.median(ref[ok].mean(axis=-1)))
     assert np.allclose((fit + eps) * ratio - eps, ref, rtol=1e-12, atol=1e-12)
+
+
+def _gonio_run(count: int, seed: int):
+    """Pairs spread over both hemispheres, above the horizon (scattered, like a goniometer's)."""
+    wi, wo, _ = render_pairs(count, seed, 0.5)
+    return wi, wo
+
+
+def test_a_fitted_table_of_a_smooth_ratio_reproduces_it_where_the_samples_are():
+    # f = F · g with g smooth in (u, v, w): the fitted ratio, offset by ε as the term renders, is g where the
+    # samples lie (within the smoothness' pull), checked at other pairs than those fitted
+    def model(wi, wo):
+        return np.stack([0.3 + wi[:, 2] * wo[:, 2], 0.2 + 0 * wi[:, 2], 0.5 + 0.2 * wo[:, 2]], axis=-1)
+
+    def ratio(wi, wo):
+        u, v, w = table_coordinates(wi, wo).T
+        return np.stack([np.exp(0.6 * u - 0.4 * v), 1.5 + 0 * u, 1.0 + 0.3 * w], axis=-1)
+
+    wi, wo = _gonio_run(40_000, 1)
+    values = model(wi, wo) * ratio(wi, wo)
+    atlas, eps = fitted_ratio_table(wi, wo, values, np.ones(len(wi)), model, 3)
+    twi, two = _gonio_run(2_000, 2)
+    uvw = table_coordinates(twi, two)
+    inner = np.all((uvw > 0.1) & (uvw < 0.9), axis=1)
+    rendered = (model(twi, two) + eps) * table_lookup(atlas, uvw) - eps
+    truth = model(twi, two) * ratio(twi, two)
+    rel = np.abs(rendered[inner] / truth[inner] - 1.0)
+    assert np.median(rel) < 0.01 and np.quantile(rel, 0.95) < 0.05
+
+
+def test_a_fitted_table_is_one_where_no_sample_speaks():
+    # samples only at θ_d < 30°: cells far beyond keep the factors alone (ratio 1), cells among them follow them;
+    # a ridge as strong as the smoothness lets the samples' pull fade within about a cell
+    def model(wi, wo):
+        return np.ones((len(wi), 3))
+
+    wi, wo = _gonio_run(20_000, 3)
+    near = table_coordinates(wi, wo)[:, 1] < 1 / 3
+    atlas, eps = fitted_ratio_table(wi[near], wo[near], 2.0 * np.ones((int(near.sum()), 3)),
+                                    np.ones(int(near.sum())), model, 3, smoothness=1e-5, ridge=1e-5)
+    uvw = np.array([[0.5, 0.1, 0.5], [0.5, 0.95, 0.5]])
+    looked = table_lookup(atlas, uvw)
+    assert np.allclose((1.0 + eps) * looked[0] - eps, 2.0, rtol=0.02)  # the samples' value, as rendered
+    assert np.allclose(looked[1], 1.0, rtol=0.05)  # the factors' own
+    # the first column along u and the first row along v are one value for every w (φ_d is not seen there)
+    cells = atlas.reshape(TABLE_RESOLUTION // NV, NV, TABLE_COLUMNS, NU, 3)
+    assert np.ptp(cells[:, :, :, 0, :], axis=(0, 2)).max() == 0.0
+    assert np.ptp(cells[:, 0, :, :, :], axis=(0, 1)).max() == 0.0
 
 
 def test_a_table_on_flat_factors_renders_the_reference_between_the_cell_centres():

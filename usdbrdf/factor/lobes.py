@@ -638,18 +638,28 @@ def with_residual_table(fact: Factorization, brdf: MeasuredBrdf, held: MeasuredB
                         judge: Judge | None = None, fit: MeasuredBrdf | None = None,
                         projection: str = "rusinkiewicz_table") -> Factorization:
     """``fact`` plus the residual table lobe M (:mod:`usdbrdf.factor.table`): the ratio of the reference
-    evaluation (``brdf``'s evaluator, or the IDW interpolant the verifier renders for scattered data) to
-    what ``fact``'s asset stores, at the table's cells. Held-out errors (and with ``fit``, the fit samples'
-    errors; else None) and the judge's score are measured again on the result as stored;
-    ``diagnostics["table"]`` records the seconds, ε and the score before. ``projection`` picks the table's
+    evaluation to what ``fact``'s asset stores. With an evaluator (``brdf``'s own) the ratio of the two at
+    the table's cells (:func:`~usdbrdf.factor.table.ratio_table`); samples judged by a ``judge`` (the probe
+    against the interpolant the verifier renders) the ratio to that interpolant; samples judged on held-out
+    samples (no ``judge``, :func:`table_is_fitted`) a table fitted to ``brdf``'s samples that tends to 1 where
+    they are silent (:func:`~usdbrdf.factor.table.fitted_ratio_table`): an interpolant of a sparse run knows
+    nothing off the instrument's plane, the factors do. Held-out errors (and with ``fit``, the fit samples' errors; else None)
+    and the judge's score are measured again on the result as stored; ``diagnostics["table"]`` records the
+    seconds, ε, how the table was made (``fitted``) and the score before. ``projection`` picks the table's
     shape (:data:`usdbrdf.factor.table.TABLES`)."""
     from ..interpolate import with_interpolator
     from .layouts import TABLE_VARIANTS, with_table
-    from .table import ratio_table
+    from .table import fitted_ratio_table, ratio_table
 
     t0 = time.perf_counter()
-    atlas, eps = ratio_table(with_interpolator(brdf).evaluate, as_stored(fact).evaluate, fact.num_channels,
-                             shape=projection)
+    fitted = table_is_fitted(brdf, judge)
+    if fitted:
+        keep = brdf.valid & (brdf.weights > 0)
+        atlas, eps = fitted_ratio_table(brdf.wi[keep], brdf.wo[keep], brdf.values[keep], brdf.weights[keep],
+                                        as_stored(fact).evaluate, fact.num_channels, shape=projection)
+    else:
+        atlas, eps = ratio_table(with_interpolator(brdf).evaluate, as_stored(fact).evaluate, fact.num_channels,
+                                 shape=projection)
     suffix = next(s for s, proj in TABLE_VARIANTS.items() if proj == projection)
     layout = with_table(fact.layout, suffix)
     out = Factorization(
@@ -663,11 +673,17 @@ def with_residual_table(fact: Factorization, brdf: MeasuredBrdf, held: MeasuredB
     eps_render = float(eps_render) if eps_render is not None else None
     out.diagnostics["holdout_errors"] = _errors(stored, held, eps_render)
     out.diagnostics["errors"] = _errors(stored, fit, eps_render) if fit is not None else None
-    out.diagnostics["table"] = {"offset": eps.tolist(), "score_before": fact.diagnostics.get("judge"),
+    out.diagnostics["table"] = {"offset": eps.tolist(), "fitted": fitted, "score_before": fact.diagnostics.get("judge"),
                                 "holdout_render_rmse_before": (fact.diagnostics.get("holdout_errors") or {}).get("render_rmse")}
     out.diagnostics["judge"] = float(judge(stored)) if judge is not None else None
     out.diagnostics["table"]["seconds"] = time.perf_counter() - t0
     return out
+
+
+def table_is_fitted(reference: MeasuredBrdf, judge: Judge | None) -> bool:
+    """Whether :func:`with_residual_table` fits its table to ``reference``'s samples (no evaluator, no judge)
+    rather than dividing cell means of an evaluator or interpolant."""
+    return judge is None and reference.evaluator is None
 
 
 #: The layout and texels per side of the flat factors that carry a table alone (:func:`flat_factors`): the
@@ -838,12 +854,20 @@ def auto_material(
 
         base, base_row, worth = best, best_row, score(best) > TABLE_ABOVE
         reference = table_reference(brdf, data[0])
-        bases = [(base.layout, base_row["resolution"], base_row["refined"], False)]
-        if flat_table:
-            bases.append((get_layout(FLAT_LAYOUT, FLAT_RESOLUTION), FLAT_RESOLUTION, False, True))
-        flat = None  # built once, and only where a table on it is tried
-        for (under_layout, resolution, refined, on_flat), (suffix, projection) in itertools.product(
+        bases = [(base, base_row["resolution"], base_row["refined"], False)]
+        if table_is_fitted(reference, judge):
+            # a table fitted to sparse samples leaves the factors to speak where the samples are silent, so
+            # the factors under it need not be the ones kept alone: each resolution's best is tried too
+            # (a coarser, smoother base left vch_plane8's table more to hold; docs/tuning.md)
+            for res in dict.fromkeys(r["resolution"] for r, _ in fits):
+                if res != base_row["resolution"]:
+                    r, f = min(((r, f) for r, f in fits if r["resolution"] == res), key=lambda rf: score(rf[1]))
+                    bases.append((f, res, r["refined"], False))
+        elif flat_table:  # a table of the interpolant or the evaluator alone (flat_factors)
+            bases.append((None, FLAT_RESOLUTION, False, True))
+        for (under, resolution, refined, on_flat), (suffix, projection) in itertools.product(
                 bases, TABLE_VARIANTS.items()):
+            under_layout = get_layout(FLAT_LAYOUT, FLAT_RESOLUTION) if on_flat else under.layout
             variant = with_table(under_layout, suffix)
             nbytes = candidate_texture_bytes(variant, None, brdf.num_channels)
             row = {"layout": variant.name, "resolution": resolution, "texture_bytes": int(nbytes),
@@ -858,11 +882,7 @@ def auto_material(
                 continue
             report(f"residual table {suffix}{' on flat factors' if on_flat else ''}", 0.95)
             if on_flat:
-                if flat is None:
-                    flat = flat_factors(base, brdf)
-                under = flat
-            else:
-                under = base
+                under = flat_factors(base, brdf)
             tabled = with_residual_table(under, reference, data[1], judge, projection=projection)
             row.update({"fitted": True, "seconds": tabled.diagnostics["table"]["seconds"],
                         "holdout_errors": tabled.diagnostics["holdout_errors"], "error": score(tabled)})
@@ -898,8 +918,11 @@ def refit_on_all_samples(brdf: MeasuredBrdf, fact: Factorization, *, backend: st
     the split) are returned as they are."""
     from .sampling import has_dense_evaluator
 
-    if has_dense_evaluator(brdf) or fact.layout.table_textures or fact.settings.get("method") != "lobes":
+    table = fact.diagnostics.get("table") or {}
+    if (has_dense_evaluator(brdf) or (fact.layout.table_textures and not table.get("fitted"))
+            or fact.settings.get("method") != "lobes"):
         return fact
+    from .layouts import base_layout
     from ..metrics import held_out_render_errors
 
     seed = int(fact.settings.get("seed", 0))
@@ -909,10 +932,14 @@ def refit_on_all_samples(brdf: MeasuredBrdf, fact: Factorization, *, backend: st
     refined = bool((fact.diagnostics.get("refine") or {}).get("accepted"))
     auto = "auto" in fact.diagnostics
     method = f"raw samples (all {int(keep.sum())}, after the choice on 80 %){prior}"
-    again = fit_material(brdf, fact.layout.name, int(fact.layout.resolution), float(fact.settings["smoothness"]),
+    projection = next((t.projection for t in fact.layout.additive if t.texture in fact.layout.table_textures), None)
+    under = base_layout(fact.layout) if projection is not None else fact.layout
+    again = fit_material(brdf, under, None, float(fact.settings["smoothness"]),
                          refined, refine_samples=AUTO_REFINE_SAMPLES if auto else REFINE_SAMPLES,
                          refine_maxiter=AUTO_REFINE_MAXITER if auto else REFINE_MAXITER, seed=seed, backend=backend,
                          data=(everything, held, method), loss=loss)
+    if projection is not None:  # the fitted table again, on every measured sample
+        again = with_residual_table(again, measured_part(everything), held, None, everything, projection)
     errors = held_out_render_errors({"choice": as_stored(fact).evaluate, "refit": as_stored(again).evaluate}, held)
     before, after = errors["choice"]["render_rmse"], errors["refit"]["render_rmse"]
     kept = bool(math.isfinite(after) and after <= before)

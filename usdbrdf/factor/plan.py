@@ -44,7 +44,7 @@ SPARSE_RESOLUTION = 32
 #: ``auto`` on data without a dense evaluator tries every candidate at each of these resolutions: a few
 #: thousand scattered samples determine coarse maps better than fine ones, and the held-out samples that
 #: judge them say which (docs/tuning.md).
-SCATTERED_RESOLUTIONS = (8, 16, 32)
+SCATTERED_RESOLUTIONS = (8, 12, 16, 32)
 
 
 def recommended_layout(brdf: MeasuredBrdf) -> str:

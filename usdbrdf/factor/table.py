@@ -28,6 +28,9 @@ mixed along w — :func:`table_lookup` here, ``usdbrdf_table`` in the GLSL, the 
 file's IDW interpolant, the one the verifier renders) and the factored model, each averaged over each
 cell (:data:`SUPERSAMPLE`³ points) and offset by ε, divided — no fit, so it costs evaluations of
 8 × 12,544 pairs (8 × 16,384 for ``…+tw``). The ratio is kept within [:data:`RATIO_MIN`, :data:`RATIO_MAX`] (half float).
+Sparse scattered samples judged on held-out samples get :func:`fitted_ratio_table` instead: the log ratio
+fitted to the samples themselves, smooth between cells and 1 where they are silent, so that off the
+instrument's plane the factors decide rather than the nearest sample.
 
 Why this size (``benchmarks/bench_residual_table.py`` and the probe judge, 128² HDR-FLIP): on
 cc_ibiza_sunset with the ``d+pgep`` 32² asset (probe 0.221), the factors plus a residual of
@@ -47,7 +50,8 @@ from .. import geometry as _g
 from .projections import rusinkiewicz_uvw
 
 __all__ = ["TableShape", "TABLES", "table_shape", "TABLE_SHAPE", "TABLE_RESOLUTION", "TABLE_COLUMNS",
-           "table_coordinates", "table_lookup", "cell_directions", "cell_means", "ratio_table", "SUPERSAMPLE",
+           "table_coordinates", "table_lookup", "cell_directions", "cell_means", "ratio_table", "fitted_ratio_table",
+           "FITTED_SMOOTHNESS", "FITTED_RIDGE", "SUPERSAMPLE",
            "TABLE_OFFSET", "RATIO_MIN", "RATIO_MAX"]
 
 
@@ -201,3 +205,109 @@ def ratio_table(reference, model, channels: int, supersample: int = SUPERSAMPLE,
     eps = TABLE_OFFSET * level if level > 0 else 1e-6
     ratio = (np.maximum(ref, 0.0) + eps) / (np.maximum(fit, 0.0) + eps)
     return np.clip(ratio, RATIO_MIN, RATIO_MAX), np.full(channels, eps)
+
+
+#: Smoothness and ridge of :func:`fitted_ratio_table` (docs/tuning.md): per unit cell, relative to the samples'
+#: total weight; the ridge pulls cells no sample reaches to a ratio of 1 (the factors alone).
+FITTED_SMOOTHNESS, FITTED_RIDGE = 1e-5, 1e-7
+
+
+def _trilinear_rows(uvw: np.ndarray, shape: TableShape):
+    """Sparse (N × cells) matrix of the trilinear weights :func:`table_lookup` applies, cells indexed by atlas
+    texel (row-major, the atlas' own order), so that ``A @ atlas.reshape(-1, C)`` is the lookup."""
+    from scipy.sparse import csr_matrix
+
+    nu, nv, nw = shape.cells
+    res = shape.resolution
+    x = np.clip(uvw[:, 0] * nu - 0.5, 0.0, nu - 1.0)
+    y = np.clip(uvw[:, 1] * nv - 0.5, 0.0, nv - 1.0)
+    z = np.clip(uvw[:, 2] * nw - 0.5, 0.0, nw - 1.0)
+    rows, cols, vals = [], [], []
+    n = len(uvw)
+    for axis_x in (0, 1):
+        for axis_y in (0, 1):
+            for axis_z in (0, 1):
+                x0, y0, z0 = np.floor(x), np.floor(y), np.floor(z)
+                xi = np.minimum(x0 + axis_x, nu - 1).astype(int)
+                yi = np.minimum(y0 + axis_y, nv - 1).astype(int)
+                zi = np.minimum(z0 + axis_z, nw - 1).astype(int)
+                wx = (x - x0) if axis_x else (1.0 - (x - x0))
+                wy = (y - y0) if axis_y else (1.0 - (y - y0))
+                wz = (z - z0) if axis_z else (1.0 - (z - z0))
+                tile_row, tile_col = zi // shape.columns, zi % shape.columns
+                texel = (tile_row * nv + yi) * res + tile_col * nu + xi
+                rows.append(np.arange(n))
+                cols.append(texel)
+                vals.append(wx * wy * wz)
+    return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, res * res))
+
+
+def _cell_laplacian(shape: TableShape):
+    """Sparse first-difference operator between neighbouring cells along u, v and w (atlas texel indices)."""
+    from scipy.sparse import csr_matrix
+
+    nu, nv, nw = shape.cells
+    res = shape.resolution
+    k, j, i = np.meshgrid(np.arange(nw), np.arange(nv), np.arange(nu), indexing="ij")
+    index = ((k // shape.columns) * nv + j) * res + (k % shape.columns) * nu + i
+    pairs = [(index[:, :, :-1], index[:, :, 1:]), (index[:, :-1, :], index[:, 1:, :]), (index[:-1], index[1:])]
+    a = np.concatenate([p[0].ravel() for p in pairs])
+    b = np.concatenate([p[1].ravel() for p in pairs])
+    m = len(a)
+    return csr_matrix((np.concatenate([np.ones(m), -np.ones(m)]), (np.tile(np.arange(m), 2), np.concatenate([a, b]))),
+                      shape=(m, res * res))
+
+
+def fitted_ratio_table(wi, wo, values, weights, model, channels: int,
+                       shape: "TableShape | str | None" = None, smoothness: float = FITTED_SMOOTHNESS,
+                       ridge: float = FITTED_RIDGE) -> tuple[np.ndarray, np.ndarray]:
+    """(M, ε) as :func:`ratio_table` returns, fitted to scattered samples instead of cell means of an evaluator.
+
+    ln M is the weighted least-squares fit of ln((f + ε) / (F + ε)) at the samples (F = ``model``), looked up as
+    the shader does (trilinear), with a first-difference smoothness between neighbouring cells and a ridge
+    toward ln M = 0: where no sample speaks the ratio tends to 1 and the factors decide (the samples' pull
+    fades over about sqrt(smoothness / ridge) cells, 10 at the defaults). An interpolant of a sparse
+    goniometer run has no such fallback (its cells become the nearest sample's), which is why sparse data
+    gets this table and not the cell means of the interpolant."""
+    from scipy.sparse import diags, identity
+    from scipy.sparse.linalg import splu
+
+    shape = table_shape(shape)
+    wi, wo = np.asarray(wi, dtype=np.float64), np.asarray(wo, dtype=np.float64)
+    f = np.maximum(np.asarray(values, dtype=np.float64).reshape(len(wi), -1)[:, :channels], 0.0)
+    w = np.asarray(weights, dtype=np.float64)
+    ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6) & np.all(np.isfinite(f), axis=1) & (w > 0)
+    wi, wo, f, w = wi[ok], wo[ok], f[ok], w[ok]
+    level = float(np.median(np.mean(f, axis=-1))) if len(f) else 0.0
+    eps = TABLE_OFFSET * level if level > 0 else 1e-6
+    res = shape.resolution
+    if len(f) == 0:
+        return np.ones((res, res, channels)), np.full(channels, eps)
+    fitted = np.maximum(np.asarray(model(wi, wo), dtype=np.float64).reshape(len(wi), -1)[:, :channels], 0.0)
+    target = np.log(f + eps) - np.log(fitted + eps)
+    a = _trilinear_rows(np.stack(rusinkiewicz_uvw(wi, wo), axis=-1), shape)
+    d = _cell_laplacian(shape)
+    total = float(w.sum())
+    tie, unknowns = _tied_cells(shape)
+    a, d = a @ tie, d @ tie
+    normal = (a.T @ diags(w / total) @ a + smoothness * (d.T @ d) + ridge * identity(unknowns)).tocsc()
+    rhs = a.T @ ((w / total)[:, None] * target)
+    log_ratio = tie @ splu(normal).solve(np.asarray(rhs))
+    atlas = np.exp(log_ratio).reshape(res, res, channels)
+    return np.clip(atlas, RATIO_MIN, RATIO_MAX), np.full(channels, eps)
+
+
+def _tied_cells(shape: TableShape):
+    """(sparse (cells × unknowns) map from the fit's unknowns to the atlas texels, unknowns): the first column along u
+    (θ_h = 0) and the first row along v (θ_d = 0) are one unknown per row / column for every w, as
+    :func:`cell_means` makes them (φ_d is not seen there), the other cells one unknown each."""
+    from scipy.sparse import csr_matrix
+
+    nu, nv, nw = shape.cells
+    res = shape.resolution
+    k, j, i = np.meshgrid(np.arange(nw), np.arange(nv), np.arange(nu), indexing="ij")
+    texel = ((k // shape.columns) * nv + j) * res + (k % shape.columns) * nu + i
+    unknown = np.where(j == 0, i, np.where(i == 0, nu + j, nu + nv + (k * nv + j) * nu + i))
+    _, unknown = np.unique(unknown.ravel(), return_inverse=True)
+    count = int(unknown.max()) + 1
+    return csr_matrix((np.ones(texel.size), (texel.ravel(), unknown)), shape=(res * res, count)), count
