@@ -173,6 +173,29 @@ def test_isotropic_fits_render_alike_whatever_the_tangent(sum_fits):
             assert np.allclose(b, a, rtol=1e-9, atol=0.0), (fact.layout.name, angle)
 
 
+def test_a_phi_d_factor_does_not_see_phi_d_where_h_is_the_normal():
+    """An isotropic BRDF at θ_h = 0 does not depend on φ_d (wi turns about h = n): after isotropic_frame the
+    e(θ_h, |φ_d|) map of d+pgep has one value per channel in its θ_h = 0 column (the log mean of the column), so
+    the model is the same at every φ_d there, while columns beyond are left as fitted."""
+    from usdbrdf.factor import Factorization
+    from usdbrdf.factor.lobes import isotropic_frame, phi_d_textures
+
+    lay = get_layout("d+pgep", 8)
+    assert phi_d_textures(lay) == ["e"]
+    rng = np.random.default_rng(4)
+    tex = {t.name: np.exp(rng.normal(0.0, 0.3, (t.resolution, t.resolution, 3))) for t in lay.textures}
+    fact = Factorization(layout=lay, textures=tex, scale=np.ones(3), additive_scale={"d": np.full(3, 0.1)})
+    flat = isotropic_frame(fact)
+    column = tex["e"][:, 0]
+    np.testing.assert_allclose(flat.textures["e"][:, 0], np.exp(np.log(column).mean(axis=0))[None].repeat(8, 0))
+    np.testing.assert_array_equal(flat.textures["e"][:, 1:], tex["e"][:, 1:])
+    theta_d = np.full(6, 0.6)
+    wi, wo = g.from_rusinkiewicz(np.zeros(6), np.zeros(6), theta_d, np.linspace(0.1, 3.0, 6))
+    before, after = fact.evaluate(wi, wo), flat.evaluate(wi, wo)
+    assert np.ptp(before, axis=0).max() > 0.05 * before.max()  # the fitted noise along φ_d, seen at h = n
+    np.testing.assert_allclose(after, after[:1].repeat(6, 0), rtol=1e-9)
+
+
 def test_refinement_never_raises_the_held_out_error(sum_fits):
     _, _, lobes, _ = sum_fits
     info = lobes.diagnostics["refine"]

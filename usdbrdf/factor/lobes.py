@@ -317,18 +317,44 @@ def radial_profile(texture: np.ndarray, log: bool = True) -> np.ndarray:
     return (np.exp(out) if log else out).reshape(texture.shape)
 
 
+#: Projections whose s axis is sqrt(θ_h / (π/2)) and t axis an azimuth φ_d: at θ_h = 0 (h the normal) φ_d is
+#: not a property of the configuration, only of the frame it is measured in.
+PHI_D_PROJECTIONS = ("theta_h_phi_d", "theta_h_abs_phi_d")
+
+
+def phi_d_textures(layout: Layout) -> list[str]:
+    """Textures looked up only through :data:`PHI_D_PROJECTIONS`."""
+    uses: dict[str, set] = {}
+    for term in (*layout.terms, *layout.additive):
+        uses.setdefault(term.texture, set()).add(term.projection)
+    return [name for name, projs in uses.items() if projs <= set(PHI_D_PROJECTIONS)]
+
+
 def isotropic_frame(fact: Factorization) -> Factorization:
     """``fact`` with every :func:`frame_dependent_textures` texture made rotationally symmetric
     (:func:`radial_profile`): for an isotropic material the asset then renders the same whatever tangent a
     renderer picks. A fit leaves them symmetric only up to its noise: 7–25 % between azimuths at 45° on the
-    RGL files' p maps, which made Storm (an arbitrary tangent) and the verifier (the mesh's) disagree."""
+    RGL files' p maps, which made Storm (an arbitrary tangent) and the verifier (the mesh's) disagree.
+    Likewise the θ_h = 0 column of every :func:`phi_d_textures` texture is made one value for every φ_d (its
+    mean, of the logarithm for positive factors), as :func:`usdbrdf.factor.table.cell_means` makes the table's:
+    an isotropic BRDF does not see φ_d where h is the normal, and the pixels at a highlight's centre, whose φ_d
+    turns from one to the next, drew a sparse fit's noise along φ_d there as a dark dot (vch_plane8)."""
     names = frame_dependent_textures(fact.layout)
-    if not names:
+    azimuthal = phi_d_textures(fact.layout)
+    if not names and not azimuthal:
         return fact
     additive = {t.name for t in fact.layout.additive_textures}
     tex = dict(fact.textures)
     for name in names:
         tex[name] = radial_profile(tex[name], log=name not in additive)
+    for name in azimuthal:
+        t = np.array(tex[name], dtype=np.float64)
+        column = t[:, 0]
+        if name in additive:
+            t[:, 0] = column.mean(axis=0)
+        else:
+            t[:, 0] = np.exp(np.log(np.maximum(column, 1e-300)).mean(axis=0))
+        tex[name] = t
     return replace_textures(fact, tex)
 
 
