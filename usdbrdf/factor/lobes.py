@@ -754,6 +754,8 @@ AUTO_REFINE_MAXITER = 100
 #: The residual table lobe is tried only where the kept factors score above this (probe FLIP): below it the
 #: factors already render within what the bench asks of a median material (0.05), and the table's 75 KB
 #: and its second of evaluation buy little. Its effect where tried is in docs/accuracy.md and the README.
+#: A table fitted to sparse samples (:func:`table_is_fitted`) is always tried: its score is a held-out
+#: render_rmse, not on this scale (docs/tuning.md has what the table did below it).
 TABLE_ABOVE = 0.05
 #: …and kept only where it lowers the score by at least this fraction: 75 KB more for a material that looks the
 #: same is what a studio would not want to load.
@@ -793,7 +795,8 @@ def auto_material(
     data, the kept fit plus each residual table lobe (:func:`with_residual_table`,
     layouts ``…+t`` and ``…+tw``) is scored too, where it fits the budget and the kept score is
     above :data:`TABLE_ABOVE` (the table is for what a render shows), and kept if it lowers the score by
-    :data:`TABLE_MIN_GAIN` or more; with ``flat_table`` as well, each table on flat factors
+    :data:`TABLE_MIN_GAIN` or more; a table fitted to sparse samples (:func:`table_is_fitted`) is tried
+    whatever the score, beside the best fit of every resolution; with ``flat_table`` as well, each table on flat factors
     (:func:`flat_factors`, at :data:`FLAT_RESOLUTION`²: off where a caller fixed the resolution).
     ``diagnostics["auto"]`` lists every candidate with its bytes, held-out
     errors, score and seconds.
@@ -878,10 +881,11 @@ def auto_material(
     if table and brdf.isotropic and not best.layout.table_textures:
         from .layouts import TABLE_VARIANTS, with_table
 
-        base, base_row, worth = best, best_row, score(best) > TABLE_ABOVE
         reference = table_reference(brdf, data[0])
+        fitted = table_is_fitted(reference, judge)
+        base, base_row, worth = best, best_row, fitted or score(best) > TABLE_ABOVE
         bases = [(base, base_row["resolution"], base_row["refined"], False)]
-        if table_is_fitted(reference, judge):
+        if fitted:
             # a table fitted to sparse samples leaves the factors to speak where the samples are silent, so
             # the factors under it need not be the ones kept alone: each resolution's best is tried too
             # (a coarser, smoother base left vch_plane8's table more to hold; docs/tuning.md)
