@@ -78,7 +78,9 @@ def test_analytic_asset_is_deterministic_and_matches_the_model(tmp_path, run_cli
     a = convert_measurement(src, tmp_path / "a", resolution=16, refine=False)
     b = convert_measurement(src, tmp_path / "b", resolution=16, refine=False)
     assert _tree(tmp_path / "a") == _tree(tmp_path / "b")  # byte-identical
-    assert a.fit.layout == "pgp"  # the NPZ records that the GGX model is isotropic
+    # the NPZ records that the GGX model is isotropic: the isotropic layout, with or without the residual table
+    # fitted to the scattered samples
+    assert a.fit.layout in ("pgp", "pgp+t")
     fac = uu.read_material_asset(tmp_path / "a" / a.asset["layer"])
     from usdbrdf.analytic import make_model
 
