@@ -66,7 +66,7 @@ def ggx_report(ggx_asset, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_ggx_asset_end_to_end(ggx_report):
+def test_ggx_asset_end_to_end(ggx_report, ggx_asset):
     report, out = ggx_report
     assert report.default_scene and report.passed
     (m,) = report.materials
@@ -82,7 +82,16 @@ def test_ggx_asset_end_to_end(ggx_report):
     # the fitted UsdPreviewSurface of a GGX measurement, as Storm shades it (usdbrdf.preview_surface: its
     # separable G, diffuse × (1 − F) and 0.001 in D differ from height-correlated GGX; 0.22 measured)
     assert report.flip_fallback < 0.3
-    assert 0 < report.texture_bytes < report.tabulated_bytes
+    # the factors are smaller than a coarse table; a residual table fitted to the scattered samples, where auto
+    # kept one, adds its fixed size
+    import usdbrdf.usd as uu
+    from usdbrdf.factor.layouts import base_layout
+    from usdbrdf.factor.model import layout_texture_bytes
+
+    fac = uu.read_material_asset(ggx_asset)
+    factors = layout_texture_bytes(base_layout(fac.layout), fac.num_channels, "float")
+    assert 0 < factors < report.tabulated_bytes
+    assert report.texture_bytes == fac.texture_bytes("float") >= factors
     assert report.tabulated_bytes == 16 * 16 * 32 * 3 * 4
     t = report.timing
     assert t["factored_ms"] > 0 and t["fallback_ms"] > 0 and t["tabulated_ms"] > 0 and "factored_unrolled_ms" not in t
