@@ -10,14 +10,17 @@ lookup's own direction (no map texels):
   GGX lobe D(normalize(c + l)) (c · l)₊), integrated by quadrature against the sky's bilinear radiance;
 * Storm's prefilter estimator itself on the CPU — 1,024 Hammersley GGX samples about the direction weighted by
   n · l, each read from the source's box-filtered mip chain at the lod its pdf asks for (the formula
-  :mod:`usdbrdf.verify.dome_gl` documents) — and the same samples read at lod 0.
+  :mod:`usdbrdf.verify.dome_gl` documents) — with Storm's lod rule, with the lat-long texel's own solid angle
+  in it, and at lod 0 (:data:`LOD_RULES`).
 
 Printed: HDR-FLIP of the real-time image against each (object pixels), and each image's brightest pixel. Where
 the real-time lookup agrees with the emulated estimator but not with the GGX kernel, what a lookup holds is
-set by the estimator's per-sample lod, not by the map's texels.
+set by the estimator's per-sample lod, not by the map's texels. A second table draws each asset under
+Storm's maps and under maps prefiltered with the lat-long lod (:func:`latlong_prefilter`), against the
+measurement's dome reference: what Storm's lod rule costs the factored look and the fallback.
 
-    .venv/bin/python benchmarks/bench_dome_lobes.py ASSET [--size 64] [--roughness 0.08,0.16,0.24,0.32,0.44]
-        [--sky ENV.exr]
+    .venv/bin/python benchmarks/bench_dome_lobes.py ASSET... [--size 64] [--roughness 0.08,0.16,0.24,0.32,0.44]
+        [--sky ENV.exr] [--maps-size 128] [--rounds 64]
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -64,10 +68,16 @@ def read_lod(mips, d, lod) -> np.ndarray:
     return out
 
 
-def storm_estimator(centres, roughness: float, mips, width: int, storm_lod: bool = True) -> np.ndarray:
-    """Storm's GGX prefilter of the chain ``mips`` (source ``width`` texels wide) about dome-frame ``centres``
-    (P, 3) at ``roughness``: n = v = the centre, Hammersley half vectors, l weighted by n · l, each read at
-    max(0.5 log2(ω_s / ω_p) + 1, 0) (ω_s = 1 / (N pdf), ω_p = 4π / (6 W²)) or, without ``storm_lod``, at 0."""
+#: The lod rules of :func:`storm_estimator`: Storm's (ω_p = 4π / 6W², a cube map's texel, and pdf + 1e-4), the
+#: lat-long texel's own solid angle at the sample's direction (ω_p = (2π / W)(π / H) sin θ, no floor), and none.
+LOD_RULES = ("storm", "latlong", "none")
+
+
+def storm_estimator(centres, roughness: float, mips, width: int, lod_rule: str = "storm") -> np.ndarray:
+    """Storm's GGX prefilter of the chain ``mips`` (source ``width`` × width / 2 texels) about dome-frame
+    ``centres`` (P, 3) at ``roughness``: n = v = the centre, Hammersley half vectors, l weighted by n · l, each read
+    at max(0.5 log2(ω_s / ω_p) + 1, 0) (ω_s = 1 / (N pdf), ω_p by ``lod_rule``, :data:`LOD_RULES`) or, with
+    ``"none"``, at 0."""
     from usdbrdf.geometry import normalize
 
     c = normalize(np.asarray(centres, dtype=np.float64))
@@ -85,10 +95,14 @@ def storm_estimator(centres, roughness: float, mips, width: int, storm_lod: bool
         ch = (h * c).sum(axis=1, keepdims=True)
         light = 2.0 * ch * h - c
         nl = np.clip((light * c).sum(axis=1, keepdims=True), 0.0, 1.0)
-        if storm_lod and roughness > 0.0:
-            pdf = a2 / (math.pi * (ch * ch * (a2 - 1.0) + 1.0) ** 2) / 4.0 + 1e-4
-            lod = np.maximum(0.5 * np.log2(1.0 / (STORM_SAMPLES * pdf) / (4.0 * math.pi / (6.0 * width**2))) + 1.0,
-                             0.0)[:, 0]
+        pdf = a2 / (math.pi * (ch * ch * (a2 - 1.0) + 1.0) ** 2) / 4.0
+        if lod_rule == "storm" and roughness > 0.0:
+            omega_p = 4.0 * math.pi / (6.0 * width**2)
+            lod = np.maximum(0.5 * np.log2(1.0 / (STORM_SAMPLES * (pdf + 1e-4)) / omega_p) + 1.0, 0.0)[:, 0]
+        elif lod_rule == "latlong" and roughness > 0.0:
+            sin_theta = np.sqrt(np.maximum(1.0 - light[:, 1:2] ** 2, 1e-4))
+            omega_p = (2.0 * math.pi / width) * (math.pi / mips[0].shape[0]) * sin_theta
+            lod = np.maximum(0.5 * np.log2(1.0 / (STORM_SAMPLES * np.maximum(pdf, 1e-12)) / omega_p) + 1.0, 0.0)[:, 0]
         else:
             lod = np.zeros(len(c))
         total += read_lod(mips, light, lod) * nl
@@ -140,12 +154,12 @@ def lobe(asset: Path, sky: Path, size: int, roughness: float) -> dict:
         dirs, w = D._sphere_grid(c, 160, 160)
         ggx[i] = (w * D.storm_prefilter_kernel(c, dirs, [roughness], w, levels)[0]) @ dome.environment.radiance(dirs)
     estimated = {}
-    for name, storm_lod in (("storm", True), ("no_lod", False)):
+    for rule in LOD_RULES:
         acc = np.zeros((len(centres), 3))
         for m, t in blend:
             acc += t * (read_lod(mips, centres, np.zeros(len(centres))) if m == 0
-                        else storm_estimator(centres, m / (levels - 1), mips, width, storm_lod))
-        estimated[name] = acc
+                        else storm_estimator(centres, m / (levels - 1), mips, width, rule))
+        estimated[rule] = acc
     scale = np.asarray(dome.radiance, dtype=np.float64)
     images = {"realtime": realtime}
     for name, values in (("ggx", ggx), *estimated.items()):
@@ -154,26 +168,83 @@ def lobe(asset: Path, sky: Path, size: int, roughness: float) -> dict:
         images[name] = img
     flip = _flip({"gbuf": gbuf}, exposure_for(images["ggx"], mask))
     return {"vs_ggx": flip(images["ggx"], realtime), "vs_storm": flip(images["storm"], realtime),
-            "no_lod_vs_ggx": flip(images["ggx"], images["no_lod"]), "storm_vs_ggx": flip(images["ggx"], images["storm"]),
+            **{f"{rule}_vs_ggx": flip(images["ggx"], images[rule]) for rule in LOD_RULES},
             "peaks": {k: float(img[mask].max()) for k, img in images.items()}}
+
+
+@contextmanager
+def latlong_prefilter():
+    """The verifier's maps built with the ``"latlong"`` lod rule (:data:`LOD_RULES`, for a 2:1 source: H = W / 2)
+    in place of Storm's, for as long as the context lasts: what the dome's shading would be if Storm's prefilter
+    read its lat-long source with that source's own texel solid angle."""
+    from usdbrdf.verify import dome_gl
+
+    storm = dome_gl._PREFILTER
+    swaps = (("float pdf = ggx_d(nh, u_roughness) * nh / (4.0 * vh) + 0.0001;",
+              "float pdf = max(ggx_d(nh, u_roughness) * nh / (4.0 * vh), 1e-12);"),
+             ("float omega_p = 4.0 * PI / (6.0 * u_env_width * u_env_width);",
+              "float omega_p = (2.0 * PI / u_env_width) * (2.0 * PI / u_env_width) * max(sqrt(1.0 - l.y * l.y), 0.01);"))
+    source = storm
+    for old, new in swaps:
+        if old not in source:
+            raise RuntimeError(f"usdbrdf.verify.dome_gl's prefilter no longer reads {old!r}")
+        source = source.replace(old, new)
+    dome_gl._PREFILTER = source
+    try:
+        yield
+    finally:
+        dome_gl._PREFILTER = storm
+
+
+def under_both_maps(asset: Path, sky: Path, size: int, rounds: int) -> dict:
+    """``asset``'s factored and fallback images under Storm's maps and under :func:`latlong_prefilter`'s, against the
+    measurement's dome reference, and the fallback against its own GGX's."""
+    from usdbrdf.verify.reference import load_measurement, resolve_source
+    from usdbrdf.verify.report import exposure_for
+
+    from bench_dome_decompose import _flip, _monte_carlo, _render
+
+    storm = _render(asset, sky, size)
+    with latlong_prefilter():
+        latlong = _render(asset, sky, size)
+    prim = storm["scene"].stage.GetPrimAtPath(storm["scene"].materials[0])
+    ref = _monte_carlo(storm, load_measurement(resolve_source(prim)[0], storm["fac"].color_space).evaluate, rounds, 1)
+    ggx = _monte_carlo(storm, storm["preview"].evaluate, rounds, 4)
+    flip = _flip(storm, exposure_for(ref, storm["gbuf"].covered))
+    return {k: (flip(ref, storm[k]), flip(ref, latlong[k])) for k in ("factored", "fallback")} | {
+        "fallback_own": (flip(ggx, storm["fallback"]), flip(ggx, latlong["fallback"]))}
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
-    parser.add_argument("asset", type=Path)
+    parser.add_argument("assets", nargs="+", type=Path)
     parser.add_argument("--size", type=int, default=64)
     parser.add_argument("--roughness", default="0.08,0.16,0.24,0.32,0.44")
     parser.add_argument("--sky", type=Path, default=REPO / "examples" / "data" / "sky_sun.exr")
+    parser.add_argument("--maps-size", type=int, default=128, help="size of the second table's renders (0: none)")
+    parser.add_argument("--rounds", type=int, default=64, help="rounds of the second table's references")
     args = parser.parse_args(argv)
-    print(f"{args.asset.name}, {args.sky.name}, {args.size}²: one lobe at the mirror direction, HDR-FLIP")
+    asset = args.assets[0]
+    print(f"{asset.name}, {args.sky.name}, {args.size}²: one lobe at the mirror direction, HDR-FLIP")
     print("| roughness | real time vs GGX kernel | real time vs Storm's estimator (CPU) | estimator vs GGX kernel "
-          "| estimator at lod 0 vs GGX kernel | brightest: real time / GGX / estimator |")
-    print("|---|---|---|---|---|---|")
+          "| estimator, lat-long lod, vs GGX kernel | estimator at lod 0 vs GGX kernel "
+          "| brightest: real time / GGX / estimator |")
+    print("|---|---|---|---|---|---|---|")
     for r in (float(x) for x in args.roughness.split(",")):
-        out = lobe(args.asset, args.sky, args.size, r)
+        out = lobe(asset, args.sky, args.size, r)
         p = out["peaks"]
         print(f"| {r:g} | {out['vs_ggx']:.3f} | {out['vs_storm']:.3f} | {out['storm_vs_ggx']:.3f} | "
-              f"{out['no_lod_vs_ggx']:.3f} | {p['realtime']:.1f} / {p['ggx']:.1f} / {p['storm']:.1f} |", flush=True)
+              f"{out['latlong_vs_ggx']:.3f} | {out['none_vs_ggx']:.3f} | "
+              f"{p['realtime']:.1f} / {p['ggx']:.1f} / {p['storm']:.1f} |", flush=True)
+    if args.maps_size:
+        print(f"\n{args.sky.name}, {args.maps_size}², {args.rounds} rounds: HDR-FLIP under Storm's maps / under maps "
+              "prefiltered with the lat-long lod")
+        print("| asset | factored vs measurement | fallback vs measurement | fallback vs its own GGX |")
+        print("|---|---|---|---|")
+        for a in args.assets:
+            out = under_both_maps(a, args.sky, args.maps_size, args.rounds)
+            print(f"| {a.name} | " + " | ".join(f"{out[k][0]:.3f} / {out[k][1]:.3f}"
+                                             for k in ("factored", "fallback", "fallback_own")) + " |", flush=True)
     return 0
 
 
