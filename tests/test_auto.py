@@ -92,6 +92,7 @@ def test_default_candidates_follow_the_data(glossy):
     assert "pqp+s" in {n for n, _ in default_candidates(glossy, refine=True)}
 
 
+@pytest.mark.slow
 def test_sparse_scattered_data_keeps_the_smoothness_that_predicts_held_out_samples_better():
     """An in-plane goniometer run of a glossy GGX (1,440 samples, no evaluator): ``auto`` fits its kept candidate
     at the sparse λ too and keeps the lower held-out render error; the plan offers that λ only where the data
@@ -154,6 +155,7 @@ def test_a_sparse_fit_chosen_on_held_out_samples_is_refitted_on_all_of_them():
     assert refit_on_all_samples(dense, choice) is choice
 
 
+@pytest.mark.slow
 def test_a_sparse_run_keeps_a_fitted_residual_table_that_renders_closer_to_the_dense_truth(shared_data):
     """A colour-shifting lacquer sampled as an in-plane goniometer does (cc_ibiza_sunset, 1,436 samples, no
     evaluator): the product cannot hold its look, ``auto`` keeps the factors plus a residual table fitted to the

@@ -53,6 +53,7 @@ def test_refine_reports_before_and_after(run_cli, ggx_file, tmp_path):
     assert ref["accepted"] == (after < before)
 
 
+@pytest.mark.slow
 def test_auto_stays_within_budget_and_lists_candidates(run_cli, ggx_file, tmp_path):
     code, text, err = run_cli("fit", ggx_file, "-o", tmp_path / "a.npz", "--layout", "auto", "--budget", "13000",
                               *QUICK, "--json")

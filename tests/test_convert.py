@@ -44,6 +44,7 @@ def test_real_rgl_asset_validates_and_depends_on_exactly_its_textures(rgl_asset)
     assert set(_tree(out)) == {report.asset["layer"], *report.asset["textures"], ".usdbrdf-output"}
 
 
+@pytest.mark.slow
 def test_surface_sources_and_read_back_agree_with_measurement_fit(rgl_asset):
     src, out, report = rgl_asset
     stage = Usd.Stage.Open(str(out / report.asset["layer"]))
@@ -62,6 +63,7 @@ def test_surface_sources_and_read_back_agree_with_measurement_fit(rgl_asset):
     assert np.max(np.abs(a[big] / b[big] - 1)) < 4e-3
 
 
+@pytest.mark.slow
 def test_usdz_resolves_its_textures(rgl_asset):
     _, out, report = rgl_asset
     usdz = Path(report.usdz)

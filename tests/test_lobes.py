@@ -268,6 +268,7 @@ def test_additive_layouts_verify_gpu_equals_cpu(layout, tmp_path):
     assert out.generic_max_rel_diff <= 1e-3
 
 
+@pytest.mark.slow
 def test_the_prior_holds_silent_texels_and_fades_where_samples_are():
     """with_prior adds pseudo-samples of a GGX fitted to the samples: none weighs anything at a measured
     configuration, together they weigh PRIOR_WEIGHT of the samples' render weight at most, and the fit's

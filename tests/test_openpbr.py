@@ -60,6 +60,7 @@ def test_a_smooth_metal_is_ggx_with_schlick_fresnel():
     assert ratio.min() > 0.995 and ratio.max() < 1.08 and np.median(ratio) < 1.01, (ratio.min(), ratio.max())
 
 
+@pytest.mark.slow
 def test_numpy_and_jax_evaluate_alike():
     """The fit differentiates the function the asset is judged with: one definition, two array modules."""
     import jax

@@ -98,6 +98,7 @@ def test_ggx_asset_end_to_end(ggx_report, ggx_asset):
     assert m.source["sha256"] and "IDW" in m.source["evaluator"]
 
 
+@pytest.mark.slow
 def test_outputs_written(ggx_report):
     import OpenImageIO as oiio
 
@@ -128,6 +129,7 @@ MATERIAL_KEYS = {"path", "factored", "preview", "layout", "resolution", "texture
                  "openpbr_gpu_cpu_max_rel_diff"}
 
 
+@pytest.mark.slow
 def test_report_json_keeps_its_keys(ggx_report):
     report, out = ggx_report
     on_disk = json.loads((out / "report.json").read_text())
