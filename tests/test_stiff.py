@@ -125,11 +125,11 @@ def test_quantize_8bit_levels():
 
 #: case → largest allowed factored FLIP against the dense truth (verify --truth, 128², the default scene).
 #: 0.10 where the method reaches it; above, the measured value with a margin (benchmarks/bench_sparse.py prints
-#: the table: from 1,440 in-plane samples a glossy paint renders at 0.108, with 10 % noise at 0.155, and a
-#: colour-shifting lacquer at 0.166, each with the residual table fitted to its samples and closer to its truth
-#: than any interpolant of the same samples; one incidence cannot show the others).
-SPARSE_FLIP_BOUNDS = {"paper_plane8": 0.10, "felt_plane8": 0.10, "vch_plane8": 0.13, "cc_plane8": 0.20,
-                      "vch_plane8_noise": 0.19, "paper_plane8_noise": 0.10, "ggx_range": 0.10, "felt_single": 0.27,
+#: the table: from 1,440 in-plane samples a glossy paint with 10 % noise renders at 0.147 and a colour-shifting
+#: lacquer at 0.154, each with the residual table fitted to its samples and closer to its truth than any
+#: interpolant of the same samples; one incidence cannot show the others).
+SPARSE_FLIP_BOUNDS = {"paper_plane8": 0.10, "felt_plane8": 0.10, "vch_plane8": 0.10, "cc_plane8": 0.18,
+                      "vch_plane8_noise": 0.17, "paper_plane8_noise": 0.10, "ggx_range": 0.10, "felt_single": 0.27,
                       "paper_grazing": 0.10}
 
 

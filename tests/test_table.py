@@ -108,6 +108,34 @@ def test_a_fitted_table_of_a_smooth_ratio_reproduces_it_where_the_samples_are():
     assert np.median(rel) < 0.01 and np.quantile(rel, 0.95) < 0.05
 
 
+
+def test_between_sparse_samples_the_curvature_carries_a_smooth_ratio_where_a_first_difference_draws_spikes():
+    # 1,500 pairs for the table's 12,544 cells: most cells hold no sample. ln g a bowl (a positive Laplacian):
+    # the bending penalty fills the cells between samples smoothly, while a first difference alone (a
+    # membrane) is harmonic between them and sags below the bowl: dips between samples, spikes at them, the
+    # mottling of a sparse run.
+    def model(wi, wo):
+        return np.ones((len(wi), 3))
+
+    def ratio(wi, wo):
+        u, v, w = table_coordinates(wi, wo).T
+        bowl = 2.0 * (u - 0.5) ** 2 + 2.0 * (v - 0.5) ** 2 + (w - 0.5) ** 2
+        return np.repeat(np.exp(bowl)[:, None], 3, axis=1)
+
+    wi, wo = _gonio_run(1_500, 4)
+    twi, two = _gonio_run(2_000, 5)
+    uvw = table_coordinates(twi, two)
+    inner = np.all((uvw > 0.1) & (uvw < 0.9), axis=1)
+    truth = ratio(twi, two)[inner]
+    errors = {}
+    for name, kwargs in {"curvature": {"smoothness": 0.0, "curvature": 1e-5},
+                         "membrane": {"smoothness": 1e-5, "curvature": 0.0}}.items():
+        atlas, eps = fitted_ratio_table(wi, wo, ratio(wi, wo), np.ones(len(wi)), model, 3, ridge=1e-7, **kwargs)
+        rendered = (1.0 + eps) * table_lookup(atlas, uvw[inner]) - eps
+        errors[name] = float(np.median(np.abs(rendered / truth - 1.0)))
+    assert errors["curvature"] < 0.005, errors
+    assert errors["membrane"] > 2 * errors["curvature"], errors
+
 def test_a_fitted_table_is_one_where_no_sample_speaks():
     # samples only at θ_d < 30°: cells far beyond keep the factors alone (ratio 1), cells among them follow them;
     # a ridge as strong as the smoothness lets the samples' pull fade within about a cell

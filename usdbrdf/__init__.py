@@ -7,7 +7,7 @@ Data flows one way: read (``formats``) → samples (``samples``) → factorize
 from .errors import BrdfFormatError, InputError, UsdBrdfError
 from .samples import MeasuredBrdf, SourceInfo
 
-__version__ = "0.3.3"
+__version__ = "0.3.4"
 
 __all__ = ["MeasuredBrdf", "SourceInfo", "UsdBrdfError", "InputError", "BrdfFormatError", "read", "__version__"]
 

@@ -51,7 +51,7 @@ from .projections import rusinkiewicz_uvw
 
 __all__ = ["TableShape", "TABLES", "table_shape", "TABLE_SHAPE", "TABLE_RESOLUTION", "TABLE_COLUMNS",
            "table_coordinates", "table_lookup", "cell_directions", "cell_means", "ratio_table", "fitted_ratio_table",
-           "FITTED_SMOOTHNESS", "FITTED_RIDGE", "SUPERSAMPLE",
+           "FITTED_SMOOTHNESS", "FITTED_CURVATURE", "FITTED_RIDGE", "SUPERSAMPLE",
            "TABLE_OFFSET", "RATIO_MIN", "RATIO_MAX"]
 
 
@@ -207,9 +207,10 @@ def ratio_table(reference, model, channels: int, supersample: int = SUPERSAMPLE,
     return np.clip(ratio, RATIO_MIN, RATIO_MAX), np.full(channels, eps)
 
 
-#: Smoothness and ridge of :func:`fitted_ratio_table` (docs/tuning.md): per unit cell, relative to the samples'
-#: total weight; the ridge pulls cells no sample reaches to a ratio of 1 (the factors alone).
-FITTED_SMOOTHNESS, FITTED_RIDGE = 1e-5, 1e-7
+#: Smoothness (first differences), curvature (second differences) and ridge of :func:`fitted_ratio_table`
+#: (docs/tuning.md): per unit cell, relative to the samples' total weight; the ridge pulls cells no sample
+#: reaches to a ratio of 1 (the factors alone).
+FITTED_SMOOTHNESS, FITTED_CURVATURE, FITTED_RIDGE = 1e-7, 1e-5, 1e-7
 
 
 def _trilinear_rows(uvw: np.ndarray, shape: TableShape):
@@ -258,15 +259,36 @@ def _cell_laplacian(shape: TableShape):
                       shape=(m, res * res))
 
 
+def _cell_curvature(shape: TableShape):
+    """Sparse second-difference operator along u, v and w (atlas texel indices): a bending penalty, smooth
+    through a lone sample where a first difference alone draws a spike at it."""
+    from scipy.sparse import csr_matrix
+
+    nu, nv, nw = shape.cells
+    res = shape.resolution
+    k, j, i = np.meshgrid(np.arange(nw), np.arange(nv), np.arange(nu), indexing="ij")
+    index = ((k // shape.columns) * nv + j) * res + (k % shape.columns) * nu + i
+    triples = [(index[:, :, :-2], index[:, :, 1:-1], index[:, :, 2:]),
+               (index[:, :-2, :], index[:, 1:-1, :], index[:, 2:, :]),
+               (index[:-2], index[1:-1], index[2:])]
+    a, b, c = (np.concatenate([t[n].ravel() for t in triples]) for n in range(3))
+    m = len(a)
+    rows = np.tile(np.arange(m), 3)
+    return csr_matrix((np.concatenate([np.ones(m), -2.0 * np.ones(m), np.ones(m)]), (rows, np.concatenate([a, b, c]))),
+                      shape=(m, res * res))
+
+
 def fitted_ratio_table(wi, wo, values, weights, model, channels: int,
                        shape: "TableShape | str | None" = None, smoothness: float = FITTED_SMOOTHNESS,
-                       ridge: float = FITTED_RIDGE) -> tuple[np.ndarray, np.ndarray]:
+                       ridge: float = FITTED_RIDGE, curvature: float = FITTED_CURVATURE) -> tuple[np.ndarray, np.ndarray]:
     """(M, ε) as :func:`ratio_table` returns, fitted to scattered samples instead of cell means of an evaluator.
 
     ln M is the weighted least-squares fit of ln((f + ε) / (F + ε)) at the samples (F = ``model``), looked up as
-    the shader does (trilinear), with a first-difference smoothness between neighbouring cells and a ridge
-    toward ln M = 0: where no sample speaks the ratio tends to 1 and the factors decide (the samples' pull
-    fades over about sqrt(smoothness / ridge) cells, 10 at the defaults). An interpolant of a sparse
+    the shader does (trilinear), with penalties on the first and second differences between neighbouring
+    cells and a ridge toward ln M = 0: where no sample speaks the ratio tends to 1 and the factors decide (the
+    samples' pull fades over about (curvature / ridge)^¼ cells, 3 at the defaults). The second difference
+    carries a sample's pull smoothly to its neighbours, where a first difference alone (a membrane) draws a
+    spike at each sample between flat cells: mottling over a sparse run. An interpolant of a sparse
     goniometer run has no such fallback (its cells become the nearest sample's), which is why sparse data
     gets this table and not the cell means of the interpolant."""
     from scipy.sparse import diags, identity
@@ -290,7 +312,11 @@ def fitted_ratio_table(wi, wo, values, weights, model, channels: int,
     total = float(w.sum())
     tie, unknowns = _tied_cells(shape)
     a, d = a @ tie, d @ tie
-    normal = (a.T @ diags(w / total) @ a + smoothness * (d.T @ d) + ridge * identity(unknowns)).tocsc()
+    normal = a.T @ diags(w / total) @ a + smoothness * (d.T @ d) + ridge * identity(unknowns)
+    if curvature > 0:
+        c = _cell_curvature(shape) @ tie
+        normal = normal + curvature * (c.T @ c)
+    normal = normal.tocsc()
     rhs = a.T @ ((w / total)[:, None] * target)
     log_ratio = tie @ splu(normal).solve(np.asarray(rhs))
     atlas = np.exp(log_ratio).reshape(res, res, channels)
