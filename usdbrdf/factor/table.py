@@ -243,14 +243,20 @@ def _trilinear_rows(uvw: np.ndarray, shape: TableShape):
     return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, res * res))
 
 
+def _cell_texels(shape: TableShape):
+    """(k, j, i, texel): each cell's w, v and u indices and its texel in the atlas (w tiles in ``columns``
+    columns of nu × nv), arrays of shape (nw, nv, nu)."""
+    nu, nv, nw = shape.cells
+    k, j, i = np.meshgrid(np.arange(nw), np.arange(nv), np.arange(nu), indexing="ij")
+    return k, j, i, ((k // shape.columns) * nv + j) * shape.resolution + (k % shape.columns) * nu + i
+
+
 def _cell_laplacian(shape: TableShape):
     """Sparse first-difference operator between neighbouring cells along u, v and w (atlas texel indices)."""
     from scipy.sparse import csr_matrix
 
-    nu, nv, nw = shape.cells
     res = shape.resolution
-    k, j, i = np.meshgrid(np.arange(nw), np.arange(nv), np.arange(nu), indexing="ij")
-    index = ((k // shape.columns) * nv + j) * res + (k % shape.columns) * nu + i
+    index = _cell_texels(shape)[3]
     pairs = [(index[:, :, :-1], index[:, :, 1:]), (index[:, :-1, :], index[:, 1:, :]), (index[:-1], index[1:])]
     a = np.concatenate([p[0].ravel() for p in pairs])
     b = np.concatenate([p[1].ravel() for p in pairs])
@@ -264,10 +270,8 @@ def _cell_curvature(shape: TableShape):
     through a lone sample where a first difference alone draws a spike at it."""
     from scipy.sparse import csr_matrix
 
-    nu, nv, nw = shape.cells
     res = shape.resolution
-    k, j, i = np.meshgrid(np.arange(nw), np.arange(nv), np.arange(nu), indexing="ij")
-    index = ((k // shape.columns) * nv + j) * res + (k % shape.columns) * nu + i
+    index = _cell_texels(shape)[3]
     triples = [(index[:, :, :-2], index[:, :, 1:-1], index[:, :, 2:]),
                (index[:, :-2, :], index[:, 1:-1, :], index[:, 2:, :]),
                (index[:-2], index[1:-1], index[2:])]
@@ -331,8 +335,7 @@ def _tied_cells(shape: TableShape):
 
     nu, nv, nw = shape.cells
     res = shape.resolution
-    k, j, i = np.meshgrid(np.arange(nw), np.arange(nv), np.arange(nu), indexing="ij")
-    texel = ((k // shape.columns) * nv + j) * res + (k % shape.columns) * nu + i
+    k, j, i, texel = _cell_texels(shape)
     unknown = np.where(j == 0, i, np.where(i == 0, nu + j, nu + nv + (k * nv + j) * nu + i))
     _, unknown = np.unique(unknown.ravel(), return_inverse=True)
     count = int(unknown.max()) + 1
