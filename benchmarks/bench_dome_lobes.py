@@ -78,6 +78,7 @@ def storm_estimator(centres, roughness: float, mips, width: int, lod_rule: str =
     ``centres`` (P, 3) at ``roughness``: n = v = the centre, Hammersley half vectors, l weighted by n · l, each read
     at max(0.5 log2(ω_s / ω_p) + 1, 0) (ω_s = 1 / (N pdf), ω_p by ``lod_rule``, :data:`LOD_RULES`) or, with
     ``"none"``, at 0."""
+    from usdbrdf.dome import ggx_d
     from usdbrdf.geometry import normalize
 
     c = normalize(np.asarray(centres, dtype=np.float64))
@@ -95,7 +96,7 @@ def storm_estimator(centres, roughness: float, mips, width: int, lod_rule: str =
         ch = (h * c).sum(axis=1, keepdims=True)
         light = 2.0 * ch * h - c
         nl = np.clip((light * c).sum(axis=1, keepdims=True), 0.0, 1.0)
-        pdf = a2 / (math.pi * (ch * ch * (a2 - 1.0) + 1.0) ** 2) / 4.0
+        pdf = ggx_d(ch, roughness) / 4.0  # of the light direction, n = v
         if lod_rule == "storm" and roughness > 0.0:
             omega_p = 4.0 * math.pi / (6.0 * width**2)
             lod = np.maximum(0.5 * np.log2(1.0 / (STORM_SAMPLES * (pdf + 1e-4)) / omega_p) + 1.0, 0.0)[:, 0]

@@ -41,6 +41,7 @@ largest that fits the default 100 KB budget beside ``d+pgep`` 32² (18,816 B).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -220,26 +221,23 @@ def _trilinear_rows(uvw: np.ndarray, shape: TableShape):
 
     nu, nv, nw = shape.cells
     res = shape.resolution
+    texels = _cell_texels(shape)[3]
     x = np.clip(uvw[:, 0] * nu - 0.5, 0.0, nu - 1.0)
     y = np.clip(uvw[:, 1] * nv - 0.5, 0.0, nv - 1.0)
     z = np.clip(uvw[:, 2] * nw - 0.5, 0.0, nw - 1.0)
+    x0, y0, z0 = np.floor(x), np.floor(y), np.floor(z)
     rows, cols, vals = [], [], []
     n = len(uvw)
-    for axis_x in (0, 1):
-        for axis_y in (0, 1):
-            for axis_z in (0, 1):
-                x0, y0, z0 = np.floor(x), np.floor(y), np.floor(z)
-                xi = np.minimum(x0 + axis_x, nu - 1).astype(int)
-                yi = np.minimum(y0 + axis_y, nv - 1).astype(int)
-                zi = np.minimum(z0 + axis_z, nw - 1).astype(int)
-                wx = (x - x0) if axis_x else (1.0 - (x - x0))
-                wy = (y - y0) if axis_y else (1.0 - (y - y0))
-                wz = (z - z0) if axis_z else (1.0 - (z - z0))
-                tile_row, tile_col = zi // shape.columns, zi % shape.columns
-                texel = (tile_row * nv + yi) * res + tile_col * nu + xi
-                rows.append(np.arange(n))
-                cols.append(texel)
-                vals.append(wx * wy * wz)
+    for axis_x, axis_y, axis_z in itertools.product((0, 1), repeat=3):
+        xi = np.minimum(x0 + axis_x, nu - 1).astype(int)
+        yi = np.minimum(y0 + axis_y, nv - 1).astype(int)
+        zi = np.minimum(z0 + axis_z, nw - 1).astype(int)
+        wx = (x - x0) if axis_x else (1.0 - (x - x0))
+        wy = (y - y0) if axis_y else (1.0 - (y - y0))
+        wz = (z - z0) if axis_z else (1.0 - (z - z0))
+        rows.append(np.arange(n))
+        cols.append(texels[zi, yi, xi])
+        vals.append(wx * wy * wz)
     return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, res * res))
 
 
@@ -251,35 +249,27 @@ def _cell_texels(shape: TableShape):
     return k, j, i, ((k // shape.columns) * nv + j) * shape.resolution + (k % shape.columns) * nu + i
 
 
-def _cell_laplacian(shape: TableShape):
-    """Sparse first-difference operator between neighbouring cells along u, v and w (atlas texel indices)."""
+#: Stencils of :func:`_cell_differences`: first differences (a membrane) and second differences (bending).
+FIRST_DIFFERENCE, SECOND_DIFFERENCE = (1.0, -1.0), (1.0, -2.0, 1.0)
+
+
+def _cell_differences(shape: TableShape, stencil: tuple[float, ...]):
+    """Sparse operator (rows × atlas texels) applying ``stencil`` along u, v and w between consecutive cells:
+    :data:`FIRST_DIFFERENCE` penalises slope, :data:`SECOND_DIFFERENCE` bending, smooth through a lone sample
+    where first differences alone draw a spike at it."""
     from scipy.sparse import csr_matrix
 
-    res = shape.resolution
     index = _cell_texels(shape)[3]
-    pairs = [(index[:, :, :-1], index[:, :, 1:]), (index[:, :-1, :], index[:, 1:, :]), (index[:-1], index[1:])]
-    a = np.concatenate([p[0].ravel() for p in pairs])
-    b = np.concatenate([p[1].ravel() for p in pairs])
-    m = len(a)
-    return csr_matrix((np.concatenate([np.ones(m), -np.ones(m)]), (np.tile(np.arange(m), 2), np.concatenate([a, b]))),
-                      shape=(m, res * res))
-
-
-def _cell_curvature(shape: TableShape):
-    """Sparse second-difference operator along u, v and w (atlas texel indices): a bending penalty, smooth
-    through a lone sample where a first difference alone draws a spike at it."""
-    from scipy.sparse import csr_matrix
-
-    res = shape.resolution
-    index = _cell_texels(shape)[3]
-    triples = [(index[:, :, :-2], index[:, :, 1:-1], index[:, :, 2:]),
-               (index[:, :-2, :], index[:, 1:-1, :], index[:, 2:, :]),
-               (index[:-2], index[1:-1], index[2:])]
-    a, b, c = (np.concatenate([t[n].ravel() for t in triples]) for n in range(3))
-    m = len(a)
-    rows = np.tile(np.arange(m), 3)
-    return csr_matrix((np.concatenate([np.ones(m), -2.0 * np.ones(m), np.ones(m)]), (rows, np.concatenate([a, b, c]))),
-                      shape=(m, res * res))
+    span = len(stencil)
+    cols, vals = [], []
+    for axis in (2, 1, 0):  # u, v, w
+        n = index.shape[axis]
+        taps = [np.take(index, np.arange(s, n - span + 1 + s), axis=axis).ravel() for s in range(span)]
+        cols.append(np.stack(taps, axis=-1))
+        vals.append(np.broadcast_to(np.asarray(stencil), cols[-1].shape))
+    col, val = np.concatenate(cols), np.concatenate(vals)
+    rows = np.repeat(np.arange(len(col)), span)
+    return csr_matrix((val.ravel(), (rows, col.ravel())), shape=(len(col), shape.resolution ** 2))
 
 
 def fitted_ratio_table(wi, wo, values, weights, model, channels: int,
@@ -312,13 +302,13 @@ def fitted_ratio_table(wi, wo, values, weights, model, channels: int,
     fitted = np.maximum(np.asarray(model(wi, wo), dtype=np.float64).reshape(len(wi), -1)[:, :channels], 0.0)
     target = np.log(f + eps) - np.log(fitted + eps)
     a = _trilinear_rows(np.stack(rusinkiewicz_uvw(wi, wo), axis=-1), shape)
-    d = _cell_laplacian(shape)
+    d = _cell_differences(shape, FIRST_DIFFERENCE)
     total = float(w.sum())
     tie, unknowns = _tied_cells(shape)
     a, d = a @ tie, d @ tie
     normal = a.T @ diags(w / total) @ a + smoothness * (d.T @ d) + ridge * identity(unknowns)
     if curvature > 0:
-        c = _cell_curvature(shape) @ tie
+        c = _cell_differences(shape, SECOND_DIFFERENCE) @ tie
         normal = normal + curvature * (c.T @ c)
     normal = normal.tocsc()
     rhs = a.T @ ((w / total)[:, None] * target)
